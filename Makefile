@@ -1,0 +1,38 @@
+# Set-up and the everyday commands. `make demo` and `make test` each create or reuse .venv and
+# install the Debian packages they need (Mesa EGL for MuJoCo, Chromium for the browser tests).
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.noe-installed
+SYSTEM_PACKAGES := libegl1 libgl1-mesa-dri chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+export MUJOCO_GL ?= egl
+
+.PHONY: setup system-packages demo test test-slow bench lint
+
+setup: system-packages $(STAMP)
+
+system-packages:
+	@missing=""; for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then echo "installing Debian packages:$$missing"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; fi
+
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	$(VENV)/bin/pip install -q -e '.[test]'
+	touch $@
+
+demo: setup
+	$(VENV)/bin/noe demo
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+test-slow: setup
+	$(VENV)/bin/python -m pytest -q -m slow
+
+bench: setup
+	$(VENV)/bin/noe bench all
+
+lint: setup
+	$(VENV)/bin/ruff check .

@@ -1,0 +1,222 @@
+"""Configuration: frozen dataclasses, validated on construction, with the ``lite`` and ``paper`` presets.
+
+Every dataset and checkpoint stores the :class:`NoeConfig` it was made with (``asdict``), so a
+run can be resumed or a model rebuilt from the file alone.
+
+Choices the paper leaves open (also in README, "Method"):
+
+- ``spacing_m`` (the paper's d = 10) is in metres of arc length. With N_T = 10 labels a plan then
+  reaches 100 m ahead, which matches the paper's 50–100 m evaluation pairs and its ~51 m paths.
+- ``horizon_steps`` (H = 750) counts raw expert steps of ``step_m`` = 0.15 m: 112.5 m ahead.
+- Labels are the N_T positions *after* the current one (arc length s + k d, k = 1..N_T), padded
+  with the path's last point; the current position would be a constant zero in the yaw frame.
+- ``dz_des`` = 6 m: just above the expert's 5 m lower layer, so "ours" is pulled below the
+  expert's conservative mid-band altitude without aiming into the terrain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
+
+from terrains.camera import CameraConfig
+from terrains.errors import NoeError
+
+Method = Literal["ours", "bc"]
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise NoeError(f"{type(obj).__name__}.{name} must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """The OMPL expert (paper Section 4.2)."""
+
+    turn_radius_m: float = 3.0
+    """Minimum turn radius of the Dubins airplane."""
+    max_climb_rad: float = 0.6
+    """Maximum flight-path angle (the paper's "0.6 rad/s" read as an angle)."""
+    cruise_speed_mps: float = 5.0
+    """Constant speed the path is sampled at."""
+    range_m: float = 300.0
+    """RRT* range (maximum edge length)."""
+    validity_resolution: float = 0.01
+    """Motion-check resolution as a fraction of the space's extent."""
+    min_clearance_m: float = 5.0
+    """Lower elevation layer above the terrain."""
+    max_clearance_m: float = 15.0
+    """Upper elevation layer above the terrain."""
+    clearance_mode: Literal["euclidean", "vertical"] = "euclidean"
+    """How the layers are built (see ``terrains.layers``)."""
+    alpha: float = 1.0
+    """Weight of path length in the NOE cost."""
+    beta: float = 0.1
+    """Weight of the sum of z over time stamps in the NOE cost."""
+    time_step_s: float = 0.03
+    """Time between samples of the output path (0.15 m at 5 m/s)."""
+    time_budget_s: float = 45.0
+    """Planning time per request."""
+    goal_tolerance_m: float = 2.0
+    """Distance at which the goal counts as reached."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "turn_radius_m", "max_climb_rad", "cruise_speed_mps", "range_m",
+                  "validity_resolution", "time_step_s", "time_budget_s", "goal_tolerance_m")
+        if not 0 <= self.min_clearance_m < self.max_clearance_m:
+            raise NoeError(f"need 0 <= min_clearance_m < max_clearance_m, got "
+                           f"{self.min_clearance_m} and {self.max_clearance_m}")
+
+    @property
+    def step_m(self) -> float:
+        """Arc length between output samples."""
+        return self.cruise_speed_mps * self.time_step_s
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How expert paths become training samples (paper Section 3.1)."""
+
+    trajectories: int = 1200
+    """Expert paths to collect on the training quarter."""
+    min_pair_distance_m: float = 50.0
+    """Start and goal are at least this far apart."""
+    max_pair_distance_m: float = 150.0
+    """... and at most this far (keeps paths near the heading horizon)."""
+    spacing_m: float = 10.0
+    """d: arc length between samples along a path, in metres."""
+    horizon_steps: int = 750
+    """H: raw path steps ahead for the heading vector (112.5 m at 0.15 m a step)."""
+    n_waypoints: int = 10
+    """N_T: label positions per sample."""
+    heading_scale: float = 100.0
+    """h_const: heading vectors are divided by this."""
+    log_depth_scale: float = 10.0
+    """Log depth images are divided by this."""
+    expert_time_s: float = 10.0
+    """Expert budget per trajectory during collection."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "trajectories", "min_pair_distance_m", "spacing_m", "horizon_steps",
+                  "n_waypoints", "heading_scale", "log_depth_scale", "expert_time_s")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The k's of the paper's six-term loss (Section 4.4)."""
+
+    bc: float = 0.5
+    collision: float = 2.0
+    altitude: float = 1.0
+    depth: float = 1e6
+    terrain: float = 1e3
+    elevation: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (paper Section 4.4)."""
+
+    epochs: int = 130
+    batch_size: int = 32
+    lr: float = 1e-4
+    """Initial learning rate, decayed linearly to zero."""
+    weight_decay: float = 1e-5
+    val_fraction: float = 0.2
+    dz_des_m: float = 6.0
+    """Desired height above terrain for the self-supervised z loss."""
+    wta_epsilon: float = 0.05
+    """Relaxed winner-takes-all: weight spread over the losing modes."""
+    seed: int = 0
+    loss_weights: LossWeights = field(default_factory=LossWeights)
+
+    def __post_init__(self) -> None:
+        _positive(self, "epochs", "batch_size", "lr")
+        if not 0 < self.val_fraction < 1:
+            raise NoeError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The student network (paper Section 3.2)."""
+
+    encoder: Literal["resnet50", "narrow_resnet"] = "resnet50"
+    """``resnet50``: torchvision's; ``narrow_resnet``: BasicBlocks at ``widths``."""
+    widths: tuple[int, int, int, int] = (64, 128, 256, 512)
+    """Stage widths of the narrow encoder."""
+    n_modes: int = 3
+    """Candidate paths per plan."""
+    attitude_dim: int = 2
+    """Attitude input: (roll, pitch) in radians; yaw is absorbed by the yaw frame."""
+    mlp_hidden: int = 256
+    """Width of the attitude/heading embedding and the output MLP."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "n_modes", "attitude_dim", "mlp_hidden")
+
+
+@dataclass(frozen=True)
+class NoeConfig:
+    """Everything a run depends on; saved in every dataset and checkpoint."""
+
+    preset: Literal["lite", "paper"]
+    camera: CameraConfig
+    expert: ExpertConfig
+    data: DataConfig
+    policy: PolicyConfig
+    train: TrainConfig
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> NoeConfig:
+        """Rebuild from ``to_dict`` output; unknown or missing keys are a clear error."""
+        try:
+            train = dict(raw["train"])
+            train["loss_weights"] = LossWeights(**train.get("loss_weights", {}))
+            policy = dict(raw["policy"])
+            policy["widths"] = tuple(policy["widths"])
+            return cls(
+                preset=raw["preset"],
+                camera=CameraConfig(**raw["camera"]),
+                expert=ExpertConfig(**raw["expert"]),
+                data=DataConfig(**raw["data"]),
+                policy=PolicyConfig(**policy),
+                train=TrainConfig(**train),
+            )
+        except (KeyError, TypeError) as exc:
+            raise NoeError(f"configuration is incomplete or from another version: {exc}") from None
+
+
+PRESETS: dict[str, NoeConfig] = {
+    "paper": NoeConfig(
+        preset="paper",
+        camera=CameraConfig(width=224, height=224),
+        expert=ExpertConfig(),
+        data=DataConfig(),
+        policy=PolicyConfig(),
+        train=TrainConfig(),
+    ),
+    "lite": NoeConfig(
+        preset="lite",
+        camera=CameraConfig(width=64, height=64),
+        expert=ExpertConfig(time_budget_s=10.0),
+        data=DataConfig(trajectories=200, expert_time_s=5.0),
+        policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), mlp_hidden=128),
+        train=TrainConfig(epochs=30, lr=1e-3),
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> NoeConfig:
+    """A preset by name, with top-level sections replaced (``preset("lite", train=...)``)."""
+    if name not in PRESETS:
+        raise NoeError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    unknown = set(overrides) - {f.name for f in fields(NoeConfig)}
+    if unknown:
+        raise NoeError(f"unknown configuration sections: {', '.join(sorted(unknown))}")
+    return replace(PRESETS[name], **overrides)

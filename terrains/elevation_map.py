@@ -1,0 +1,133 @@
+"""The elevation map: the paper's ``Elevation_T(x, y)`` on a regular grid.
+
+Conventions (SPEC "Frames and units"): metres, x east, y north, z up, the origin at the
+south-west corner of the map. The grid is *node-registered*: ``elevations[i, j]`` is the
+terrain height at ``x = j * resolution_m``, ``y = i * resolution_m``; row 0 is the southern
+edge. A map of ``(ny, nx)`` nodes therefore spans ``(nx - 1) * resolution_m`` metres east.
+
+Lookups are bilinear and vectorised over numpy arrays; points outside the map are clamped to
+the border (callers that must reject them use :meth:`ElevationMap.contains`). The torch
+counterpart for the training losses is :func:`terrains.torch_lookup.elevation_torch`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .errors import NoeError
+
+MAX_CELLS = 50_000_000
+"""Largest grid we accept: a 100-million-cell map is a typo, not a terrain."""
+
+
+class TerrainError(NoeError):
+    """Bad terrain input (a grid, a file, a size)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ElevationMap:
+    """Terrain heights on a regular, node-registered grid."""
+
+    elevations: np.ndarray
+    """(ny, nx) float32 heights in metres; row 0 is the southern edge (y = 0)."""
+    resolution_m: float
+    """Grid spacing in metres, the same along x and y."""
+
+    def __post_init__(self) -> None:
+        z = np.ascontiguousarray(self.elevations, dtype=np.float32)
+        if z.ndim != 2 or min(z.shape) < 2:
+            raise TerrainError(f"elevations must be a 2D grid of at least 2x2 nodes, got shape {z.shape}")
+        if z.size > MAX_CELLS:
+            raise TerrainError(f"grid of {z.shape[0]}x{z.shape[1]} cells exceeds the limit of {MAX_CELLS:,}")
+        if not np.isfinite(z).all():
+            raise TerrainError("elevations contain NaN or infinite values")
+        if not (np.isfinite(self.resolution_m) and self.resolution_m > 0):
+            raise TerrainError(f"resolution_m must be a positive number, got {self.resolution_m}")
+        z.setflags(write=False)
+        object.__setattr__(self, "elevations", z)
+        object.__setattr__(self, "resolution_m", float(self.resolution_m))
+
+    # -- geometry -------------------------------------------------------------------------
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(ny, nx) node counts."""
+        return self.elevations.shape  # type: ignore[return-value]
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """Extent (east, north) in metres."""
+        ny, nx = self.shape
+        return ((nx - 1) * self.resolution_m, (ny - 1) * self.resolution_m)
+
+    @cached_property
+    def z_min(self) -> float:
+        return float(self.elevations.min())
+
+    @cached_property
+    def z_max(self) -> float:
+        return float(self.elevations.max())
+
+    @cached_property
+    def z_mean(self) -> float:
+        return float(self.elevations.mean(dtype=np.float64))
+
+    def contains(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray | bool:
+        """Whether (x, y) lies inside the map (borders included); NaN is outside."""
+        sx, sy = self.size_m
+        x, y = np.asarray(x), np.asarray(y)
+        inside = (x >= 0.0) & (x <= sx) & (y >= 0.0) & (y <= sy)
+        return bool(inside) if inside.ndim == 0 else inside
+
+    def grid_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """Node coordinates: 1D arrays x (nx,) and y (ny,) in metres."""
+        ny, nx = self.shape
+        return np.arange(nx) * self.resolution_m, np.arange(ny) * self.resolution_m
+
+    # -- lookups ----------------------------------------------------------------------------
+
+    def elevation(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray | float:
+        """Bilinear ``Elevation_T(x, y)``; vectorised, clamped to the map's border."""
+        return bilinear(self.elevations, self.resolution_m, x, y)
+
+    @cached_property
+    def gradient(self) -> tuple[np.ndarray, np.ndarray]:
+        """(dz/dx, dz/dy) at the nodes, each (ny, nx), by central differences."""
+        dzdy, dzdx = np.gradient(self.elevations.astype(np.float64), self.resolution_m)
+        return dzdx.astype(np.float32), dzdy.astype(np.float32)
+
+    @cached_property
+    def slope_rad(self) -> np.ndarray:
+        """Terrain slope angle at the nodes, (ny, nx) radians."""
+        gx, gy = self.gradient
+        return np.arctan(np.hypot(gx, gy)).astype(np.float32)
+
+    def with_elevations(self, elevations: np.ndarray) -> ElevationMap:
+        """A map on the same grid with other heights (a clearance layer, a rescaled DEM)."""
+        return ElevationMap(elevations, self.resolution_m)
+
+
+def bilinear(grid: np.ndarray, resolution_m: float, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray | float:
+    """Bilinear interpolation of a node-registered ``grid`` at metric (x, y), clamped.
+
+    Kept free of Python loops: a million points take a few tens of milliseconds.
+    """
+    scalar = np.ndim(x) == 0 and np.ndim(y) == 0
+    ny, nx = grid.shape
+    u = np.clip(np.asarray(x, dtype=np.float64) / resolution_m, 0.0, nx - 1)
+    v = np.clip(np.asarray(y, dtype=np.float64) / resolution_m, 0.0, ny - 1)
+    j0 = np.minimum(u.astype(np.intp), nx - 2)
+    i0 = np.minimum(v.astype(np.intp), ny - 2)
+    fu = u - j0
+    fv = v - i0
+    flat = grid.reshape(-1)
+    k = i0 * nx + j0
+    z00 = flat[k]
+    z01 = flat[k + 1]
+    z10 = flat[k + nx]
+    z11 = flat[k + nx + 1]
+    z = (z00 + (z01 - z00) * fu) * (1.0 - fv) + (z10 + (z11 - z10) * fu) * fv
+    return float(z) if scalar else z
