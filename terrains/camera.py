@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from .errors import NoeError
 
 
@@ -31,3 +33,43 @@ class CameraConfig:
         for name in ("width", "height", "fov_deg", "max_depth_m"):
             if not getattr(self, name) > 0:
                 raise NoeError(f"CameraConfig.{name} must be positive, got {getattr(self, name)!r}")
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body-to-world quaternion (w, x, y, z) from roll, pitch (nose up positive) and yaw (from +x, CCW).
+
+    The rotation is ``Rz(yaw) @ Ry(-pitch) @ Rx(roll)`` in the x-forward, y-left, z-up body frame:
+    a positive rotation about y-left would put the nose down, hence the sign on pitch.
+    """
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(-pitch / 2), np.sin(-pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def euler_from_quaternion(wxyz: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of :func:`quaternion_from_euler`: (roll, pitch, yaw) with pitch nose up positive."""
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch_about_y = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return float(roll), float(-pitch_about_y), float(yaw)
+
+
+def rotation_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )

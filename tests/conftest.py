@@ -5,3 +5,31 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+
+from terrains import ElevationMap
+
+
+def hills(size_m: float = 120.0, resolution_m: float = 1.0) -> ElevationMap:
+    """A small analytic terrain: three Gaussian hills and a ridge over a gentle slope."""
+    n = int(round(size_m / resolution_m)) + 1
+    x = np.arange(n) * resolution_m
+    X, Y = np.meshgrid(x, x)
+    z = 0.02 * X
+    for cx, cy, h, s in ((0.3, 0.4, 25.0, 0.12), (0.7, 0.7, 30.0, 0.10), (0.6, 0.2, 18.0, 0.08)):
+        z = z + h * np.exp(-((X - cx * size_m) ** 2 + (Y - cy * size_m) ** 2) / (2 * (s * size_m) ** 2))
+    return ElevationMap(z.astype(np.float32), resolution_m)
+
+
+@pytest.fixture(scope="session")
+def small_terrain() -> ElevationMap:
+    """120 m x 120 m of hills at 1 m: big enough for a weaving path, small enough to be fast."""
+    return hills()
+
+
+@pytest.fixture(scope="session")
+def flat_terrain() -> ElevationMap:
+    """100 m x 100 m of flat ground at z = 10 m, where the optimal path is known."""
+    return ElevationMap(np.full((101, 101), 10.0, dtype=np.float32), 1.0)

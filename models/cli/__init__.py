@@ -1,0 +1,1 @@
+"""Thin command modules of ``noe`` for the models layer, one per command."""
