@@ -4,9 +4,28 @@ Everything here is about the world the aircraft flies in; nothing here knows abo
 policies or transports.
 """
 
+from .camera import CameraConfig as CameraConfig
+from .camera import world_to_yaw_frame as world_to_yaw_frame
+from .camera import yaw_frame_to_world as yaw_frame_to_world
+from .collision import CollisionCost as CollisionCost
 from .elevation_map import ElevationMap as ElevationMap
 from .elevation_map import TerrainError as TerrainError
 from .errors import NoeError as NoeError
+from .generation import DEFAULT_SEED as DEFAULT_SEED
+from .generation import generate_terrain as generate_terrain
+from .io import default_terrain as default_terrain
+from .io import load_terrain as load_terrain
+from .io import rescale_terrain as rescale_terrain
+from .io import save_terrain as save_terrain
+from .io import terrain_id as terrain_id
 from .layers import ClearanceMode as ClearanceMode
 from .layers import ElevationLayers as ElevationLayers
 from .layers import clearance_layer as clearance_layer
+from .mesh import export_mesh as export_mesh
+from .mesh import terrain_mesh as terrain_mesh
+from .point_cloud import PointCloud as PointCloud
+from .regions import Region as Region
+from .regions import TerrainSplit as TerrainSplit
+from .rendering import CameraImages as CameraImages
+from .rendering import TerrainRenderer as TerrainRenderer
+from .torch_lookup import elevation_torch as elevation_torch

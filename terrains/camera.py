@@ -73,3 +73,20 @@ def rotation_matrix(wxyz: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def world_to_yaw_frame(points: np.ndarray, position: np.ndarray, yaw: float) -> np.ndarray:
+    """World points (..., 3) into the *yaw frame* of a pose: origin at ``position``, x along
+    the heading ``yaw`` (horizontal), y left, z up. Roll and pitch are left out on purpose, so
+    labels do not swing with the attitude; the attitude is a separate input of the policy."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = np.asarray(points, dtype=np.float64) - np.asarray(position, dtype=np.float64)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], axis=-1)
+
+
+def yaw_frame_to_world(points: np.ndarray, position: np.ndarray, yaw: float) -> np.ndarray:
+    """Inverse of :func:`world_to_yaw_frame`: world = position + Rz(yaw) @ local."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    p = np.asarray(points, dtype=np.float64)
+    world = np.stack([c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1], p[..., 2]], axis=-1)
+    return world + np.asarray(position, dtype=np.float64)

@@ -1,0 +1,143 @@
+"""``noe terrain``: make, import, inspect and mesh terrains.
+
+    noe terrain generate --out T.tif                    # the embedded default terrain
+    noe terrain generate --out T.tif --seed 7 --size-m 400 --relief-m 40 --resolution-m 2
+    noe terrain import dem.tif --out T.tif              # rescaled to 820 m, 60 m relief, 1 m
+    noe terrain import heights.npy --source-resolution-m 5 --out T.npz --size-m 600
+    noe terrain info T.tif                              # JSON on stdout
+    noe terrain mesh T.tif --out T.glb --max-faces 200000
+
+Files are GeoTIFF (.tif), .npy or .npz, chosen by suffix; every write is atomic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("terrain", help="generate, import, inspect and mesh terrains")
+    sub = parser.add_subparsers(dest="terrain_command", required=True, metavar="ACTION")
+
+    gen = sub.add_parser("generate", help="a seeded procedural terrain (no --seed: the embedded default)")
+    gen.add_argument("--out", required=True, type=Path, help="output file: .tif, .npy or .npz")
+    gen.add_argument("--seed", type=int, default=None, help="noise seed (default: the default terrain's)")
+    gen.add_argument("--size-m", type=float, default=820.0, help="extent along x and y (default 820)")
+    gen.add_argument("--relief-m", type=float, default=60.0, help="lowest to highest node (default 60)")
+    gen.add_argument("--resolution-m", type=float, default=1.0, help="grid spacing (default 1)")
+    gen.set_defaults(func=run_generate)
+
+    imp = sub.add_parser("import", help="a real DEM (GeoTIFF, .npy, .npz), rescaled to a target extent and relief")
+    imp.add_argument("dem", type=Path, help="input DEM")
+    imp.add_argument("--out", required=True, type=Path, help="output file: .tif, .npy or .npz")
+    imp.add_argument("--size-m", type=float, default=820.0, help="longer side after rescaling (default 820)")
+    imp.add_argument("--relief-m", type=float, default=60.0, help="relief after rescaling (default 60)")
+    imp.add_argument("--resolution-m", type=float, default=1.0, help="output grid spacing (default 1)")
+    imp.add_argument("--source-resolution-m", type=float, default=1.0,
+                     help="grid spacing of a .npy input, which stores none (default 1)")
+    imp.set_defaults(func=run_import)
+
+    info = sub.add_parser("info", help="JSON summary of a terrain file on stdout")
+    info.add_argument("terrain", type=Path)
+    info.set_defaults(func=run_info)
+
+    mesh = sub.add_parser("mesh", help="a coloured triangle mesh for display (GLB, PLY, OBJ)")
+    mesh.add_argument("terrain", type=Path)
+    mesh.add_argument("--out", required=True, type=Path, help="output mesh: .glb, .ply or .obj")
+    mesh.add_argument("--max-faces", type=int, default=None, help="face budget (default: every grid cell)")
+    mesh.set_defaults(func=run_mesh)
+
+
+def _summary(emap) -> dict:
+    from .io import terrain_id
+
+    sx, sy = emap.size_m
+    return {
+        "size_m": [sx, sy],
+        "resolution_m": emap.resolution_m,
+        "z_min": emap.z_min,
+        "z_max": emap.z_max,
+        "z_mean": emap.z_mean,
+        "shape": list(emap.shape),
+        "terrain_id": terrain_id(emap),
+    }
+
+
+def _report(verb: str, emap, out: Path) -> None:
+    s = _summary(emap)
+    print(
+        f"noe terrain: {verb} {out}: {s['size_m'][0]:g} m x {s['size_m'][1]:g} m at {s['resolution_m']:g} m, "
+        f"z {s['z_min']:.2f}..{s['z_max']:.2f} m (mean {s['z_mean']:.2f}), id {s['terrain_id']}",
+        file=sys.stderr,
+    )
+
+
+def _check_out(out: Path) -> None:
+    """Fail on a bad output name before any work is done."""
+    from .io import terrain_suffix
+
+    terrain_suffix(out)
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .generation import DEFAULT_SEED, generate_terrain
+    from .io import save_terrain
+
+    _check_out(args.out)
+    seed = DEFAULT_SEED if args.seed is None else args.seed
+    with tqdm(total=2, desc="terrain", unit="step", file=sys.stderr, delay=1.0) as bar:
+        bar.set_postfix_str(f"generating seed {seed}", refresh=False)
+        emap = generate_terrain(seed, args.size_m, args.relief_m, args.resolution_m)
+        bar.update()
+        bar.set_postfix_str(f"writing {args.out.name}", refresh=False)
+        save_terrain(emap, args.out)
+        bar.update()
+    _report("wrote", emap, args.out)
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .io import load_terrain, rescale_terrain, save_terrain
+
+    _check_out(args.out)
+    with tqdm(total=3, desc="import", unit="step", file=sys.stderr, delay=1.0) as bar:
+        bar.set_postfix_str(f"reading {args.dem.name}", refresh=False)
+        source = load_terrain(args.dem, resolution_m=args.source_resolution_m)
+        bar.update()
+        bar.set_postfix_str("rescaling", refresh=False)
+        emap = rescale_terrain(source, size_m=args.size_m, relief_m=args.relief_m, resolution_m=args.resolution_m)
+        bar.update()
+        bar.set_postfix_str(f"writing {args.out.name}", refresh=False)
+        save_terrain(emap, args.out)
+        bar.update()
+    sx, sy = source.size_m
+    print(f"noe terrain: read {args.dem}: {sx:g} m x {sy:g} m at {source.resolution_m:g} m", file=sys.stderr)
+    _report("wrote", emap, args.out)
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from .io import load_terrain
+
+    emap = load_terrain(args.terrain)
+    print(json.dumps(_summary(emap)))
+    _report("read", emap, args.terrain)
+    return 0
+
+
+def run_mesh(args: argparse.Namespace) -> int:
+    from .io import load_terrain
+    from .mesh import export_mesh, terrain_mesh
+
+    emap = load_terrain(args.terrain)
+    mesh = terrain_mesh(emap, max_faces=args.max_faces)
+    export_mesh(mesh, args.out)
+    print(f"noe terrain: wrote {args.out}: {len(mesh.faces):,} faces, {len(mesh.vertices):,} vertices", file=sys.stderr)
+    return 0

@@ -1,0 +1,104 @@
+"""The MuJoCo camera renderer: depth agrees with ray casting the map, the tilt is real, images repeat."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from terrains import ElevationMap, NoeError
+from terrains.camera import CameraConfig, quaternion_from_euler
+from terrains.rendering import TerrainRenderer, camera_rotations
+
+CAMERA = CameraConfig(width=48, height=32, fov_deg=70.0, max_depth_m=400.0)
+
+
+@pytest.fixture(scope="module")
+def hills_renderer(small_terrain: ElevationMap):
+    with TerrainRenderer(small_terrain, CAMERA) as renderer:
+        yield renderer
+
+
+@pytest.fixture(scope="module")
+def flat_renderer(flat_terrain: ElevationMap):
+    with TerrainRenderer(flat_terrain, CAMERA) as renderer:
+        yield renderer
+
+
+def ray_cast_depth(emap: ElevationMap, position: np.ndarray, rotation: np.ndarray,
+                   camera: CameraConfig) -> np.ndarray:
+    """Planar depth per pixel by marching rays through the elevation map; NaN where none hits."""
+    f = (camera.height / 2) / np.tan(np.radians(camera.fov_deg) / 2)
+    cols, rows = np.meshgrid(np.arange(camera.width) + 0.5, np.arange(camera.height) + 0.5)
+    local = np.stack([(cols - camera.width / 2) / f, (camera.height / 2 - rows) / f,
+                      -np.ones_like(cols)], axis=-1).reshape(-1, 3)  # MuJoCo camera: -z forward, planar depth 1
+    directions = local @ rotation.T
+    steps = np.arange(0.0, camera.max_depth_m, 0.25)
+    depth = np.full(len(directions), np.nan)
+    for k, d in enumerate(directions):
+        pts = position + steps[:, None] * d
+        gap = pts[:, 2] - np.asarray(emap.elevation(pts[:, 0], pts[:, 1]))
+        below = (gap < 0) & np.asarray(emap.contains(pts[:, 0], pts[:, 1]))
+        if below.any():
+            i = int(np.argmax(below))  # refine between the last step above and the first below
+            depth[k] = steps[i - 1] + (steps[i] - steps[i - 1]) * gap[i - 1] / (gap[i - 1] - gap[i])
+    return depth.reshape(camera.height, camera.width)
+
+
+def test_depth_agrees_with_ray_casting(hills_renderer: TerrainRenderer, small_terrain: ElevationMap):
+    position = np.array([15.0, 30.0, float(small_terrain.elevation(15.0, 30.0)) + 8.0])
+    quaternion = quaternion_from_euler(0.1, -0.15, 0.6)
+    images = hills_renderer.render(position, quaternion)
+    forward, _ = camera_rotations(quaternion, CAMERA.tilt_deg)
+    expected = ray_cast_depth(small_terrain, position, forward, CAMERA)
+    hit = np.isfinite(expected)
+    assert hit.mean() > 0.5, "the pose should look at the hills"
+    relative = np.abs(images.depth_m[hit] - expected[hit]) / expected[hit]
+    # Silhouette pixels may straddle a hill's edge; the rest must agree within a few percent.
+    assert np.median(relative) < 0.02
+    assert np.mean(relative < 0.05) > 0.9
+
+
+def test_tilted_camera_looks_thirty_degrees_lower(flat_renderer: TerrainRenderer, flat_terrain: ElevationMap):
+    position = np.array([10.0, 50.0, 10.0 + 12.0])
+    level = flat_renderer.render(position, quaternion_from_euler(0.0, 0.0, 0.0))
+    nose_down = flat_renderer.render(position, quaternion_from_euler(0.0, np.radians(-30.0), 0.0))
+    # The tilted camera of a level aircraft is the forward camera of one pitched 30 degrees down ...
+    assert np.abs(level.rgb_tilted.astype(int) - nose_down.rgb_forward.astype(int)).mean() < 1.0
+    # ... whose optical axis meets flat ground 12 m below at 12 / sin(30 deg) = 24 m.
+    h, w = CAMERA.height // 2, CAMERA.width // 2
+    centre = nose_down.depth_m[h - 1:h + 1, w - 1:w + 1].mean()
+    assert centre == pytest.approx(24.0, rel=0.02)
+    # Level over flat ground (90 m of it ahead): sky fills the upper half, ground the lowest quarter.
+    assert np.all(level.depth_m[: h - 1] == CAMERA.max_depth_m)
+    assert np.all(level.depth_m[h + h // 2:] < 90.0)
+
+
+def test_images_have_the_contract_shapes_and_repeat(small_terrain: ElevationMap, hills_renderer: TerrainRenderer):
+    position = np.array([60.0, 20.0, 40.0])
+    quaternion = quaternion_from_euler(0.0, 0.0, 1.2)
+    first = hills_renderer.render(position, quaternion)
+    assert first.rgb_forward.shape == first.rgb_tilted.shape == (CAMERA.height, CAMERA.width, 3)
+    assert first.rgb_forward.dtype == first.rgb_tilted.dtype == np.uint8
+    assert first.depth_m.shape == (CAMERA.height, CAMERA.width) and first.depth_m.dtype == np.float32
+    assert first.depth_m.max() <= CAMERA.max_depth_m and first.depth_m.min() > 0
+    hills_renderer.render(np.array([100.0, 100.0, 60.0]), quaternion_from_euler(0.0, -0.5, 3.0))
+    with TerrainRenderer(small_terrain, CAMERA) as other:
+        again = other.render(position, quaternion)
+    for a, b in ((first.rgb_forward, again.rgb_forward), (first.rgb_tilted, again.rgb_tilted),
+                 (first.depth_m, again.depth_m)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_ground_and_sky_differ_in_colour(flat_renderer: TerrainRenderer):
+    images = flat_renderer.render(np.array([10.0, 50.0, 22.0]), quaternion_from_euler(0.0, 0.0, 0.0))
+    sky = images.rgb_forward[: CAMERA.height // 2 - 2].reshape(-1, 3).mean(0)
+    ground = images.rgb_forward[CAMERA.height // 2 + 2:].reshape(-1, 3).mean(0)
+    assert sky[2] > sky[1] > sky[0], "sky is blue"
+    assert ground[1] > ground[2], "ground is green"
+
+
+def test_bad_pose_is_refused(flat_renderer: TerrainRenderer):
+    with pytest.raises(NoeError, match="finite"):
+        flat_renderer.render(np.array([np.nan, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(NoeError, match="zero"):
+        flat_renderer.render(np.zeros(3), np.zeros(4))
