@@ -13,7 +13,7 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = ("terrains.cli",)
+COMMAND_MODULES = ("terrains.cli", "models.cli.expert", "models.cli.collect", "models.cli.train", "models.cli.evaluate", "server.cli", "server.cluster_cli", "console.cli")
 """The modules that register sub-commands, lowest layer first."""
 
 

@@ -10,6 +10,9 @@ Choices the paper leaves open (also in README, "Method"):
 - ``horizon_steps`` (H = 750) counts raw expert steps of ``step_m`` = 0.15 m: 112.5 m ahead.
 - Labels are the N_T positions *after* the current one (arc length s + k d, k = 1..N_T), padded
   with the path's last point; the current position would be a constant zero in the yaw frame.
+- The ``lite`` network is a narrow ResNet (widths 16-128, one BasicBlock a stage): 0.84 M
+  parameters, 10 MB checkpoints with Adam's state (budget 20 MB), about 90 training samples/s
+  at 64x64 on 2 CPU cores, so ~2000 samples x 30 epochs train in about 15 minutes.
 - ``dz_des`` = 6 m: just above the expert's 5 m lower layer, so "ours" is pulled below the
   expert's conservative mid-band altitude without aiming into the terrain.
 """
@@ -61,11 +64,26 @@ class ExpertConfig:
     time_budget_s: float = 45.0
     """Planning time per request."""
     goal_tolerance_m: float = 2.0
-    """Distance at which the goal counts as reached."""
+    """Distance at which the goal counts as reached (Owen path length, so yaw counts too)."""
+    max_check_step_m: float = 1.0
+    """Motion checks at most this far apart, whatever ``validity_resolution`` gives: 0.01 of the
+    space's extent is 12 m over a whole 820 m map and 3 m over a 100 m request's search window,
+    too coarse for a 10 m band over hills."""
+    search_margin_m: float | None = 60.0
+    """RRT* samples only inside the start/goal bounding box grown by this much (clipped to the
+    map); None samples the whole map. Uniform samples over an 820 m map rarely land near a 100 m
+    request, so a window makes RRT* converge many times faster; 60 m still allows wide detours."""
+    algorithm: Literal["rrtstar", "rrtconnect"] = "rrtstar"
+    """OMPL planner: RRT* (the paper's, anytime) or RRT-Connect (first solution only; the baseline)."""
 
     def __post_init__(self) -> None:
         _positive(self, "turn_radius_m", "max_climb_rad", "cruise_speed_mps", "range_m",
-                  "validity_resolution", "time_step_s", "time_budget_s", "goal_tolerance_m")
+                  "validity_resolution", "time_step_s", "time_budget_s", "goal_tolerance_m",
+                  "max_check_step_m")
+        if self.search_margin_m is not None and not self.search_margin_m >= 0:
+            raise NoeError(f"search_margin_m must be None or non-negative, got {self.search_margin_m!r}")
+        if self.algorithm not in ("rrtstar", "rrtconnect"):
+            raise NoeError(f"unknown expert algorithm {self.algorithm!r}: use 'rrtstar' or 'rrtconnect'")
         if not 0 <= self.min_clearance_m < self.max_clearance_m:
             raise NoeError(f"need 0 <= min_clearance_m < max_clearance_m, got "
                            f"{self.min_clearance_m} and {self.max_clearance_m}")
@@ -98,10 +116,14 @@ class DataConfig:
     """Log depth images are divided by this."""
     expert_time_s: float = 10.0
     """Expert budget per trajectory during collection."""
+    edge_margin_m: float = 30.0
+    """Starts and goals keep this far from the map's edge, so the cameras see terrain, not its end."""
 
     def __post_init__(self) -> None:
         _positive(self, "trajectories", "min_pair_distance_m", "spacing_m", "horizon_steps",
                   "n_waypoints", "heading_scale", "log_depth_scale", "expert_time_s")
+        if not self.edge_margin_m >= 0:
+            raise NoeError(f"DataConfig.edge_margin_m must be non-negative, got {self.edge_margin_m!r}")
 
 
 @dataclass(frozen=True)
@@ -147,6 +169,8 @@ class PolicyConfig:
     """``resnet50``: torchvision's; ``narrow_resnet``: BasicBlocks at ``widths``."""
     widths: tuple[int, int, int, int] = (64, 128, 256, 512)
     """Stage widths of the narrow encoder."""
+    blocks: tuple[int, int, int, int] = (2, 2, 2, 2)
+    """BasicBlocks per stage of the narrow encoder (ResNet18's layout by default)."""
     n_modes: int = 3
     """Candidate paths per plan."""
     attitude_dim: int = 2
@@ -156,6 +180,8 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "n_modes", "attitude_dim", "mlp_hidden")
+        if len(self.widths) != 4 or len(self.blocks) != 4 or min(*self.widths, *self.blocks) < 1:
+            raise NoeError(f"PolicyConfig needs 4 positive widths and blocks, got {self.widths} and {self.blocks}")
 
 
 @dataclass(frozen=True)
@@ -180,6 +206,7 @@ class NoeConfig:
             train["loss_weights"] = LossWeights(**train.get("loss_weights", {}))
             policy = dict(raw["policy"])
             policy["widths"] = tuple(policy["widths"])
+            policy["blocks"] = tuple(policy["blocks"])
             return cls(
                 preset=raw["preset"],
                 camera=CameraConfig(**raw["camera"]),
@@ -206,7 +233,7 @@ PRESETS: dict[str, NoeConfig] = {
         camera=CameraConfig(width=64, height=64),
         expert=ExpertConfig(time_budget_s=10.0),
         data=DataConfig(trajectories=200, expert_time_s=5.0),
-        policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), mlp_hidden=128),
+        policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), mlp_hidden=128),
         train=TrainConfig(epochs=30, lr=1e-3),
     ),
 }

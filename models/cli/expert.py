@@ -1,0 +1,72 @@
+"""``noe expert``: one expert plan (OMPL RRT* over a Dubins airplane) written as ``path.json``.
+
+    noe expert --terrain T.tif --start 100,120 --goal 180,160 --out path.json
+    noe expert --terrain T.tif --start 100,120,25,0.5 --goal 180,160 --time-s 10 --seed 3 --out path.json
+
+A start or goal is ``X,Y`` (z halfway between the elevation layers, yaw toward the goal) or
+``X,Y,Z[,YAW]``. Exit status: 0 with a feasible path; 1 when the request cannot be flown
+(``path.json`` is still written, with ``"feasible": false`` and the ``reason``); 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from terrains.errors import NoeError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("expert", help="plan one path with the OMPL expert (RRT*, NOE cost)",
+                              description="Plan from start to goal with the privileged expert and write path.json.")
+    p.add_argument("--terrain", required=True, type=Path, help="terrain file (.tif, .npy, .npz)")
+    p.add_argument("--start", required=True, help="X,Y or X,Y,Z[,YAW] in metres and radians")
+    p.add_argument("--goal", required=True, help="X,Y or X,Y,Z[,YAW] in metres and radians")
+    p.add_argument("--time-s", type=float, default=45.0, help="planning budget in seconds (default 45)")
+    p.add_argument("--seed", type=int, default=0, help="OMPL sampling seed (default 0)")
+    p.add_argument("--algorithm", choices=("rrtstar", "rrtconnect"), default="rrtstar",
+                   help="RRT* (default, optimises the NOE cost) or RRT-Connect (first solution only)")
+    p.add_argument("--out", required=True, type=Path, help="output path.json")
+    p.set_defaults(func=run_expert)
+
+
+def run_expert(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrains import load_terrain
+
+    from ..config import ExpertConfig
+    from ..expert import ExpertPlanner
+    from ..path import Waypoint
+
+    start, goal = Waypoint.parse(args.start), Waypoint.parse(args.goal)
+    if not args.time_s > 0:
+        raise NoeError(f"--time-s must be positive, got {args.time_s}")
+    if args.seed < 0:
+        raise NoeError(f"--seed must be non-negative, got {args.seed}")
+    if args.out.parent and not args.out.parent.is_dir():
+        raise NoeError(f"output directory {args.out.parent} does not exist")
+    emap = load_terrain(args.terrain)
+    planner = ExpertPlanner(emap, ExpertConfig(time_budget_s=args.time_s, algorithm=args.algorithm))
+    with tqdm(total=round(args.time_s, 2), unit="s", desc="expert", file=sys.stderr,
+              bar_format="{desc}: {bar} {n:.1f}/{total:.1f} s{postfix}") as bar:
+        def progress(elapsed_s: float, cost: float | None) -> None:
+            bar.n = round(min(elapsed_s, args.time_s), 2)
+            bar.set_postfix_str("no path yet" if cost is None else f"cost {cost:.1f}")
+
+        path = planner.plan(start, goal, seed=args.seed, on_progress=progress)
+        bar.n = bar.total
+        bar.refresh()
+    doc = path.to_json(emap)
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text(json.dumps(doc) + "\n")
+    tmp.replace(args.out)
+    if not path.feasible:
+        print(f"noe expert: no feasible path: {path.reason} (wrote {args.out})", file=sys.stderr)
+        return 1
+    print(f"noe expert: {doc['length_m']:.1f} m, mean z {doc['mean_z_m']:.1f} m, min clearance "
+          f"{doc['min_clearance_m']:.1f} m, cost {path.extras['cost']:.1f}, first solution after "
+          f"{path.extras['first_solution_s']:.2f} s, {len(path.positions)} samples -> {args.out}", file=sys.stderr)
+    return 0
