@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrains import ElevationMap, NoeError
+from terrains import ElevationMap, NoeError, generate_terrain
 from terrains.camera import CameraConfig, quaternion_from_euler
+from terrains.render_scene import terrain_texture
 from terrains.rendering import TerrainRenderer, camera_rotations
 
 CAMERA = CameraConfig(width=48, height=32, fov_deg=70.0, max_depth_m=400.0)
@@ -58,6 +59,30 @@ def test_depth_agrees_with_ray_casting(hills_renderer: TerrainRenderer, small_te
     assert np.mean(relative < 0.05) > 0.9
 
 
+def test_depth_agrees_with_ray_casting_far_away_where_tiles_are_coarser():
+    """On a 400 m map most of the view is drawn from coarser levels of detail; depth still agrees."""
+    emap = generate_terrain(seed=3, size_m=400.0, relief_m=40.0, resolution_m=1.0)
+    position = np.array([30.0, 40.0, float(emap.elevation(30.0, 40.0)) + 12.0])
+    quaternion = quaternion_from_euler(0.0, 0.0, 0.8)
+    with TerrainRenderer(emap, CAMERA) as renderer:
+        images = renderer.render(position, quaternion)
+    depth = images.depth_m
+    forward, _ = camera_rotations(quaternion, CAMERA.tilt_deg)
+    expected = ray_cast_depth(emap, position, forward, CAMERA)
+    hit = np.isfinite(expected)
+    far = hit & (expected > 80.0)  # 2 m cells or coarser at this image size
+    assert far.sum() > 0.25 * hit.sum()
+    for where in (hit, far):
+        relative = np.abs(depth[where] - expected[where]) / expected[where]
+        assert np.median(relative) < 0.02
+        assert np.mean(relative < 0.05) > 0.9
+    with TerrainRenderer(emap, CAMERA, lod_pixels=0.0) as full:
+        reference = full.render(position, quaternion)
+    # Coarse levels only where their cells are under a pixel: images match full resolution closely.
+    assert np.abs(reference.rgb_forward.astype(int) - images.rgb_forward.astype(int)).mean() < 3.0
+    assert np.median(np.abs(reference.depth_m - depth) / reference.depth_m) < 0.01
+
+
 def test_tilted_camera_looks_thirty_degrees_lower(flat_renderer: TerrainRenderer, flat_terrain: ElevationMap):
     position = np.array([10.0, 50.0, 10.0 + 12.0])
     level = flat_renderer.render(position, quaternion_from_euler(0.0, 0.0, 0.0))
@@ -87,6 +112,20 @@ def test_images_have_the_contract_shapes_and_repeat(small_terrain: ElevationMap,
     for a, b in ((first.rgb_forward, again.rgb_forward), (first.rgb_tilted, again.rgb_tilted),
                  (first.depth_m, again.depth_m)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_texture_lies_where_the_map_says(flat_terrain: ElevationMap):
+    """Straight down from 50 m with a 90 degree view, the image is the texture of the whole map."""
+    camera = CameraConfig(width=64, height=64, fov_deg=90.0)
+    with TerrainRenderer(flat_terrain, camera) as renderer:
+        image = renderer.render(np.array([50.0, 50.0, 60.0]), quaternion_from_euler(0.0, -np.pi / 2, np.pi / 2))
+    texture, texels_per_cell = terrain_texture(flat_terrain)
+    centres = (np.arange(64) + 0.5) / 64 * 100.0  # metres; image rows run north to south
+    rows = np.round(centres[::-1] * texels_per_cell).astype(int)
+    cols = np.round(centres * texels_per_cell).astype(int)
+    expected = texture[rows][:, cols, 1].astype(float)
+    rendered = image.rgb_forward[..., 1].astype(float)
+    assert np.corrcoef(expected.ravel(), rendered.ravel())[0, 1] > 0.9
 
 
 def test_ground_and_sky_differ_in_colour(flat_renderer: TerrainRenderer):

@@ -1,0 +1,90 @@
+"""``noe collect``: expert paths on the training quarter, rendered into a training dataset.
+
+    noe collect --terrain T.tif --trajectories 200 --out data/lite --workers 2 --preset lite
+    noe collect --terrain T.tif --trajectories 1200 --out data/paper --preset paper --seed 1
+    noe collect --inspect data/lite              # counts (JSON on stdout) and data/lite/contact_sheet.png
+
+Running the same command again resumes: complete trajectories are kept, the missing ones are
+collected (see ``models.collect``). ``--expert-time-s`` overrides the preset's expert budget per path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("collect", help="collect expert paths and camera images into a dataset",
+                                   description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--terrain", type=Path, help="terrain file (.tif, .npy, .npz)")
+    parser.add_argument("--out", type=Path, help="dataset directory to create or resume")
+    parser.add_argument("--trajectories", type=int, default=None, help="feasible paths wanted (default: the preset's)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes, each planning and rendering (default 1)")
+    parser.add_argument("--preset", choices=("lite", "paper"), default="lite", help="configuration preset (default lite)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the start/goal pairs and the expert (default 0)")
+    parser.add_argument("--expert-time-s", type=float, default=None, help="expert budget per path (default: the preset's)")
+    parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")
+    parser.add_argument("--sheet", type=Path, default=None, help="contact sheet path (default DATASET/contact_sheet.png)")
+    parser.set_defaults(func=run_collect)
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    from terrains.errors import NoeError
+
+    if args.inspect is not None:
+        return run_inspect(args.inspect, args.sheet)
+    if args.terrain is None or args.out is None:
+        raise NoeError("collect needs --terrain and --out (or --inspect DATASET)")
+    from tqdm import tqdm
+
+    from models.collect import collect, preset_with
+    from models.config import preset
+    from terrains.io import load_terrain
+
+    config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s)
+    wanted = config.data.trajectories if args.trajectories is None else args.trajectories
+    if wanted < 1 or args.workers < 1:
+        raise NoeError(f"--trajectories and --workers must be at least 1, got {wanted} and {args.workers}")
+    emap = load_terrain(args.terrain)
+    print(f"noe collect: {wanted} trajectories on {args.terrain} ({args.preset}, {args.workers} workers) "
+          f"into {args.out}", file=sys.stderr)
+    bar = tqdm(total=wanted, unit="traj", file=sys.stderr, dynamic_ncols=True)
+    samples = 0
+
+    def progress(result) -> None:
+        nonlocal samples
+        samples += result.n_samples
+        bar.update(int(result.feasible))
+        rate = samples / max(bar.format_dict["elapsed"], 1e-9)
+        bar.set_postfix_str(f"{samples} samples, {rate:.1f} samples/s")
+
+    try:
+        summary = collect(emap, config, args.out, trajectories=wanted, workers=args.workers, seed=args.seed,
+                          progress=progress)
+    finally:
+        bar.close()
+    print(f"noe collect: {summary.feasible} trajectories in {args.out} ({summary.resumed} kept from before, "
+          f"{summary.samples_written} samples written, {summary.skipped} pairs infeasible) in "
+          f"{summary.seconds:.0f} s", file=sys.stderr)
+    if summary.feasible < wanted:
+        raise NoeError(f"only {summary.feasible} of {wanted} pairs were feasible: raise --expert-time-s")
+    return 0
+
+
+def run_inspect(root: Path, sheet: Path | None) -> int:
+    from models.contact_sheet import contact_sheet, dataset_counts
+    from models.dataset import NoeDataset
+    from terrains.errors import NoeError
+
+    dataset = NoeDataset(root)
+    counts = dataset_counts(dataset)
+    print(json.dumps(counts, indent=1))
+    if len(dataset) == 0:
+        raise NoeError(f"{root} holds no samples yet")
+    out = contact_sheet(dataset, sheet or root / "contact_sheet.png")
+    print(f"noe collect: {counts['trajectories']} trajectories, {counts['samples']} samples; wrote {out}",
+          file=sys.stderr)
+    return 0

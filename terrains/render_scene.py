@@ -1,0 +1,210 @@
+"""The MuJoCo scene of a terrain: textured heightfield tiles at several levels of detail, sun, sky.
+
+The software rasteriser on these machines is bound by triangle count: one heightfield of the
+821 x 821 default map is 1.3 million triangles per pass. So the map is cut into square tiles of
+``TILE_CELLS`` cells, each present at levels of detail 1, 2, 4 and 8 cells per step (separate
+hfield geoms sharing the tile's texture); per render pass :class:`terrains.rendering.TerrainRenderer`
+shows, for each tile inside the camera's frustum, the coarsest level whose cells still look
+smaller than ``lod_pixels`` pixels from the camera, and hides the rest. Level 1 is the map itself,
+so near terrain, which fills most pixels, renders at full resolution. Each level overlaps its
+neighbours by one of its steps, so where levels meet no crack opens onto the tiles' side walls.
+
+The texture (colour by elevation and slope, baked hill shade, value noise) is one image over
+the whole map, cut into the tiles' pieces; its noise has a fixed seed, so the same terrain
+always renders the same images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraConfig
+from .elevation_map import ElevationMap, bilinear
+
+NEAR_M = 0.2
+"""Near clipping plane; the aircraft never flies that close to the ground."""
+SKY_DISTANCE_FACTOR = 4.0
+"""Far plane over ``max_depth_m``: MuJoCo draws its skybox at a fixed fraction of the far plane,
+so it must lie well beyond ``max_depth_m`` at every pixel for sky to clip to exactly that value."""
+TILE_CELLS = 64
+"""Cells along a tile's side (the last tile of a row or column may be shorter)."""
+LOD_STEPS = (1, 2, 4, 8, 16)
+"""Grid steps of the levels of detail of each tile."""
+MAX_TEXTURE_PX = 1024
+"""Texels along the texture's longer side at most (1 per cell on the 820 m map, 2 on small maps)."""
+SUN_DIRECTION = (-0.45, -0.35, -0.82)
+"""Direction the sunlight travels (from the north-east, high), world frame."""
+SKY_ZENITH = (0.36, 0.55, 0.85)
+SKY_HORIZON = (0.78, 0.85, 0.93)
+HIDDEN_GROUP = 5
+"""Geom group of the levels of detail a pass does not show (switched off in the render options)."""
+
+
+@dataclass(frozen=True)
+class TerrainTile:
+    """One square of the map and the geoms of its levels of detail."""
+
+    box: np.ndarray
+    """(2, 3) the tile's lower and upper corner in world metres (z over its heights)."""
+    cell_m: np.ndarray
+    """(len(LOD_STEPS),) largest cell size of each level, metres."""
+    geoms: np.ndarray
+    """(len(LOD_STEPS),) geom ids of the levels, finest first."""
+
+
+def build_scene(emap: ElevationMap, camera: CameraConfig):  # -> tuple[mujoco.MjModel, list[TerrainTile]]
+    """Compile the scene: tiles, sky, sun, fog and the two cameras (``forward`` = 0, ``tilted`` = 1)."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    _visual(spec, emap, camera)
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                     rgb1=list(SKY_ZENITH), rgb2=list(SKY_HORIZON), width=256, height=256)
+    image, texels_per_cell = terrain_texture(emap)
+    ny, nx = emap.shape
+    pending = []
+    for i0 in range(0, ny - 1, TILE_CELLS):
+        for j0 in range(0, nx - 1, TILE_CELLS):
+            i1, j1 = min(i0 + TILE_CELLS, ny - 1), min(j0 + TILE_CELLS, nx - 1)
+            pending.append(_add_tile(spec, emap, image, texels_per_cell, (i0, i1, j0, j1)))
+    spec.worldbody.add_light(type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
+                             dir=list(SUN_DIRECTION), pos=[0, 0, emap.z_max + 100],
+                             diffuse=[0.75, 0.72, 0.65], ambient=[0.1, 0.1, 0.12], specular=[0, 0, 0])
+    for name in ("forward", "tilted"):
+        spec.worldbody.add_camera(name=name, fovy=camera.fov_deg, pos=[0, 0, 0], quat=[1, 0, 0, 0])
+    model = spec.compile()
+    tiles = [TerrainTile(box, cells, np.array([model.geom(name).id for name in names]))
+             for box, cells, names in pending]
+    return model, tiles
+
+
+def _visual(spec, emap: ElevationMap, camera: CameraConfig) -> None:
+    sx, sy = emap.size_m
+    extent = float(max(sx, sy, camera.max_depth_m))
+    spec.stat.extent = extent
+    spec.stat.center = [sx / 2, sy / 2, emap.z_mean]
+    vis = spec.visual
+    vis.global_.offwidth, vis.global_.offheight = camera.width, camera.height
+    vis.global_.fovy = camera.fov_deg
+    vis.quality.offsamples = 0
+    vis.map.znear = NEAR_M / extent
+    vis.map.zfar = SKY_DISTANCE_FACTOR * camera.max_depth_m / extent
+    vis.map.fogstart = 0.25 * camera.max_depth_m / extent
+    vis.map.fogend = 2.5 * camera.max_depth_m / extent
+    vis.rgba.fog = [*SKY_HORIZON, 1.0]
+    vis.rgba.haze = [*SKY_HORIZON, 1.0]
+    vis.headlight.ambient = [0.35, 0.35, 0.35]
+    vis.headlight.diffuse = [0.15, 0.15, 0.15]
+    vis.headlight.specular = [0.0, 0.0, 0.0]
+
+
+def _add_tile(spec, emap: ElevationMap, image: np.ndarray, texels_per_cell: int,
+              cells: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Add one tile's level-of-detail geoms (each with its texture piece); return box, cell sizes, names.
+
+    Each level overlaps its neighbours by one of its own steps (clipped at the map's edge): where a
+    fine tile meets a coarse one their edges differ slightly, and the overlap covers the crack that
+    would otherwise show the heightfield's dark side wall as a dotted line across the terrain.
+    """
+    import mujoco
+
+    i0, i1, j0, j1 = cells
+    ny, nx = emap.shape
+    res, k = emap.resolution_m, texels_per_cell
+    names, cell_m = [], []
+    for step in LOD_STEPS:
+        sj, si = _divisor_at_most(j1 - j0, step), _divisor_at_most(i1 - i0, step)
+        a0, a1 = (i0 - si if i0 > 0 else i0), (i1 + si if i1 < ny - 1 else i1)
+        b0, b1 = (j0 - sj if j0 > 0 else j0), (j1 + sj if j1 < nx - 1 else j1)
+        name = f"tile_{i0}_{j0}_{step}"
+        piece = _mirrored(np.flipud(image[a0 * k:a1 * k + 1, b0 * k:b1 * k + 1]))  # texture rows run north to south
+        texture = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                   width=piece.shape[1], height=piece.shape[0], nchannel=3)
+        texture.data = piece.tobytes()
+        material = spec.add_material(name=name, texrepeat=[0.5, 0.5], texuniform=False,
+                                     specular=0.0, shininess=0.0, reflectance=0.0)
+        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+        z = emap.elevations[a0:a1 + 1:si, b0:b1 + 1:sj].astype(np.float64)
+        z_lo, relief = float(z.min()), max(float(z.max() - z.min()), 1e-3)
+        hx, hy = (b1 - b0) * res / 2, (a1 - a0) * res / 2
+        hfield = spec.add_hfield(name=name, nrow=z.shape[0], ncol=z.shape[1], size=[hx, hy, relief, 1.0])
+        hfield.userdata = ((z - z_lo) / relief).reshape(-1).astype(np.float32)
+        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name, material=name,
+                                group=HIDDEN_GROUP, pos=[b0 * res + hx, a0 * res + hy, z_lo])
+        names.append(name)
+        cell_m.append(max(si, sj) * res)
+    pad = max(LOD_STEPS)  # the widest overlap, in cells
+    block = emap.elevations[max(i0 - pad, 0):i1 + pad + 1, max(j0 - pad, 0):j1 + pad + 1]
+    box = np.array([[(j0 - pad) * res, (i0 - pad) * res, float(block.min())],
+                    [(j1 + pad) * res, (i1 + pad) * res, float(block.max())]])
+    return box, np.array(cell_m), names
+
+
+def _mirrored(piece: np.ndarray) -> np.ndarray:
+    """The piece in the middle of a texture twice its size, framed by its own mirror images.
+
+    A heightfield shows the middle half of its texture at ``texrepeat`` 0.5. GL wraps textures, so
+    with the piece alone, filtering at a tile's edge would blend in the opposite edge's colour and
+    draw a line along every seam; framed by mirror images, the edge meets its own colour.
+    """
+    rows, cols = piece.shape[:2]
+    left, right = piece[:, (cols + 1) // 2 - 1::-1], piece[:, :cols // 2 - 1:-1]
+    wide = np.concatenate([left, piece, right], axis=1)
+    top, bottom = wide[(rows + 1) // 2 - 1::-1], wide[:rows // 2 - 1:-1]
+    return np.ascontiguousarray(np.concatenate([top, wide, bottom], axis=0))
+
+
+def _divisor_at_most(n: int, step: int) -> int:
+    """The largest power-of-two step <= ``step`` that divides ``n`` cells (so edges stay on nodes)."""
+    while n % step:
+        step //= 2
+    return step
+
+
+def terrain_texture(emap: ElevationMap) -> tuple[np.ndarray, int]:
+    """(rows, cols, 3) uint8 ground colours, row 0 at the southern edge, and texels per cell.
+
+    Colour follows what a camera sees on hills: meadow in the valleys with darker forest
+    patches, dry grass higher up, bare rock on steep slopes and snow on the top few percent.
+    """
+    ny, nx = emap.shape
+    scale = max(1, MAX_TEXTURE_PX // max(nx - 1, ny - 1))
+    scale = min(scale, 2)
+    rows, cols = (ny - 1) * scale + 1, (nx - 1) * scale + 1
+    u, v = np.meshgrid(np.linspace(0, nx - 1, cols, dtype=np.float32), np.linspace(0, ny - 1, rows, dtype=np.float32))
+    z = np.asarray(bilinear(emap.elevations, 1.0, u, v), dtype=np.float32)
+    gx, gy = (np.asarray(bilinear(g, 1.0, u, v), dtype=np.float32) for g in emap.gradient)
+    slope = np.arctan(np.hypot(gx, gy))
+    height = (z - emap.z_min) / max(emap.z_max - emap.z_min, 1e-3)
+    rng = np.random.default_rng(0)
+    texels_per_m = scale / emap.resolution_m
+    fine = _value_noise(rng, rows, cols, 2 * texels_per_m) * 0.6 + _value_noise(rng, rows, cols, 8 * texels_per_m) * 0.4
+    patches = _value_noise(rng, rows, cols, 30 * texels_per_m)
+
+    meadow, forest = np.array([0.36, 0.55, 0.22], np.float32), np.array([0.16, 0.33, 0.14], np.float32)
+    dry, rock = np.array([0.62, 0.58, 0.36], np.float32), np.array([0.47, 0.44, 0.41], np.float32)
+    snow = np.array([0.93, 0.94, 0.96], np.float32)
+    colour = meadow + (forest - meadow) * _smooth(patches + 0.3 * (fine - 0.5), 0.55, 0.62)[..., None]
+    colour += (dry - colour) * _smooth(height + 0.15 * (fine - 0.5), 0.55, 0.8)[..., None]
+    colour += (rock - colour) * _smooth(slope + 0.2 * (fine - 0.5), 0.5, 0.8)[..., None]
+    colour += (snow - colour) * (_smooth(height, 0.88, 0.95) * (slope < 0.6))[..., None]
+    sun = -np.asarray(SUN_DIRECTION, np.float32) / np.linalg.norm(SUN_DIRECTION)
+    lit = (-gx * sun[0] - gy * sun[1] + sun[2]) / np.sqrt(gx * gx + gy * gy + 1)
+    colour *= ((0.75 + 0.25 * np.clip(lit, 0, 1)) * (0.85 + 0.3 * fine))[..., None]
+    return (np.clip(colour, 0, 1) * 255).astype(np.uint8), scale
+
+
+def _smooth(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    t = np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _value_noise(rng: np.random.Generator, rows: int, cols: int, cell_px: float) -> np.ndarray:
+    """Smooth random field, mean 0.5 and spread about 0.15, with features ``cell_px`` texels across."""
+    from scipy.ndimage import gaussian_filter
+
+    field = gaussian_filter(rng.standard_normal((rows, cols), dtype=np.float32), sigma=cell_px / 2, mode="wrap")
+    return np.clip(0.5 + 0.15 * (field - field.mean()) / max(float(field.std()), 1e-12), 0.0, 1.0)

@@ -1,0 +1,184 @@
+"""Rendering and collection timings on the default 820 m terrain, against baselines from the same run.
+
+    .venv/bin/python tests/bench/bench_render.py [--poses 40] [--trajectories 10] [--workers 2]
+
+Prints a markdown table of medians:
+
+- the three-image sample (forward RGB + depth in one pass, tilted RGB in a second) at the
+  ``lite`` and ``paper`` resolutions, against MuJoCo's stock ``mujoco.Renderer`` making the same
+  three images in three passes (RGB, depth, RGB) on the same model;
+- expert paths per minute (the ``lite`` budget per path, one process);
+- a measured ``lite`` collection of ``--trajectories`` paths with ``--workers`` processes, and the
+  1200-trajectory cost projected from it (trajectory time scales linearly: pairs are independent).
+
+The machine is shared by several engineers: read the numbers as upper bounds on the cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+
+def poses(emap, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Random level poses 10 m above the training quarter, random yaw."""
+    from terrains.camera import quaternion_from_euler
+    from terrains.regions import TerrainSplit
+
+    rng = np.random.default_rng(seed)
+    xy = TerrainSplit.of(emap, margin_m=30.0).train.sample(rng, n)
+    out = []
+    for (x, y), yaw in zip(xy, rng.uniform(-np.pi, np.pi, n), strict=True):
+        out.append((np.array([x, y, float(emap.elevation(x, y)) + 10.0]), quaternion_from_euler(0.0, 0.0, yaw)))
+    return out
+
+
+def time_interleaved(fns, items) -> list[float]:
+    """Median seconds of each function over the poses, taking turns per pose so that the load of
+    a shared machine falls on all of them alike."""
+    for fn in fns:
+        fn(*items[0])  # warm up
+    times = [[] for _ in fns]
+    for item in items[1:]:
+        for fn, out in zip(fns, times, strict=True):
+            t = time.perf_counter()
+            fn(*item)
+            out.append(time.perf_counter() - t)
+    return [statistics.median(t) for t in times]
+
+
+def stock_renderer_sample(emap, camera):
+    """The baseline: ``mujoco.Renderer``, three passes, every tile at full resolution."""
+    import mujoco
+
+    from terrains.render_scene import HIDDEN_GROUP
+    from terrains.rendering import TerrainRenderer, camera_rotations
+
+    ours = TerrainRenderer(emap, camera)  # for its model and camera placement only
+    levels = ours._geoms  # (tiles, levels) geom ids
+    ours.model.geom_group[levels[:, 1:].reshape(-1)] = HIDDEN_GROUP
+    ours.model.geom_group[levels[:, 0]] = 0
+    stock = mujoco.Renderer(ours.model, camera.height, camera.width)
+
+    def sample(position, quaternion):
+        ours._set_cameras(position, camera_rotations(quaternion, camera.tilt_deg))
+        stock.update_scene(ours.data, camera=0)
+        stock.render()
+        stock.enable_depth_rendering()
+        stock.render()
+        stock.disable_depth_rendering()
+        stock.update_scene(ours.data, camera=1)
+        stock.render()
+
+    return sample, lambda: (stock.close(), ours.close())
+
+
+def bench_rendering(emap, n: int) -> list[tuple[str, str, str]]:
+    from models.config import PRESETS
+    from terrains.rendering import TerrainRenderer
+
+    rows = []
+    items = poses(emap, n)
+    for name in ("lite", "paper"):
+        camera = PRESETS[name].camera
+        t0 = time.perf_counter()
+        renderer = TerrainRenderer(emap, camera)
+        build = time.perf_counter() - t0
+        full_res = TerrainRenderer(emap, camera, lod_pixels=0.0)
+        baseline, close = stock_renderer_sample(emap, camera)
+        ours, full, stock = time_interleaved([renderer.render, full_res.render, baseline], items)
+        for r in (renderer, full_res):
+            r.close()
+        close()
+        size = f"{camera.width}x{camera.height}"
+        rows.append((f"three-image sample, {name} {size}", f"{ours * 1e3:.1f} ms ({1 / ours:.1f} samples/s)",
+                     f"full resolution (lod_pixels=0): {full * 1e3:.1f} ms ({full / ours:.1f}x ours); "
+                     f"stock mujoco.Renderer, 3 passes, no culling: {stock * 1e3:.1f} ms ({stock / ours:.1f}x ours)"))
+        rows.append((f"renderer build (scene + texture + GL), {name}", f"{build:.2f} s", "once per process"))
+    return rows
+
+
+def bench_expert(emap, n: int) -> tuple[str, str, str]:
+    from models.collect import draw_pair
+    from models.config import PRESETS
+    from models.expert import ExpertPlanner
+    from models.path import Waypoint
+    from terrains.regions import TerrainSplit
+
+    cfg = PRESETS["lite"]
+    expert = ExpertPlanner(emap, cfg.expert)
+    region = TerrainSplit.of(emap, margin_m=cfg.data.edge_margin_m).train
+    times, feasible = [], 0
+    for k in range(n):
+        start, goal = draw_pair(region, k, 0, cfg.data.min_pair_distance_m, cfg.data.max_pair_distance_m)
+        t = time.perf_counter()
+        path = expert.plan(Waypoint(*start), Waypoint(*goal), time_s=cfg.data.expert_time_s, seed=k)
+        times.append(time.perf_counter() - t)
+        feasible += path.feasible
+    per = statistics.median(times)
+    return (f"expert path, lite budget {cfg.data.expert_time_s:g} s, 1 process",
+            f"{per:.2f} s ({60 / per:.1f} paths/min)", f"{feasible}/{n} feasible")
+
+
+def bench_collection(emap, trajectories: int, workers: int) -> list[tuple[str, str, str]]:
+    from models.collect import collect
+    from models.config import PRESETS
+
+    cfg = PRESETS["lite"]
+    root = tempfile.mkdtemp(prefix="noe-bench-collect-")
+    t0, finished = time.perf_counter(), []
+    try:
+        summary = collect(emap, cfg, root, trajectories=trajectories, workers=workers, seed=0,
+                          progress=lambda result: finished.append(time.perf_counter() - t0))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    # Startup (spawning workers, building their expert and renderer) once, then the steady rate.
+    per = (finished[-1] - finished[0]) / max(len(finished) - 1, 1)
+    projected_h = (finished[0] + per * (1200 - 1)) / 3600
+    return [
+        (f"lite collection, {summary.feasible} trajectories, {workers} workers",
+         f"{summary.seconds:.0f} s ({summary.samples_written} samples, "
+         f"{summary.samples_written / summary.seconds:.1f} samples/s)",
+         f"first trajectory after {finished[0]:.0f} s (startup), then {per:.1f} s each; "
+         f"{summary.skipped} pairs infeasible"),
+        ("projected 1200-trajectory lite collection", f"{projected_h:.2f} h",
+         f"startup + 1199 x {per:.1f} s, {workers} workers"),
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--poses", type=int, default=40, help="render poses per resolution")
+    parser.add_argument("--expert-pairs", type=int, default=4, help="pairs for the expert timing")
+    parser.add_argument("--trajectories", type=int, default=10, help="trajectories of the measured collection")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+
+    from terrains.io import default_terrain
+
+    emap = default_terrain()
+    print("rendering ...", file=sys.stderr)
+    rows = bench_rendering(emap, args.poses)
+    print("expert ...", file=sys.stderr)
+    rows.append(bench_expert(emap, args.expert_pairs))
+    print("collection ...", file=sys.stderr)
+    rows += bench_collection(emap, args.trajectories, args.workers)
+    print(f"Default terrain {emap.shape[1]}x{emap.shape[0]} nodes at {emap.resolution_m:g} m; "
+          f"{os.cpu_count()} cores (shared).\n")
+    print("| what | median | baseline / note |")
+    print("| --- | --- | --- |")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main()
