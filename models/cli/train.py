@@ -1,0 +1,81 @@
+"""``noe train`` and ``noe export-onnx``: train a student policy, export it for onnxruntime.
+
+    noe train --data DATASET --method ours --out ours.pt [--preset lite|paper] [--epochs E] [--resume]
+    noe train --data DATASET --method bc --out bc.pt
+    noe export-onnx --checkpoint ours.pt --out ours.onnx
+
+``train`` writes the checkpoint after every epoch, and beside it ``ours.losses.csv`` and
+``ours.losses.png``; ``--resume`` continues the checkpoint at ``--out``. The preset defaults to
+the dataset's. On a machine shared with other jobs, ``--threads 1`` avoids OpenMP threads
+waiting on each other (measured at load 4 on 2 cores: 102 samples/s with one thread, 6 with two). Multi-GPU: ``torchrun --standalone --nproc_per_node=N -m noe train ...``
+(see ``models.training``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    train = subparsers.add_parser("train", help="train a student policy (ours or bc) on a dataset",
+                                  description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    train.add_argument("--data", required=True, help="dataset directory written by `noe collect`")
+    train.add_argument("--method", required=True, choices=("ours", "bc"), help="training objective")
+    train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
+    train.add_argument("--preset", choices=("lite", "paper"), default=None,
+                       help="network and optimiser preset (default: the dataset's)")
+    train.add_argument("--epochs", type=int, default=None, help="epochs in total (default: the preset's)")
+    train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
+    train.add_argument("--threads", type=int, default=None,
+                       help="torch intra-op threads (default torch's; on a machine shared with other jobs "
+                            "1 is often many times faster)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=run_train)
+
+    export = subparsers.add_parser("export-onnx", help="export a trained policy to ONNX")
+    export.add_argument("--checkpoint", required=True, help="checkpoint written by `noe train`")
+    export.add_argument("--out", required=True, help="ONNX file to write")
+    export.set_defaults(func=run_export)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import os
+    from pathlib import Path
+
+    from models.dataset import NoeDataset
+    from models.training import fit, loss_files, training_config
+    from terrains.errors import NoeError
+
+    if args.epochs is not None and args.epochs < 1:
+        raise NoeError(f"--epochs must be at least 1, got {args.epochs}")
+    if args.threads is not None and args.threads < 1:
+        raise NoeError(f"--threads must be at least 1, got {args.threads}")
+    if args.resume and not Path(args.out).is_file():
+        raise NoeError(f"--resume given but there is no checkpoint at {args.out}")
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    dataset = NoeDataset(args.data)
+    config = training_config(dataset.config, args.preset, args.epochs)
+    main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
+    if main_process:
+        print(f"noe train: {args.method} on {len(dataset)} samples from {args.data}, preset {config.preset}, "
+              f"{config.train.epochs} epochs", file=sys.stderr)
+    ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet)
+    if not main_process:
+        return 0
+    last = ckpt["history"][-1] if ckpt["history"] else {}
+    csv_path, png_path = loss_files(args.out)
+    print(f"noe train: wrote {args.out} (epoch {ckpt['epoch']}, val loss {last.get('val_total', float('nan')):.4g}), "
+          f"{csv_path}, {png_path}", file=sys.stderr)
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from models.onnx_export import export_onnx
+
+    out = export_onnx(args.checkpoint, args.out)
+    print(f"noe export-onnx: wrote {out}", file=sys.stderr)
+    return 0
