@@ -1,0 +1,90 @@
+"""Planned paths in the scene, and the comparison table of their figures.
+
+Each planner has one colour, used for its path, its legend entry and its row of the table. The
+figures in the table are the server's (``PlanReply``), never recomputed here, so what the page
+shows is what any other client of the server would get.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from server.messages import PlanReply
+
+PLANNER_COLORS: dict[str, tuple[int, int, int]] = {
+    "expert": (230, 120, 20),
+    "bc": (40, 110, 255),
+    "ours": (20, 175, 70),
+}
+"""RGB of each planner's path, legend entry and table row."""
+
+PLANNER_LABELS: dict[str, str] = {"expert": "Expert (RRT*)", "bc": "BC", "ours": "Ours"}
+"""How each planner is named in the page."""
+
+MAX_DRAWN_SEGMENTS = 2_000
+"""Segments sent per path: the expert's 0.15 m samples thinned to this many keep the shape."""
+
+PATH_THICKNESS_PX = 4.0
+"""Screen-space line thickness of a path: the same on a 100 m map and an 820 m one."""
+
+
+def polyline_segments(points: np.ndarray, max_segments: int = MAX_DRAWN_SEGMENTS) -> np.ndarray:
+    """(N, 2, 3) consecutive segments through ``points`` (T, 3), thinned to ``max_segments``.
+
+    Thinning keeps the first and last point, so the drawn path still joins start and goal.
+    """
+    points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    if len(points) - 1 > max_segments:
+        keep = np.unique(np.linspace(0, len(points) - 1, max_segments + 1).round().astype(int))
+        points = points[keep]
+    if len(points) < 2:
+        points = np.repeat(points, 2, axis=0)
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def draw_path(
+    server: viser.ViserServer, name: str, points: np.ndarray, color: tuple[int, int, int],
+    *, thickness_px: float = PATH_THICKNESS_PX,
+) -> viser.LineSegmentsHandle:
+    """Draw ``points`` (T, 3) as one polyline; drawing again under ``name`` replaces it."""
+    return server.scene.add_line_segments(name, polyline_segments(points), color, thickness=thickness_px,
+                                          thickness_units="screen")
+
+
+def legend_markdown(planners: list[str]) -> str:
+    """A colour legend: one coloured square and name per planner."""
+    items = []
+    for planner in planners:
+        r, g, b = PLANNER_COLORS[planner]
+        items.append(f'<span style="color:rgb({r},{g},{b})">&#9632;</span> {PLANNER_LABELS[planner]}')
+    return " &nbsp; ".join(items)
+
+
+def _number(value: float | None, digits: int = 1) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def comparison_markdown(replies: dict[str, PlanReply], pending: tuple[str, ...] = ()) -> str:
+    """The comparison panel: one row per planner with the server's figures.
+
+    ``pending`` planners get a row saying they are still planning.
+    """
+    header = (
+        "| planner | feasible | length | mean z | mean AGL | min clear | time |\n"
+        "| --- | --- | --- | --- | --- | --- | --- |"
+    )
+    rows = []
+    for planner in PLANNER_COLORS:
+        if planner in replies:
+            r = replies[planner]
+            rows.append(
+                f"| {PLANNER_LABELS[planner]} | {'yes' if r.feasible else 'no'} | {_number(r.length_m)} "
+                f"| {_number(r.mean_z_m)} | {_number(r.mean_agl_m)} | {_number(r.min_clearance_m)} "
+                f"| {_number(r.planning_time_s, 2)} |"
+            )
+        elif planner in pending:
+            rows.append(f"| {PLANNER_LABELS[planner]} | planning… | | | | | |")
+    if not rows:
+        return "No plans yet: click a start and a goal, then plan."
+    return "\n".join([header, *rows]) + "\n\nMetres (z absolute, AGL above ground); time in seconds, server-side."

@@ -1,0 +1,100 @@
+"""The terrain in the page: a decimated, elevation-coloured mesh and the data-split overlays.
+
+The console gets the full grid over the wire (``noe/terrain``) and keeps it for click picking;
+the browser gets a copy decimated to :data:`MAX_BROWSER_FACES` triangles (STACK.md: 32k triangles
+draw at about 21 fps in software WebGL, a full 820 m grid at 1 fps). The training quarter and the
+unseen region are translucent copies of the mesh's faces lifted a little above it, toggled from
+the GUI, so the user can see whether a start/goal pair lies where the policies were trained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from terrains import ElevationMap
+from terrains.mesh import terrain_mesh
+
+MAX_BROWSER_FACES = 32_000
+"""Triangle budget of the terrain mesh sent to the browser."""
+
+OVERLAY_LIFT_M = 0.6
+"""How far the region overlays float above the terrain mesh, so they never z-fight with it."""
+
+TRAIN_COLOR = (40, 110, 255)
+"""Overlay colour of the training quarter."""
+
+UNSEEN_COLOR = (255, 150, 30)
+"""Overlay colour of the unseen (evaluation) region."""
+
+
+@dataclass
+class TerrainPanel:
+    """Handles of the terrain's scene nodes and its GUI toggles."""
+
+    emap: ElevationMap
+    """The full-resolution terrain, as received from the server (used for picking)."""
+    mesh: viser.GlbHandle
+    """The decimated terrain mesh."""
+    train_overlay: viser.MeshHandle
+    """Translucent cover of the training quarter."""
+    unseen_overlay: viser.MeshHandle
+    """Translucent cover of the unseen region."""
+    show_train: viser.GuiCheckboxHandle
+    """Toggles :attr:`train_overlay`."""
+    show_unseen: viser.GuiCheckboxHandle
+    """Toggles :attr:`unseen_overlay`."""
+
+
+def in_rects(points_xy: np.ndarray, rects: list[list[float]]) -> np.ndarray:
+    """Whether each (x, y) lies in any of the boxes ``(x_min, y_min, x_max, y_max)``."""
+    x, y = points_xy[:, 0], points_xy[:, 1]
+    inside = np.zeros(len(points_xy), dtype=bool)
+    for x0, y0, x1, y1 in rects:
+        inside |= (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    return inside
+
+
+def add_terrain_panel(
+    server: viser.ViserServer, emap: ElevationMap, train_rects: list[list[float]], unseen_rects: list[list[float]]
+) -> TerrainPanel:
+    """Draw the terrain and its region overlays, and add the overlay toggles to the GUI.
+
+    A face belongs to a region when its centre does; a face on the boundary goes to the
+    training quarter (the two overlays never overlap).
+    """
+    mesh = terrain_mesh(emap, max_faces=MAX_BROWSER_FACES)
+    handle = server.scene.add_mesh_trimesh("/terrain/mesh", mesh, cast_shadow=False, receive_shadow=False)
+    centres = mesh.triangles_center[:, :2]
+    train_mask = in_rects(centres, train_rects)
+    unseen_mask = in_rects(centres, unseen_rects) & ~train_mask
+    lifted = np.asarray(mesh.vertices, dtype=np.float32) + np.float32([0.0, 0.0, OVERLAY_LIFT_M])
+    faces = np.asarray(mesh.faces, dtype=np.uint32)
+    overlays = {}
+    for name, mask, color in (("train", train_mask, TRAIN_COLOR), ("unseen", unseen_mask, UNSEEN_COLOR)):
+        overlays[name] = server.scene.add_mesh_simple(
+            f"/terrain/{name}", lifted, faces[mask] if mask.any() else faces[:1], color=color,
+            opacity=0.35, cast_shadow=False, receive_shadow=False, visible=False,
+        )
+    with server.gui.add_folder("Terrain"):
+        sx, sy = emap.size_m
+        server.gui.add_markdown(
+            f"{sx:.0f} m x {sy:.0f} m at {emap.resolution_m:g} m, z {emap.z_min:.1f} to {emap.z_max:.1f} m  \n"
+            "Blue: training quarter. Orange: unseen region (evaluation)."
+        )
+        show_train = server.gui.add_checkbox("Show training quarter", initial_value=False)
+        show_unseen = server.gui.add_checkbox("Show unseen region", initial_value=False)
+    show_train.on_update(lambda _: setattr(overlays["train"], "visible", show_train.value))
+    show_unseen.on_update(lambda _: setattr(overlays["unseen"], "visible", show_unseen.value))
+    return TerrainPanel(emap, handle, overlays["train"], overlays["unseen"], show_train, show_unseen)
+
+
+def overview_camera(emap: ElevationMap) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at) of a camera that sees the whole map from the south-west, high up."""
+    sx, sy = emap.size_m
+    centre = np.array([sx / 2, sy / 2, emap.z_mean])
+    span = max(sx, sy)
+    position = centre + np.array([-0.45 * span, -0.75 * span, 0.85 * span])
+    return position, centre

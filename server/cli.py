@@ -1,0 +1,104 @@
+"""``noe serve``: the planning server, over zenoh and HTTP, until SIGINT or SIGTERM.
+
+    noe serve                                   # default terrain, shipped checkpoints, loopback only
+    noe serve --terrain T.tif --ours ours.pt --bc bc.pt
+    noe serve --config noe.toml                 # see server/session.py for the TOML form
+    noe serve --mode router --listen tcp/0.0.0.0:7447 --http-port 0   # reachable by others, no HTTP
+
+Flags override the TOML file, which overrides the defaults. Every endpoint is on loopback unless
+configured otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("serve", help="run the planning server (zenoh + HTTP)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--terrain", help="terrain file (GeoTIFF, .npy, .npz); default: the embedded terrain")
+    p.add_argument("--config", help="TOML settings file ([zenoh], [http], [planners])")
+    p.add_argument("--listen", action="append", help="zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--mode", choices=("peer", "router", "client"), help="zenoh session mode (default peer)")
+    p.add_argument("--prefix", help="key-expression prefix (default noe)")
+    p.add_argument("--http-host", help="HTTP bind address (default 127.0.0.1)")
+    p.add_argument("--http-port", type=int, help="HTTP port (default 8765; 0 turns HTTP off)")
+    p.add_argument("--bc", help="BC checkpoint (default models/checkpoints/bc.pt)")
+    p.add_argument("--ours", help="combined-method checkpoint (default models/checkpoints/ours.pt)")
+    p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
+    p.add_argument("--policy-workers", type=int, help="policy render/inference threads (default 2)")
+    p.add_argument("--render", choices=("subpixel", "training", "full"),
+                   help="policy cameras' mesh detail: subpixel (default: within a pixel of the map), "
+                        "training (the collection renderer's) or full (every cell)")
+    p.set_defaults(func=run_serve)
+
+
+def build_service(settings: Any) -> Any:
+    """The :class:`PlanningService` that ``settings`` describe (terrain, checkpoints, workers)."""
+    from terrains import default_terrain, load_terrain
+
+    from .service import SHIPPED_CHECKPOINTS, PlanningService
+
+    emap = load_terrain(settings.terrain) if settings.terrain else default_terrain()
+    policies = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
+    return PlanningService(emap, policies=policies, expert_workers=settings.expert_workers,
+                           policy_workers=settings.policy_workers, prefix=settings.zenoh.prefix,
+                           render_mode=settings.render)
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from .session import load_settings
+
+    settings = load_settings(
+        args.config, mode=args.mode, prefix=args.prefix, http_host=args.http_host, http_port=args.http_port,
+        listen=tuple(args.listen) if args.listen else None, connect=tuple(args.connect) if args.connect else None,
+        terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
+        policy_workers=args.policy_workers, render=args.render)
+    from .http_transport import HttpServer
+    from .zenoh_transport import ZenohServer
+
+    print("noe serve: loading terrain and planners ...", file=sys.stderr)
+    service = build_service(settings)
+    service.warm_up()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    zenoh_server = http_server = None
+    try:
+        zenoh_server = ZenohServer(service, settings.zenoh)
+        if settings.http_port:
+            http_server = HttpServer(service, settings.http_host, settings.http_port)
+        _summary(service, settings, http_server)
+        while not stop.wait(0.5):
+            pass
+        print("noe serve: shutting down", file=sys.stderr)
+    finally:
+        if http_server is not None:
+            http_server.close()
+        if zenoh_server is not None:
+            zenoh_server.close()
+        service.close()
+    return 0
+
+
+def _summary(service: Any, settings: Any, http_server: Any) -> None:
+    z = settings.zenoh
+    sx, sy = service.emap.size_m
+    lines = [
+        f"terrain {service.terrain_id}: {sx:g} m x {sy:g} m at {service.emap.resolution_m:g} m",
+        f"planners: {', '.join(service.planners) or 'none'}",
+        *[f"  {name} unavailable: {why}" for name, why in service.missing.items()],
+        f"zenoh {z.mode}: listen {', '.join(z.listen) or '-'}; connect {', '.join(z.connect) or '-'}; "
+        f"prefix {z.prefix}/",
+        f"http: {http_server.url if http_server else 'off'}; policy cameras rendered {settings.render} "
+        f"(lod_pixels {service.lod_pixels:.2f})",
+        "noe serve: ready (Ctrl-C to stop)",
+    ]
+    print("\n".join(lines), file=sys.stderr, flush=True)

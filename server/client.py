@@ -1,0 +1,133 @@
+"""A small typed client of the planning server over zenoh: what the console and the tests use.
+
+    from server.client import NoeClient
+    from server.messages import GoalPoint, PlanRequest, StartPose
+
+    with NoeClient("tcp/127.0.0.1:7447") as client:
+        print(client.health().planners)
+        reply = client.plan(PlanRequest("ours", StartPose(500, 500), GoalPoint(560, 540)))
+        print(reply.length_m, reply.mean_z_m)
+
+The client opens its own zenoh session in client mode, connected to the server's endpoint, with
+multicast scouting off. Error replies raise :class:`ServerError` carrying the server's message.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from terrains.errors import NoeError
+
+from .messages import (
+    ErrorReply,
+    FlightRequest,
+    FlightStarted,
+    Health,
+    Message,
+    MessageError,
+    PlanReply,
+    PlanRequest,
+    TerrainReply,
+    VehiclePlan,
+    VehiclePose,
+)
+from .session import DEFAULT_ENDPOINT, ZenohSettings
+
+M = TypeVar("M", bound=Message)
+
+QUERY_MARGIN_S = 15.0
+"""Added to a request's own budget before the client gives up waiting for the reply."""
+DEFAULT_PLAN_WAIT_S = 60.0
+"""How long to wait for a plan whose request names no budget (the server applies its default)."""
+
+
+class ServerError(NoeError):
+    """The server answered with an error reply, or did not answer at all."""
+
+
+class NoeClient:
+    """Requests plans, health and the terrain; starts flights and follows their poses and plans."""
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, prefix: str = "noe") -> None:
+        self.endpoint = endpoint
+        """The server's zenoh endpoint this client is connected to."""
+        self.prefix = prefix
+        """The server's key prefix."""
+        self._session = ZenohSettings(mode="client", listen=(), connect=(endpoint,), prefix=prefix).open()
+        self._subscribers: list[Any] = []
+
+    # -- queries ----------------------------------------------------------------------------
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        """One plan; raises :class:`ServerError` with the server's message on a bad request."""
+        wait = (request.timeout_s or DEFAULT_PLAN_WAIT_S) + QUERY_MARGIN_S
+        return self._query("plan", request.to_json(), PlanReply, wait)
+
+    def health(self, timeout_s: float = 5.0) -> Health:
+        return self._query("health", None, Health, timeout_s)
+
+    def terrain(self, timeout_s: float = 30.0) -> TerrainReply:
+        """The server's elevation grid (``.elevation_map()`` rebuilds the map)."""
+        return self._query("terrain", None, TerrainReply, timeout_s)
+
+    def fly(self, request: FlightRequest, timeout_s: float = 10.0) -> str:
+        """Start a simulated flight; returns its vehicle id. Subscribe before calling to see every pose."""
+        return self._query("fly", request.to_json(), FlightStarted, timeout_s).vehicle_id
+
+    def _query(self, name: str, payload: bytes | None, reply_type: type[M], timeout_s: float) -> M:
+        key = f"{self.prefix}/{name}"
+        replies = self._session.get(key, payload=payload, timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    return reply_type.from_json(reply.ok.payload.to_bytes())
+                except MessageError as exc:
+                    raise ServerError(f"{key}: unreadable reply: {exc}") from None
+            raise ServerError(_error_text(reply.err.payload.to_bytes(), key, timeout_s))
+        raise ServerError(f"no planning server answered on {key} at {self.endpoint}")
+
+    # -- subscriptions ----------------------------------------------------------------------
+
+    def subscribe_poses(self, vehicle_id: str, callback: Callable[[VehiclePose], None]) -> Any:
+        """Call ``callback`` with each pose of a vehicle (``"*"``: every vehicle); returns the subscriber."""
+        return self._subscribe(f"{self.prefix}/vehicle/{vehicle_id}/pose", VehiclePose, callback)
+
+    def subscribe_plans(self, vehicle_id: str, callback: Callable[[VehiclePlan], None]) -> Any:
+        """Call ``callback`` with each plan a vehicle makes (``"*"``: every vehicle); returns the subscriber."""
+        return self._subscribe(f"{self.prefix}/vehicle/{vehicle_id}/plan", VehiclePlan, callback)
+
+    def _subscribe(self, key: str, message: type[M], callback: Callable[[M], None]) -> Any:
+        def on_sample(sample: Any) -> None:
+            callback(message.from_json(sample.payload.to_bytes()))
+
+        subscriber = self._session.declare_subscriber(key, on_sample)
+        self._subscribers.append(subscriber)
+        return subscriber
+
+    # -- lifetime ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Undeclare the subscribers and close the session (a live subscriber can hang exit)."""
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+        if not self._session.is_closed():
+            self._session.close()
+
+    def __enter__(self) -> NoeClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _error_text(payload: bytes, key: str, timeout_s: float) -> str:
+    """The server's ``ErrorReply.error``, or zenoh's own error (e.g. ``Timeout``) said plainly."""
+    try:
+        return ErrorReply.from_json(payload).error
+    except MessageError:
+        text = payload.decode(errors="replace")
+        if text.strip().lower() == "timeout":
+            return f"{key}: no reply within {timeout_s:.0f} s"
+        return f"{key}: {text}"

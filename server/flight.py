@@ -1,0 +1,197 @@
+"""Simulated flights: a vehicle follows its plan at cruise speed and re-plans as it goes.
+
+With a policy the flight is receding-horizon, as the vehicle would fly it: at each re-plan the
+server renders the cameras at the vehicle's current position (facing the goal, roll = pitch = 0,
+as in training), flies the first ``REPLAN_EVERY_M`` metres of the chosen path, and plans again,
+until the goal is within one re-plan distance; then it flies straight to the goal. With the expert
+it plans once, with the whole map, and flies that path.
+
+Simulated time stops while a plan is being made (poses resume from where the vehicle was), so the
+published trajectory does not depend on how loaded the server is. Poses go out at ``rate_hz`` of
+simulated time, ``time_scale`` times faster than real time, numbered without gaps; the last has
+``done = True`` and says why the flight ended.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+import numpy as np
+
+from models.path import densify
+from terrains.camera import quaternion_from_euler
+
+from .messages import (
+    FlightRequest,
+    GoalPoint,
+    Message,
+    PlanReply,
+    PlanRequest,
+    StartPose,
+    VehiclePlan,
+    VehiclePose,
+)
+from .service import PlanningService, RequestError, ResolvedPlan
+
+REPLAN_EVERY_M = 10.0
+"""Arc length flown of each policy plan before re-planning: one waypoint spacing (the paper's d)."""
+MAX_PLANS = 200
+"""A flight that needs more plans than this is stopped (the policy is going round in circles)."""
+MIN_PROGRESS_M = 0.5
+"""A plan that moves the vehicle less than this ends the flight (it would never get anywhere)."""
+MAX_FLIGHTS = 16
+"""Vehicles flying at once; more are refused."""
+
+Publish = Callable[[str, Message], None]
+"""Sends a message on ``<prefix>/<suffix>``; given the suffix (``vehicle/<id>/pose``) and the message."""
+
+
+class FlightManager:
+    """Starts flights in their own threads and stops them all on shutdown."""
+
+    def __init__(self, service: PlanningService, publish: Publish) -> None:
+        self.service = service
+        self._publish = publish
+        self._stop = threading.Event()
+        self._threads: dict[str, threading.Thread] = {}
+        self._lock = threading.Lock()
+
+    def start(self, request: FlightRequest) -> str:
+        """Validate, start the vehicle, return its id; a bad request is a :class:`RequestError`."""
+        job = self.service.resolve(request)
+        speed = request.speed_mps or self.service.expert_config.cruise_speed_mps
+        if not (speed > 0 and request.rate_hz > 0 and request.time_scale > 0):
+            raise RequestError("speed_mps, rate_hz and time_scale must be positive")
+        if request.rate_hz > 200 or request.time_scale > 100:
+            raise RequestError(f"rate_hz at most 200 and time_scale at most 100, got {request.rate_hz:g} "
+                               f"and {request.time_scale:g}")
+        with self._lock:
+            self._threads = {k: t for k, t in self._threads.items() if t.is_alive()}
+            if len(self._threads) >= MAX_FLIGHTS:
+                raise RequestError(f"{MAX_FLIGHTS} vehicles are flying already; try again later", 503)
+            vehicle_id = uuid.uuid4().hex[:8]
+            flight = _Flight(self, vehicle_id, job, speed, request)
+            thread = threading.Thread(target=flight.run, name=f"noe-flight-{vehicle_id}", daemon=True)
+            self._threads[vehicle_id] = thread
+            self.service.flights_active = len(self._threads)
+            thread.start()
+        return vehicle_id
+
+    def publish(self, suffix: str, message: Message) -> None:
+        self._publish(suffix, message)
+
+    def finished(self) -> None:
+        with self._lock:
+            self.service.flights_active = sum(t.is_alive() and t is not threading.current_thread()
+                                              for t in self._threads.values())
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop every flight (each publishes a final ``done`` pose) and wait for the threads."""
+        self._stop.set()
+        for thread in list(self._threads.values()):
+            thread.join(timeout_s)
+
+
+class _Flight:
+    """One vehicle: plan, fly part of it publishing poses, repeat."""
+
+    def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, speed: float,
+                 request: FlightRequest) -> None:
+        self.manager = manager
+        self.vehicle_id = vehicle_id
+        self.job = job
+        self.step_m = speed / request.rate_hz
+        self.period_s = 1.0 / (request.rate_hz * request.time_scale)
+        self.dt = 1.0 / request.rate_hz
+        self.timeout_s = request.timeout_s
+        self.seq = itertools.count()
+        self.plan_seq = itertools.count()
+        self.t = 0.0
+        self.position = job.start.astype(np.float64)
+        self.quaternion = travel_quaternion(job.start, job.goal)
+
+    def run(self) -> None:
+        reason = "reached goal"
+        try:
+            self._pose()
+            reason = self._fly_expert() if self.job.planner == "expert" else self._fly_policy()
+        except Exception as exc:  # noqa: BLE001 (a flight thread must always publish its end)
+            reason = f"stopped: {exc}"
+        finally:
+            self._pose(done=True, reason=reason)
+            self.manager.finished()
+
+    def _fly_expert(self) -> str:
+        service = self.manager.service
+        start, goal = self.job.start, self.job.goal
+        request = PlanRequest("expert", StartPose(*map(float, start), yaw=self.job.start_yaw),
+                              GoalPoint(*map(float, goal)), timeout_s=self.timeout_s, seed=self.job.seed)
+        reply = service.plan(request)
+        self._announce(reply)
+        if not reply.feasible:
+            return f"no plan: {reply.reason}"
+        return self._follow(np.asarray(reply.waypoints)) or "reached goal"
+
+    def _fly_policy(self) -> str:
+        service = self.manager.service
+        goal = self.job.goal
+        for _ in range(MAX_PLANS):
+            remaining = float(np.hypot(*(goal[:2] - self.position[:2])))
+            if remaining <= REPLAN_EVERY_M:
+                return self._follow(np.stack([self.position, goal])) or "reached goal"
+            future = service.submit_policy_plan(self.job.planner, self.position, goal)
+            path, plan, _, render_ms = future.result(timeout=self.timeout_s or 30.0)
+            self._announce(service.reply_for(uuid.uuid4().hex[:12], path, chosen_mode=int(plan.chosen),
+                                          render_ms=round(render_ms, 3),
+                                          inference_ms=round(float(plan.inference_ms), 3)))
+            before = self.position
+            stop = self._follow(path.positions, max_m=REPLAN_EVERY_M)
+            if stop:
+                return stop
+            if np.linalg.norm(self.position - before) < MIN_PROGRESS_M:
+                return "the policy's plan does not move the vehicle"
+        return f"gave up after {MAX_PLANS} plans"
+
+    def _follow(self, positions: np.ndarray, max_m: float | None = None) -> str:
+        """Fly along ``positions`` (up to ``max_m`` of arc); a non-empty return ends the flight."""
+        dense = densify(np.vstack([self.position, positions]), self.step_m)
+        steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(steps)])
+        end = arc[-1] if max_m is None else min(arc[-1], max_m)
+        emap = self.manager.service.emap
+        for s in np.arange(self.step_m, end + 1e-9, self.step_m):
+            if self.manager.stopping:
+                return "server shutting down"
+            point = np.array([np.interp(s, arc, dense[:, k]) for k in range(3)])
+            heading = travel_quaternion(self.position, point)
+            self.position, self.quaternion = point, heading
+            self.t += self.dt
+            ground = float(emap.elevation(point[0], point[1]))
+            if point[2] <= ground:
+                return f"hit the terrain at ({point[0]:.1f}, {point[1]:.1f})"
+            self._pose()
+            time.sleep(self.period_s)
+        return ""
+
+    def _pose(self, done: bool = False, reason: str = "") -> None:
+        self.manager.publish(f"vehicle/{self.vehicle_id}/pose", VehiclePose(
+            self.vehicle_id, next(self.seq), round(self.t, 6), self.position.tolist(),
+            np.asarray(self.quaternion, dtype=np.float64).tolist(), done, reason))
+
+    def _announce(self, reply: PlanReply) -> None:
+        self.manager.publish(f"vehicle/{self.vehicle_id}/plan",
+                             VehiclePlan(self.vehicle_id, next(self.plan_seq), round(self.t, 6), reply))
+
+
+def travel_quaternion(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Attitude flying from ``a`` to ``b``: yaw and flight-path pitch of the segment, no roll."""
+    d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
+    return quaternion_from_euler(0.0, float(np.arctan2(d[2], np.hypot(d[0], d[1]))), float(np.arctan2(d[1], d[0])))

@@ -1,0 +1,410 @@
+"""The wire schema: every message the planning server sends or receives, and nothing else.
+
+Each message is a dataclass whose fields carry a docstring; choices are ``Literal``; arrays are
+nested JSON lists with their shape in the docstring. zenoh and HTTP carry the same JSON, so a
+client in any language needs only this page. Frames follow SPEC: metres, radians, x east, y north,
+z up and absolute (not above ground), yaw from +x counter-clockwise, quaternions ``wxyz``.
+
+Decoding validates every field against its annotation and raises :class:`MessageError` with the
+field's dotted path (``start.x must be a finite number, got 'a'``), so an error reply can say
+exactly what was wrong.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+import types
+import typing
+import zlib
+from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass
+from typing import Any, Literal, TypeVar, Union
+
+import numpy as np
+
+from terrains.elevation_map import ElevationMap
+from terrains.errors import NoeError
+
+MAX_REQUEST_BYTES = 64 * 1024
+"""Largest request payload accepted; a plan request is a few hundred bytes."""
+
+Planner = Literal["expert", "bc", "ours"]
+"""The three planners of SPEC: the OMPL expert and the two student policies."""
+
+PLANNERS: tuple[str, ...] = typing.get_args(Planner)
+
+M = TypeVar("M", bound="Message")
+
+
+class MessageError(NoeError):
+    """A payload that does not match the schema; the message names the bad field."""
+
+
+class Message:
+    """Mixin: JSON (de)serialisation with validation driven by the field annotations."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)  # type: ignore[call-overload]
+
+    def to_json(self) -> bytes:
+        return json.dumps(self.to_dict(), allow_nan=False, separators=(",", ":")).encode()
+
+    @classmethod
+    def from_dict(cls: type[M], raw: Any, path: str = "") -> M:
+        return _decode_dataclass(cls, raw, path)
+
+    @classmethod
+    def from_json(cls: type[M], payload: bytes | str | None, max_bytes: int | None = None) -> M:
+        """Parse and validate; ``max_bytes`` guards request payloads against oversized input."""
+        if payload is None or len(payload) == 0:
+            raise MessageError(f"empty payload: expected a JSON {cls.__name__}")
+        if max_bytes is not None and len(payload) > max_bytes:
+            raise MessageError(f"payload of {len(payload)} bytes exceeds the limit of {max_bytes} bytes")
+        try:
+            raw = json.loads(payload)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise MessageError(f"malformed JSON: {exc}") from None
+        return cls.from_dict(raw)
+
+
+# -- requests -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StartPose(Message):
+    """Where a plan starts."""
+
+    x: float
+    """East, metres from the map's south-west corner."""
+    y: float
+    """North, metres from the map's south-west corner."""
+    z: float | None = None
+    """Absolute altitude; ``None`` puts it at the middle of the two elevation layers."""
+    yaw: float | None = None
+    """Expert only: heading from +x, counter-clockwise; ``None`` faces the goal. Policies always face
+    the goal at the start (the paper's protocol, and how they were trained)."""
+
+
+@dataclass(frozen=True)
+class GoalPoint(Message):
+    """Where a plan ends."""
+
+    x: float
+    """East, metres."""
+    y: float
+    """North, metres."""
+    z: float | None = None
+    """Absolute altitude; ``None`` puts it at the middle of the two elevation layers."""
+
+
+@dataclass(frozen=True)
+class PlanRequest(Message):
+    """``noe/plan`` and ``POST /plan``: plan one path from start to goal."""
+
+    planner: Planner
+    """Which planner answers."""
+    start: StartPose
+    """Start pose."""
+    goal: GoalPoint
+    """Goal point."""
+    timeout_s: float | None = None
+    """Seconds: the expert plans this long (the reply may take up to 15 s more, then it is an error);
+    a policy plan not done within it is an error. ``None``: the server's default."""
+    include_images: bool = False
+    """Policies only: also return the camera images the plan was made from (base64 PNG)."""
+    seed: int = 0
+    """Expert only: the RRT* random seed, so a request can be repeated exactly."""
+
+
+@dataclass(frozen=True)
+class FlightRequest(Message):
+    """``noe/fly`` and ``POST /fly``: a simulated vehicle flies from start to goal."""
+
+    planner: Planner
+    """``bc``/``ours`` re-plan from renders at the vehicle's pose (receding horizon); ``expert`` plans once."""
+    start: StartPose
+    """Start pose."""
+    goal: GoalPoint
+    """Goal point; the flight ends within the goal tolerance of it."""
+    speed_mps: float | None = None
+    """Flight speed; ``None``: the expert's cruise speed (5 m/s)."""
+    rate_hz: float = 20.0
+    """Pose publications per second of simulated time."""
+    time_scale: float = 1.0
+    """Simulated seconds per wall-clock second (``> 1`` flies faster than real time)."""
+    timeout_s: float | None = None
+    """Budget of each plan the flight makes. ``None``: server default."""
+
+
+# -- replies ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ErrorReply(Message):
+    """Sent instead of a reply (zenoh ``reply_err``, HTTP 4xx/5xx) when a request fails."""
+
+    error: str
+    """One line saying what was wrong."""
+
+
+@dataclass(frozen=True)
+class PlanImages(Message):
+    """The inputs and the depth prediction of a policy plan, each a base64 PNG."""
+
+    rgb_forward: str
+    """Forward camera, 8-bit RGB PNG (H, W, 3)."""
+    rgb_tilted: str
+    """Camera tilted down 30 degrees, 8-bit RGB PNG (H, W, 3)."""
+    depth: str
+    """Rendered (ground truth) forward depth, 16-bit grey PNG: metres = value / 65535 * ``depth_max_m``."""
+    predicted_depth: str
+    """The policy's predicted forward depth, encoded like ``depth``."""
+    depth_max_m: float
+    """Depth that the 16-bit value 65535 stands for (the camera's far clip)."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Decoded images: uint8 (H, W, 3) RGB, float32 (H, W) depth in metres."""
+        return {
+            "rgb_forward": decode_png(self.rgb_forward),
+            "rgb_tilted": decode_png(self.rgb_tilted),
+            "depth": decode_png(self.depth).astype(np.float32) / 65535.0 * self.depth_max_m,
+            "predicted_depth": decode_png(self.predicted_depth).astype(np.float32) / 65535.0 * self.depth_max_m,
+        }
+
+
+@dataclass(frozen=True)
+class PlanReply(Message):
+    """A planned path: SPEC's ``path.json`` form plus the request id and, for policies, the modes."""
+
+    request_id: str
+    """Unique per request, echoed in logs and metrics."""
+    planner: Planner
+    """Which planner made it."""
+    feasible: bool
+    """False when the planner found no path (then ``reason`` says why)."""
+    waypoints: list[list[float]]
+    """(T, 3) world positions; the expert's at 0.15 m spacing, a policy's the start then N_T waypoints."""
+    length_m: float
+    """Length of the polyline through ``waypoints``."""
+    mean_z_m: float | None
+    """Mean absolute altitude along the densely interpolated path; ``None`` when there is no path."""
+    min_clearance_m: float | None
+    """Smallest height above terrain along the dense path; negative hits the terrain; ``None``: no path."""
+    planning_time_s: float
+    """Server-side time to make the plan (rendering included for policies)."""
+    reason: str = ""
+    """Why the path is infeasible; empty otherwise."""
+    mean_agl_m: float | None = None
+    """Mean height above ground along the path."""
+    quaternions_wxyz: list[list[float]] | None = None
+    """(T, 4) body-to-world attitude at each waypoint."""
+    modes: list[list[list[float]]] | None = None
+    """Policies: (M, N_T, 3) all candidate paths in world coordinates."""
+    mode_costs: list[float] | None = None
+    """Policies: (M,) predicted collision cost of each mode; the lowest is flown."""
+    chosen_mode: int | None = None
+    """Policies: index into ``modes`` of the path in ``waypoints``."""
+    render_ms: float | None = None
+    """Policies: time spent rendering the two cameras."""
+    inference_ms: float | None = None
+    """Policies: time spent in the network."""
+    images: PlanImages | None = None
+    """Policies, when the request set ``include_images``."""
+
+
+@dataclass(frozen=True)
+class Health(Message):
+    """``noe/health`` and ``GET /healthz``."""
+
+    version: str
+    """noe's package version."""
+    planners: list[str]
+    """Planners that can answer now."""
+    missing: dict[str, str]
+    """Planners that cannot, with the reason (e.g. no checkpoint)."""
+    terrain_id: str
+    """Short sha256 of the terrain grid and resolution."""
+    terrain_size_m: list[float]
+    """(east, north) extent of the terrain."""
+    prefix: str
+    """zenoh key prefix the server answers under."""
+    flights_active: int
+    """Simulated vehicles flying now."""
+    uptime_s: float
+    """Seconds since the server started."""
+    preset: str | None = None
+    """Configuration preset of the loaded policies (``lite``/``paper``), if any."""
+
+
+@dataclass(frozen=True)
+class FlightStarted(Message):
+    """Reply to a flight request: where to listen."""
+
+    vehicle_id: str
+    """Identifies the vehicle in the key expressions below."""
+    pose_key: str
+    """Key expression of its :class:`VehiclePose` publications."""
+    plan_key: str
+    """Key expression of its :class:`VehiclePlan` publications."""
+
+
+@dataclass(frozen=True)
+class VehiclePose(Message):
+    """Published on ``<prefix>/vehicle/<id>/pose`` at the flight's rate, in order."""
+
+    vehicle_id: str
+    """The flying vehicle."""
+    seq: int
+    """0, 1, 2, ... with no gaps; a receiver can detect loss and order."""
+    t: float
+    """Simulated seconds since take-off."""
+    position: list[float]
+    """(3,) world position."""
+    quaternion_wxyz: list[float]
+    """(4,) body-to-world attitude (body x along the velocity)."""
+    done: bool = False
+    """True on the last pose of the flight."""
+    reason: str = ""
+    """On the last pose: ``reached goal`` or why the flight stopped."""
+
+
+@dataclass(frozen=True)
+class VehiclePlan(Message):
+    """Published on ``<prefix>/vehicle/<id>/plan`` each time the vehicle (re-)plans."""
+
+    vehicle_id: str
+    """The flying vehicle."""
+    seq: int
+    """0, 1, 2, ... per vehicle."""
+    t: float
+    """Simulated seconds since take-off when the plan was made."""
+    plan: PlanReply
+    """The plan, as ``noe/plan`` would have returned it."""
+
+
+@dataclass(frozen=True)
+class TerrainReply(Message):
+    """``noe/terrain`` and ``GET /terrain``: the elevation grid, for drawing and client-side checks."""
+
+    terrain_id: str
+    """Short sha256 of the grid and resolution."""
+    resolution_m: float
+    """Grid spacing in metres."""
+    shape: list[int]
+    """(ny, nx) node counts; node [i, j] is at x = j * resolution, y = i * resolution."""
+    elevations_zlib_b64: str
+    """The (ny, nx) grid as little-endian float32, row 0 southern, zlib-compressed, base64."""
+    train_rects: list[list[float]]
+    """(K, 4) rectangles (x_min, y_min, x_max, y_max) of the training quarter, where data was collected."""
+    unseen_rects: list[list[float]]
+    """(K, 4) rectangles of the unseen region (the rest of the map), where policies are evaluated."""
+
+    @classmethod
+    def of(cls, emap: ElevationMap, terrain_id: str, train_rects: Any, unseen_rects: Any) -> TerrainReply:
+        raw = np.ascontiguousarray(emap.elevations, dtype="<f4").tobytes()
+        return cls(terrain_id, emap.resolution_m, list(emap.shape), base64.b64encode(zlib.compress(raw, 6)).decode(),
+                   [list(map(float, r)) for r in train_rects], [list(map(float, r)) for r in unseen_rects])
+
+    def elevation_map(self) -> ElevationMap:
+        raw = zlib.decompress(base64.b64decode(self.elevations_zlib_b64))
+        grid = np.frombuffer(raw, dtype="<f4").reshape(self.shape)
+        return ElevationMap(grid.astype(np.float32), self.resolution_m)
+
+
+# -- images -------------------------------------------------------------------------------------
+
+
+def encode_png(image: np.ndarray) -> str:
+    """Base64 PNG of a uint8 (H, W, 3) RGB or a uint16 (H, W) grey image."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return base64.b64encode(buffer.getvalue()).decode()
+
+
+def decode_png(data: str) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(data))))
+
+
+def encode_depth_png(depth_m: np.ndarray, depth_max_m: float) -> str:
+    """Depth in metres as the 16-bit PNG that :class:`PlanImages` documents."""
+    scaled = np.clip(np.asarray(depth_m, dtype=np.float64) / depth_max_m, 0.0, 1.0) * 65535.0
+    return encode_png(np.round(scaled).astype(np.uint16))
+
+
+# -- validation ---------------------------------------------------------------------------------
+
+
+def _decode_dataclass(cls: type[M], raw: Any, path: str) -> M:
+    where = path or cls.__name__
+    if not isinstance(raw, dict):
+        raise MessageError(f"{where} must be a JSON object, got {_short(raw)}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise MessageError(f"{where}: unknown field {unknown[0]!r} (expected {', '.join(sorted(known))})")
+    values = {}
+    for f in fields(cls):  # type: ignore[arg-type]
+        name = f"{path}.{f.name}" if path else f.name
+        if f.name not in raw:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise MessageError(f"missing field {name!r}")
+            continue
+        values[f.name] = _decode(hints[f.name], raw[f.name], name)
+    return cls(**values)
+
+
+def _decode(tp: Any, value: Any, name: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _decode(inner, value, name)
+    if origin is Literal:
+        if value not in args:
+            raise MessageError(f"{name} must be one of {', '.join(map(repr, args))}, got {_short(value)}")
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise MessageError(f"{name} must be a list, got {_short(value)}")
+        return [_decode(args[0], v, f"{name}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise MessageError(f"{name} must be an object, got {_short(value)}")
+        return {str(k): _decode(args[1], v, f"{name}.{k}") for k, v in value.items()}
+    if is_dataclass(tp):
+        return _decode_dataclass(tp, value, name)
+    return _decode_scalar(tp, value, name)
+
+
+def _decode_scalar(tp: Any, value: Any, name: str) -> Any:
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise MessageError(f"{name} must be true or false, got {_short(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise MessageError(f"{name} must be an integer, got {_short(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise MessageError(f"{name} must be a finite number, got {_short(value)}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise MessageError(f"{name} must be a string, got {_short(value)}")
+        return value
+    raise TypeError(f"schema type {tp!r} of {name} is not supported")
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+

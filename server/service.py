@@ -1,0 +1,426 @@
+"""The planning service: terrain, expert and policies behind one ``plan`` call, with no transport.
+
+zenoh and HTTP are thin adapters around :class:`PlanningService`; both call :meth:`plan_payload`
+from their own threads and turn :class:`RequestError` into an error reply.
+
+Concurrency (why it looks like this):
+
+- The expert's ``solve()`` holds the GIL for its whole budget (STACK.md), so it runs in a process
+  pool (``expert_workers`` processes, each building its :class:`models.expert.ExpertPlanner` once).
+  A request waits at most its budget plus ``EXPERT_GRACE_S``; if the pool is busy longer, it gets
+  a timeout error and its job is cancelled if it has not started.
+- Policy plans (render two cameras, one forward pass) run in their own thread pool, so they never
+  queue behind an expert. MuJoCo's GL context belongs to the thread that made it, so each policy
+  thread builds its own :class:`terrains.rendering.TerrainRenderer` on first use and reuses it:
+  building one (uploading the heightfield) costs far more than a frame.
+- Software rendering dominates a policy plan (about 0.1 s for the two cameras at the training
+  renderer's detail, against ~10 ms of inference). The server renders with the same
+  :class:`~terrains.rendering.TerrainRenderer` as ``noe collect`` (same scene, texture, culling),
+  one per thread and reused (one render at a time: see ``_GL_LOCK``), with its level of detail set by :mod:`server.render_detail`: as
+  coarse as the map allows while every height stays within one pixel of the full-resolution
+  mesh. ``render_mode="training"`` uses the training setting, ``"full"`` every visible cell.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from models.config import PRESETS, ExpertConfig
+from models.path import PlannedPath, Waypoint
+from terrains import ElevationLayers, ElevationMap, TerrainSplit, terrain_id
+from terrains.errors import NoeError
+
+from .messages import (
+    MAX_REQUEST_BYTES,
+    PLANNERS,
+    GoalPoint,
+    Health,
+    MessageError,
+    PlanImages,
+    PlanReply,
+    PlanRequest,
+    StartPose,
+    TerrainReply,
+    encode_depth_png,
+    encode_png,
+)
+from .metrics import Metrics
+
+EXPERT_GRACE_S = 15.0
+"""Beyond its budget, how long an expert request may take (worker start, layers, sampling the path)."""
+MAX_TIMEOUT_S = 600.0
+"""Largest per-request budget accepted."""
+POLICY_TIMEOUT_S = 10.0
+"""Default wait for a policy plan (one is about 0.1 s; this only bounds a stuck queue)."""
+SHIPPED_CHECKPOINTS = Path(__file__).resolve().parent.parent / "models" / "checkpoints"
+"""Where ``bc.pt`` and ``ours.pt`` are looked for when no path is given."""
+
+
+RenderMode = Literal["subpixel", "training", "full"]
+"""Policy cameras: mesh detail within a pixel of the map (default), the training renderer's, or every cell."""
+
+
+class RequestError(NoeError):
+    """A request that cannot be answered; ``status`` is the HTTP status it maps to."""
+
+    def __init__(self, message: str, status: int = 400) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class ResolvedPlan:
+    """A request turned into world coordinates, ready for a planner."""
+
+    planner: str
+    start: np.ndarray
+    """(3,) world start, z resolved."""
+    goal: np.ndarray
+    """(3,) world goal, z resolved."""
+    start_yaw: float | None
+    timeout_s: float
+    include_images: bool
+    seed: int
+
+
+class PlanningService:
+    """Holds one terrain, the expert pool and the loaded policies; answers plan requests."""
+
+    def __init__(self, emap: ElevationMap, *, expert: ExpertConfig | None = None,
+                 policies: dict[str, str | Path] | None = None, expert_workers: int = 1,
+                 policy_workers: int = 2, prefix: str = "noe", render_mode: RenderMode = "subpixel") -> None:
+        self.emap = emap
+        self.render_mode = render_mode
+        self.lod_pixels = _lod_pixels(emap, render_mode)
+        """The policy renderers' level of detail (see :mod:`server.render_detail`)."""
+        self.terrain_id = terrain_id(emap)
+        self.prefix = prefix
+        self.metrics = Metrics()
+        self.flights_active = 0
+        """Set by the flight manager; reported in health."""
+        self._started = time.monotonic()
+        self.missing: dict[str, str] = {}
+        self.policies: dict[str, Any] = {}
+        for name, path in (policies or {}).items():
+            self._load_policy(name, Path(path))
+        first = next(iter(self.policies.values()), None)
+        self.preset = first.config.preset if first is not None else None
+        self.expert_config = expert or (first.config.expert if first is not None else PRESETS["lite"].expert)
+        self.layers = ElevationLayers.build(emap, self.expert_config.min_clearance_m,
+                                            self.expert_config.max_clearance_m, self.expert_config.clearance_mode)
+        self._expert_workers = expert_workers
+        self._expert_pool: cf.ProcessPoolExecutor | None = None
+        self._expert_lock = threading.Lock()
+        self._start_expert_pool()
+        self._policy_workers = policy_workers
+        self._policy_pool = cf.ThreadPoolExecutor(policy_workers, thread_name_prefix="noe-policy")
+        self._local = threading.local()
+
+    # -- set-up -----------------------------------------------------------------------------
+
+    def _load_policy(self, name: str, path: Path) -> None:
+        if not path.exists():
+            self.missing[name] = f"no checkpoint at {path}"
+            return
+        try:
+            from models.inference import PolicyPlanner
+
+            policy = PolicyPlanner.load(path)
+        except NoeError as exc:
+            self.missing[name] = f"checkpoint {path} refused: {exc}"
+            return
+        if policy.method != name:
+            self.missing[name] = f"checkpoint {path} was trained as {policy.method!r}, not {name!r}"
+            return
+        self.policies[name] = policy
+
+    def _start_expert_pool(self) -> None:
+        try:
+            import models.expert  # noqa: F401  (fail here, not in a worker)
+        except ImportError as exc:
+            self.missing["expert"] = f"the expert cannot be imported: {exc}"
+            return
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process with zenoh/GL threads
+        self._expert_pool = cf.ProcessPoolExecutor(
+            self._expert_workers, mp_context=ctx, initializer=_init_expert_worker,
+            initargs=(np.asarray(self.emap.elevations), self.emap.resolution_m, self.expert_config))
+        self._expert_pool.submit(_expert_worker_ready)  # start the workers now, not on the first request
+
+    def warm_up(self) -> None:
+        """Build every policy thread's renderers and run each policy once, so that the first request
+        does not pay for GL set-up and torch's first call (seconds, against milliseconds a plan)."""
+        if not self.policies:
+            return
+        barrier = threading.Barrier(self._policy_workers)
+        size_x, size_y = self.emap.size_m
+        start, goal = np.array([0.25 * size_x, 0.5 * size_y]), np.array([0.75 * size_x, 0.5 * size_y])
+        start3 = np.append(start, self.layers.middle(*start))
+        goal3 = np.append(goal, self.layers.middle(*goal))
+
+        def warm() -> None:
+            for name in self.policies:
+                self.policy_plan(name, start3, goal3)
+            barrier.wait(timeout=120)  # hold this thread so that the next job starts another
+
+        for future in [self._policy_pool.submit(warm) for _ in range(self._policy_workers)]:
+            future.result()
+
+    @property
+    def planners(self) -> list[str]:
+        """Planners that can answer now."""
+        loaded = [] if "expert" in self.missing else ["expert"]
+        return loaded + [name for name in PLANNERS if name in self.policies]
+
+    # -- queries ----------------------------------------------------------------------------
+
+    def health(self) -> Health:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            noe_version = version("noe")
+        except PackageNotFoundError:
+            noe_version = "unknown"
+        return Health(noe_version, self.planners, dict(self.missing), self.terrain_id, list(self.emap.size_m),
+                      self.prefix, self.flights_active, round(time.monotonic() - self._started, 3), self.preset)
+
+    def terrain(self) -> TerrainReply:
+        split = TerrainSplit.of(self.emap)
+        return TerrainReply.of(self.emap, self.terrain_id, split.train.rects, split.unseen.rects)
+
+    def plan_payload(self, payload: bytes | None) -> PlanReply:
+        """Parse, validate and answer a JSON plan request; every failure is a :class:`RequestError`."""
+        t0 = time.perf_counter()
+        try:
+            request = PlanRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
+        except MessageError as exc:
+            status = 413 if "exceeds the limit" in str(exc) else 400
+            self.metrics.record("invalid", False, time.perf_counter() - t0)
+            raise RequestError(str(exc), status) from None
+        return self.plan(request)
+
+    def plan(self, request: PlanRequest) -> PlanReply:
+        """Answer one request, recording its latency; raises :class:`RequestError`."""
+        t0 = time.perf_counter()
+        ok = False
+        try:
+            reply = self._plan(self.resolve(request), uuid.uuid4().hex[:12])
+            ok = True
+            return reply
+        finally:
+            self.metrics.record(request.planner, ok, time.perf_counter() - t0)
+
+    def _plan(self, job: ResolvedPlan, request_id: str) -> PlanReply:
+        if job.planner == "expert":
+            return self._expert_reply(job, request_id)
+        future = self._policy_pool.submit(self._policy_reply, job, request_id)
+        try:
+            return future.result(timeout=job.timeout_s)
+        except cf.TimeoutError:
+            future.cancel()
+            raise RequestError(f"{job.planner} plan timed out after {job.timeout_s:g} s", 504) from None
+
+    # -- validation -------------------------------------------------------------------------
+
+    def resolve(self, request: PlanRequest | Any) -> ResolvedPlan:
+        """World start and goal of a plan or flight request; bad values are a :class:`RequestError`."""
+        if request.planner not in self.planners:
+            why = self.missing.get(request.planner, "not configured")
+            raise RequestError(f"planner {request.planner!r} is not available: {why}", 503)
+        start = self._point("start", request.start)
+        goal = self._point("goal", request.goal)
+        distance = float(np.hypot(*(goal[:2] - start[:2])))
+        if distance < self.expert_config.goal_tolerance_m:
+            raise RequestError(f"start and goal are {distance:.2f} m apart: nothing to plan")
+        default = self.expert_config.time_budget_s if request.planner == "expert" else POLICY_TIMEOUT_S
+        timeout = default if request.timeout_s is None else request.timeout_s
+        if not 0 < timeout <= MAX_TIMEOUT_S:
+            raise RequestError(f"timeout_s must be in (0, {MAX_TIMEOUT_S:g}] s, got {timeout:g}")
+        return ResolvedPlan(request.planner, start, goal, getattr(request.start, "yaw", None), float(timeout),
+                            bool(getattr(request, "include_images", False)), int(getattr(request, "seed", 0)))
+
+    def _point(self, name: str, point: StartPose | GoalPoint) -> np.ndarray:
+        sx, sy = self.emap.size_m
+        if not self.emap.contains(point.x, point.y):
+            raise RequestError(f"{name} ({point.x:g}, {point.y:g}) is outside the map "
+                               f"(0..{sx:g} m east, 0..{sy:g} m north)")
+        ground = float(self.emap.elevation(point.x, point.y))
+        if point.z is None:
+            z = float(self.layers.middle(point.x, point.y))
+        elif point.z <= ground:
+            raise RequestError(f"{name}.z = {point.z:g} m is under the terrain ({ground:.2f} m at "
+                               f"({point.x:g}, {point.y:g}))")
+        else:
+            z = point.z
+        return np.array([point.x, point.y, z])
+
+    # -- planners ---------------------------------------------------------------------------
+
+    def _expert_reply(self, job: ResolvedPlan, request_id: str) -> PlanReply:
+        start = Waypoint(*job.start, yaw=job.start_yaw)
+        goal = Waypoint(*job.goal)
+        with self._expert_lock:
+            pool = self._expert_pool
+            if pool is None:
+                raise RequestError("the planning service is shut down", 503)
+            future = pool.submit(_run_expert, start, goal, job.timeout_s, job.seed)
+        try:
+            path = future.result(timeout=job.timeout_s + EXPERT_GRACE_S)
+        except cf.TimeoutError:
+            future.cancel()
+            raise RequestError(f"expert timed out after {job.timeout_s + EXPERT_GRACE_S:g} s "
+                               "(other expert requests may be ahead of it)", 504) from None
+        except cf.process.BrokenProcessPool:
+            self._restart_expert_pool(pool)
+            raise RequestError("the expert worker crashed; it has been restarted", 500) from None
+        except NoeError as exc:
+            raise RequestError(f"expert: {exc}") from None
+        return self.reply_for(request_id, path)
+
+    def _restart_expert_pool(self, broken: cf.ProcessPoolExecutor) -> None:
+        with self._expert_lock:
+            if self._expert_pool is broken:
+                broken.shutdown(wait=False, cancel_futures=True)
+                self._start_expert_pool()
+
+    def policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, Any, Any, float]:
+        """(path, policy plan, images, render ms) from ``start`` facing ``goal``, on this thread's renderer."""
+        policy = self.policies[name]
+        renderer = _TimedRenderer(self._renderer(policy.config.camera))
+        path, plan, images = policy.plan_to_goal(renderer, start, goal)
+        return path, plan, images, renderer.elapsed_ms
+
+    def submit_policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray) -> cf.Future:
+        """:meth:`policy_plan` on the policy pool (for flights, which must not render on their own thread)."""
+        return self._policy_pool.submit(self.policy_plan, name, start, goal)
+
+    def _policy_reply(self, job: ResolvedPlan, request_id: str) -> PlanReply:
+        t0 = time.perf_counter()
+        path, plan, images, render_ms = self.policy_plan(job.planner, job.start, job.goal)
+        path.planning_time_s = time.perf_counter() - t0
+        extra: dict[str, Any] = {
+            "modes": np.asarray(plan.modes).tolist(),
+            "mode_costs": np.asarray(plan.costs, dtype=np.float64).tolist(),
+            "chosen_mode": int(plan.chosen),
+            "render_ms": round(render_ms, 3),
+            "inference_ms": round(float(plan.inference_ms), 3),
+        }
+        if job.include_images:
+            extra["images"] = self._images(job.planner, images, plan)
+        return self.reply_for(request_id, path, **extra)
+
+    def _images(self, name: str, images: Any, plan: Any) -> PlanImages:
+        config = self.policies[name].config
+        far = config.camera.max_depth_m
+        predicted = np.asarray(plan.depth_m, dtype=np.float64)
+        return PlanImages(encode_png(images.rgb_forward), encode_png(images.rgb_tilted),
+                          encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)
+
+    def _renderer(self, camera: Any) -> Any:
+        cache = getattr(self._local, "renderers", None)
+        if cache is None:
+            cache = self._local.renderers = {}
+        if camera not in cache:
+            from terrains.rendering import TerrainRenderer
+
+            with _GL_LOCK:
+                cache[camera] = TerrainRenderer(self.emap, camera, lod_pixels=self.lod_pixels)
+        return cache[camera]
+
+    def reply_for(self, request_id: str, path: PlannedPath, **extra: Any) -> PlanReply:
+        """The wire form of a planner's answer, with its metrics on this terrain."""
+        doc = path.to_json(self.emap)
+        metrics = path.metrics(self.emap)
+        mean_agl = metrics.mean_agl_m if np.isfinite(metrics.mean_agl_m) else None
+        return PlanReply(
+            request_id=request_id, planner=path.planner, feasible=doc["feasible"], waypoints=doc["waypoints"],
+            length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],
+            planning_time_s=doc["planning_time_s"], reason=path.reason, mean_agl_m=mean_agl,
+            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), **extra)
+
+    def close(self) -> None:
+        """Stop the pools: queued work is cancelled and running expert workers are terminated, so
+        that shutdown does not wait out an expert's budget (their requests get an error reply)."""
+        with self._expert_lock:
+            pool, self._expert_pool = self._expert_pool, None
+        if pool is not None:
+            workers = list(getattr(pool, "_processes", {}).values())  # no public terminate before 3.14
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in workers:
+                process.terminate()
+        self._policy_pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> PlanningService:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_GL_LOCK = threading.Lock()
+"""One render at a time per process: Mesa's llvmpipe segfaulted (in libLLVM) in one of five
+benchmark runs with two threads rendering at once. Inference still overlaps with rendering."""
+
+
+class _TimedRenderer:
+    """Wraps a renderer to measure the time a plan spends rendering."""
+
+    def __init__(self, renderer: Any) -> None:
+        self._renderer = renderer
+        self.camera = renderer.camera
+        self.emap = renderer.emap
+        self.elapsed_ms = 0.0
+
+    def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray) -> Any:
+        with _GL_LOCK:
+            t0 = time.perf_counter()
+            images = self._renderer.render(position, quaternion_wxyz)
+            self.elapsed_ms += 1e3 * (time.perf_counter() - t0)
+        return images
+
+
+# -- expert worker process --------------------------------------------------------------------
+
+_EXPERT: Any = None
+
+
+EXPERT_NICENESS = 10
+"""Expert workers run at a lower CPU priority: on 2 cores a policy plan (interactive, ~30 ms) would
+otherwise share a core with an expert that is using its whole budget anyway."""
+
+
+def _init_expert_worker(elevations: np.ndarray, resolution_m: float, config: ExpertConfig) -> None:
+    global _EXPERT
+    import os
+
+    from models.expert import ExpertPlanner
+
+    os.nice(EXPERT_NICENESS)
+
+    _EXPERT = ExpertPlanner(ElevationMap(elevations, resolution_m), config)
+
+
+def _expert_worker_ready() -> bool:
+    return _EXPERT is not None
+
+
+def _run_expert(start: Waypoint, goal: Waypoint, time_s: float, seed: int) -> PlannedPath:
+    return _EXPERT.plan(start, goal, time_s=time_s, seed=seed)
+
+
+def _lod_pixels(emap: ElevationMap, mode: str) -> float:
+    from terrains.rendering import LOD_PIXELS
+
+    from .render_detail import sub_pixel_lod_pixels
+
+    if mode not in ("subpixel", "training", "full"):
+        raise NoeError(f"render mode must be subpixel, training or full, got {mode!r}")
+    return {"subpixel": sub_pixel_lod_pixels, "training": lambda _: LOD_PIXELS, "full": lambda _: 0.0}[mode](emap)

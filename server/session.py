@@ -1,0 +1,153 @@
+"""zenoh session settings, shared by the server and its clients, and their TOML form.
+
+Everything binds to loopback unless configured otherwise (STACK.md: a peer's default listen
+binds every interface, so the listen endpoint is always set explicitly) and multicast scouting
+is off, so two servers on one machine never find each other by accident.
+
+A ``noe.toml`` for ``noe serve --config``::
+
+    [zenoh]
+    mode = "peer"                        # peer | router | client
+    listen = ["tcp/127.0.0.1:7447"]
+    connect = []
+    prefix = "noe"
+    multicast_scouting = false
+
+    [http]
+    host = "127.0.0.1"
+    port = 8765                          # 0 turns HTTP off
+
+    [planners]
+    bc = "models/checkpoints/bc.pt"
+    ours = "models/checkpoints/ours.pt"
+    expert_workers = 1
+    policy_workers = 2
+    render = "subpixel"                  # subpixel | training | full
+    terrain = ""                         # empty: the embedded default terrain
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import tomllib
+
+from terrains.errors import NoeError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""Where the server listens and clients connect by default (SPEC "Wire interface")."""
+
+SessionMode = Literal["peer", "router", "client"]
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How a zenoh session is opened."""
+
+    mode: SessionMode = "peer"
+    """zenoh session mode; the server is a peer (or a router), clients are clients."""
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    """Endpoints to listen on; always explicit, never every interface."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to (a router, or another peer)."""
+    prefix: str = "noe"
+    """Key-expression prefix: ``<prefix>/plan``, ``<prefix>/vehicle/<id>/pose``, ..."""
+    multicast_scouting: bool = False
+    """Discover peers by UDP multicast; off so that nothing is found by accident."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "router", "client"):
+            raise NoeError(f"zenoh mode must be peer, router or client, got {self.mode!r}")
+        if not self.prefix or self.prefix.startswith("/") or self.prefix.endswith("/") or "*" in self.prefix:
+            raise NoeError(f"key prefix must be a plain key like 'noe' or 'fleet/noe', got {self.prefix!r}")
+        if self.mode == "client" and not self.connect:
+            raise NoeError("a zenoh client needs at least one connect endpoint")
+        for endpoint in (*self.listen, *self.connect):
+            if "/" not in endpoint:
+                raise NoeError(f"zenoh endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+
+    def open(self) -> Any:
+        """An open ``zenoh.Session``; the caller closes it."""
+        import zenoh
+
+        config = zenoh.Config()
+        config.insert_json5("mode", json.dumps(self.mode))
+        config.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode != "client" else []))
+        config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise NoeError(f"cannot open the zenoh session ({self.mode}, listen {list(self.listen)}, "
+                           f"connect {list(self.connect)}): {exc}") from None
+
+
+@dataclass(frozen=True)
+class ServerSettings:
+    """Everything ``noe serve`` is configured with: TOML file first, then flags."""
+
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    """The server's zenoh session."""
+    http_host: str = "127.0.0.1"
+    """HTTP bind address; loopback by default."""
+    http_port: int = 8765
+    """HTTP port; 0 turns the HTTP server off."""
+    terrain: str = ""
+    """Terrain file (GeoTIFF, .npy, .npz); empty: the embedded default terrain."""
+    bc: str = ""
+    """BC checkpoint; empty: ``models/checkpoints/bc.pt`` if it exists."""
+    ours: str = ""
+    """Combined-method checkpoint; empty: ``models/checkpoints/ours.pt`` if it exists."""
+    expert_workers: int = 1
+    """Processes that run the expert (each holds the GIL while it solves)."""
+    policy_workers: int = 2
+    """Threads that render and run the policies, each with its own renderer."""
+    render: Literal["subpixel", "training", "full"] = "subpixel"
+    """Policy cameras' mesh detail: within a pixel of the map (fastest), the training renderer's, or every cell."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.http_port < 65536:
+            raise NoeError(f"http port must be in 0..65535, got {self.http_port}")
+        if self.render not in ("subpixel", "training", "full"):
+            raise NoeError(f"render must be subpixel, training or full, got {self.render!r}")
+        for name in ("expert_workers", "policy_workers"):
+            if getattr(self, name) < 1:
+                raise NoeError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+def load_settings(path: str | Path | None, **overrides: Any) -> ServerSettings:
+    """Settings from a TOML file (or defaults), then ``overrides`` whose value is not None."""
+    raw: dict[str, Any] = {}
+    if path:
+        try:
+            raw = tomllib.loads(Path(path).read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise NoeError(f"config {path}: {exc}") from None
+    unknown = set(raw) - {"zenoh", "http", "planners"}
+    if unknown:
+        raise NoeError(f"config {path}: unknown section [{sorted(unknown)[0]}] (expected zenoh, http, planners)")
+    zenoh_raw = _section(raw, "zenoh", ZenohSettings, path)
+    for key in ("listen", "connect"):
+        if key in zenoh_raw:
+            zenoh_raw[key] = tuple(zenoh_raw[key])
+    http = raw.get("http", {})
+    flat = {**{f"http_{k}": v for k, v in http.items()}, **raw.get("planners", {})}
+    zen_over = {k: v for k, v in overrides.items() if k in {f.name for f in fields(ZenohSettings)} and v is not None}
+    rest = {k: v for k, v in overrides.items() if k not in zen_over and v is not None
+            and k not in {f.name for f in fields(ZenohSettings)}}
+    try:
+        zen = replace(ZenohSettings(**zenoh_raw), **zen_over)
+        return ServerSettings(zenoh=zen, **{**flat, **rest})
+    except TypeError as exc:
+        raise NoeError(f"config {path}: {exc}") from None
+
+
+def _section(raw: dict[str, Any], name: str, cls: type, path: Any) -> dict[str, Any]:
+    section = dict(raw.get(name, {}))
+    unknown = set(section) - {f.name for f in fields(cls)}
+    if unknown:
+        raise NoeError(f"config {path}: unknown key {sorted(unknown)[0]!r} in [{name}]")
+    return section

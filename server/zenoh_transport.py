@@ -1,0 +1,103 @@
+"""The zenoh adapter: queryables and publications around a :class:`PlanningService`.
+
+Key expressions under the prefix (default ``noe``), JSON payloads from :mod:`server.messages`:
+
+- ``noe/plan``    queryable: :class:`PlanRequest` -> :class:`PlanReply`
+- ``noe/health``  queryable: -> :class:`Health`
+- ``noe/terrain`` queryable: -> :class:`TerrainReply`
+- ``noe/fly``     queryable: :class:`FlightRequest` -> :class:`FlightStarted`
+- ``noe/vehicle/<id>/pose`` and ``noe/vehicle/<id>/plan``: publications of each flight
+
+Bad requests get ``reply_err`` with an :class:`ErrorReply`; nothing a request does stops the
+server. zenoh runs queryable callbacks one at a time (STACK.md), so each callback only hands its
+query to a thread pool, which parses, plans and replies: a slow expert plan never holds up a
+policy plan, and a client that has gone away only costs the reply that nobody reads.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from .flight import FlightManager
+from .messages import MAX_REQUEST_BYTES, ErrorReply, FlightRequest, FlightStarted, Message, MessageError
+from .service import PlanningService, RequestError
+from .session import ZenohSettings
+
+log = logging.getLogger(__name__)
+
+QUERY_WORKERS = 32
+"""Queries answered at once; expert requests park a thread each while their worker process solves."""
+
+Handler = Callable[[bytes | None], Message]
+
+
+class ZenohServer:
+    """Opens the server's zenoh session and serves the wire interface until :meth:`close`."""
+
+    def __init__(self, service: PlanningService, settings: ZenohSettings) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.service = service
+        self.settings = settings
+        self.prefix = settings.prefix
+        self.session = settings.open()
+        self._pool = cf.ThreadPoolExecutor(QUERY_WORKERS, thread_name_prefix="noe-query")
+        self.flights = FlightManager(service, self.publish)
+        handlers: dict[str, Handler] = {
+            "plan": service.plan_payload,
+            "health": lambda _payload: service.health(),
+            "terrain": lambda _payload: service.terrain(),
+            "fly": self._fly,
+        }
+        self._queryables = [
+            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(handler))
+            for name, handler in handlers.items()
+        ]
+
+    def _dispatcher(self, handler: Handler) -> Callable[[Any], None]:
+        def on_query(query: Any) -> None:
+            self._pool.submit(self._answer, handler, query)
+
+        return on_query
+
+    def _answer(self, handler: Handler, query: Any) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            reply = handler(payload)
+            query.reply(query.key_expr, reply.to_json(), encoding=self._zenoh.Encoding.APPLICATION_JSON)
+        except RequestError as exc:
+            query.reply_err(ErrorReply(str(exc)).to_json(), encoding=self._zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
+            log.exception("query on %s failed", query.key_expr)
+            query.reply_err(ErrorReply(f"internal error: {type(exc).__name__}: {exc}").to_json(),
+                            encoding=self._zenoh.Encoding.APPLICATION_JSON)
+        finally:
+            query.drop()
+
+    def _fly(self, payload: bytes | None) -> FlightStarted:
+        try:
+            request = FlightRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
+        except MessageError as exc:
+            raise RequestError(str(exc)) from None
+        vehicle_id = self.flights.start(request)
+        base = f"{self.prefix}/vehicle/{vehicle_id}"
+        return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan")
+
+    def publish(self, suffix: str, message: Message) -> None:
+        """Put ``message`` on ``<prefix>/<suffix>``."""
+        if not self.session.is_closed():
+            self.session.put(f"{self.prefix}/{suffix}", message.to_json(),
+                             encoding=self._zenoh.Encoding.APPLICATION_JSON)
+
+    def close(self) -> None:
+        """Stop flights, undeclare and close the session; queries still in hand are dropped unanswered
+        (close the service as well, so that threads waiting on an expert return at once)."""
+        self.flights.close()
+        for queryable in self._queryables:
+            queryable.undeclare()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.session.close()

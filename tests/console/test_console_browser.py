@@ -1,0 +1,281 @@
+"""The console in a real browser, against a real `noe serve` on a small terrain.
+
+The server loads real but untrained ``lite`` policies (saved here the way training saves them),
+so the policy views have real images, depth predictions and modes to show.
+
+System Chromium driven by Playwright (never a downloaded browser), software WebGL. The page is
+the console's own viser server, in this process, so a test can compare what the page shows with
+the replies the console received from the server. Screenshots go to tests/artifacts/console/.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from console.app import NoeConsole
+from console.paths import PLANNER_LABELS
+from console.picking import pair_camera
+from console.planning_panel import PlanningPanel
+from console.policy_panel import enlarged
+from console.terrain_panel import overview_camera
+from models.checkpoint import save_checkpoint
+from models.config import PRESETS
+from models.policy import build_policy
+from terrains import ElevationMap, save_terrain, terrain_id
+
+pytestmark = pytest.mark.browser
+
+REPO = Path(__file__).resolve().parents[2]
+ARTIFACTS = REPO / "tests" / "artifacts" / "console"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+VIEWPORT = {"width": 1280, "height": 800}
+EXPERT_TIME_S = 1.5
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout_s: float, what: str) -> None:
+    """Poll ``predicate`` (a liveness wait, not a timed assertion)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.25)
+    raise AssertionError(f"gave up waiting for {what}")
+
+
+def ridge_terrain() -> ElevationMap:
+    """200 m at 2 m: two hills and a ridge, so paths have something to go around or over."""
+    x = np.arange(101) * 2.0
+    X, Y = np.meshgrid(x, x)
+    z = 0.03 * X + 28 * np.exp(-((X - 70) ** 2 + (Y - 120) ** 2) / (2 * 22**2))
+    z += 20 * np.exp(-((X - 140) ** 2 + (Y - 60) ** 2) / (2 * 18**2))
+    z += 12 * np.exp(-((X - 100) ** 2) / (2 * 8**2) - ((Y - 100) / 55) ** 4)
+    return ElevationMap(z.astype(np.float32), 2.0)
+
+
+def healthy(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1.0) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def write_untrained_checkpoint(path: Path, method: str, emap: ElevationMap) -> Path:
+    config = PRESETS["lite"]
+    return save_checkpoint(path, {
+        "config": config, "method": method, "terrain_id": terrain_id(emap), "dataset_id": "untrained",
+        "model": build_policy(config).state_dict(), "optimizer": {}, "scheduler": {}, "epoch": 0, "history": [],
+    })
+
+
+@pytest.fixture(scope="module")
+def planning_server(tmp_path_factory):
+    """`noe serve` as a subprocess on the ridge terrain with both policies; yields its zenoh endpoint."""
+    root = tmp_path_factory.mktemp("console")
+    emap = ridge_terrain()
+    terrain = save_terrain(emap, root / "ridge.npz")
+    policies = [arg for m in ("bc", "ours")
+                for arg in (f"--{m}", str(write_untrained_checkpoint(root / f"{m}.pt", m, emap)))]
+    endpoint, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    log = open(root / "serve.log", "w")  # noqa: SIM115 (closed below)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "noe", "serve", "--terrain", str(terrain), "--listen", endpoint,
+         "--http-port", str(http_port), *policies], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+    )
+    try:
+        wait_for(lambda: healthy(http_port) or process.poll() is not None, 240.0, "noe serve to be healthy")
+        assert process.poll() is None, (root / "serve.log").read_text()[-2000:]
+        yield endpoint
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def console(planning_server):
+    app = NoeConsole.connect(planning_server, port=free_port(), expert_time_s=EXPERT_TIME_S)
+    yield app
+    app.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=CHROMIUM_ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, console):
+    page = browser.new_page(viewport=VIEWPORT)
+    page.goto(console.url)
+    page.wait_for_selector("canvas", timeout=60_000)
+    wait_for(lambda: page.get_by_text("Reset start and goal").count() > 0, 60.0, "the GUI panel")
+    time.sleep(3.0)  # let software WebGL draw the terrain mesh a few frames
+    warning = page.locator(".mantine-Notification-root", has_text="Software WebGL rendering detected")
+    if warning.count():  # viser's note about software WebGL would cover the screenshots' corner
+        warning.locator("button").first.click(force=True)
+    yield page
+    page.close()
+
+
+def screenshot(page, name: str) -> np.ndarray:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    png = page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def click_canvas(page, fx: float, fy: float) -> None:
+    box = page.locator("canvas").first.bounding_box()
+    page.mouse.click(box["x"] + box["width"] * fx, box["y"] + box["height"] * fy)
+
+
+def click_button(page, label: str) -> None:
+    page.get_by_role("button", name=label, exact=True).click(force=True)
+
+
+def pick_pair(page, console: NoeConsole, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> None:
+    """Two canvas clicks; waits until the console has turned them into a start and a goal."""
+    click_canvas(page, *start_xy)
+    wait_for(lambda: console.picker.picks.start is not None and console.picker.picks.goal is None, 20.0,
+             "the start click")
+    click_canvas(page, *goal_xy)
+    wait_for(lambda: console.picker.picks.pair() is not None, 20.0, "the goal click")
+
+
+def wait_for_replies(panel: PlanningPanel, planners: list[str], timeout_s: float) -> None:
+    wait_for(lambda: set(panel.replies) >= set(planners) and not panel.pending, timeout_s, "every plan reply")
+
+
+def test_terrain_renders_in_the_browser(page):
+    image = screenshot(page, "terrain")
+    scene = image[200:700, 100:700]  # left of the GUI panel
+    assert scene.std() > 8, "the scene area is blank"
+    distinct = len(np.unique(scene.reshape(-1, 3) // 8, axis=0))
+    assert distinct > 30, f"only {distinct} colours: the terrain mesh did not render"
+
+
+def test_region_toggles_show_the_training_quarter(page, console):
+    before = screenshot(page, "terrain")
+    page.get_by_text("Show training quarter").click(force=True)
+    wait_for(lambda: console.terrain.train_overlay.visible, 20.0, "the training-quarter overlay")
+    time.sleep(1.5)
+    shown = screenshot(page, "training-quarter")
+    assert np.abs(shown.astype(int) - before.astype(int)).sum(axis=2).astype(bool).mean() > 0.01
+    page.get_by_text("Show training quarter").click(force=True)
+    wait_for(lambda: not console.terrain.train_overlay.visible, 20.0, "the overlay to hide")
+    time.sleep(1.0)
+
+
+def test_click_start_goal_plan_and_compare(page, console):
+    before = screenshot(page, "before-plan")
+    pick_pair(page, console, (0.42, 0.68), (0.56, 0.42))
+    start, goal = console.picker.picks.pair()
+    emap = console.terrain.emap
+    for point in (start, goal):
+        assert emap.contains(point[0], point[1])
+        assert point[2] == pytest.approx(emap.elevation(point[0], point[1]), abs=1e-6)
+    assert np.linalg.norm(goal[:2] - start[:2]) > 20.0
+    planners = console.health.planners
+    click_button(page, "Plan")
+    wait_for_replies(console.planning, planners, 120.0)
+    text = page.locator("body").inner_text()
+    for name, reply in console.planning.replies.items():
+        assert name in console.planning.lines, f"{name}'s path was not drawn"
+        row = next(line for line in console.planning.table.content.splitlines()
+                   if line.startswith(f"| {PLANNER_LABELS[name]} |"))
+        assert f"{reply.length_m:.1f}" in row and f"{reply.planning_time_s:.2f}" in row
+        wait_for(lambda r=reply: f"{r.length_m:.1f}" in page.locator("body").inner_text(), 20.0,
+                 f"{name}'s length in the page")
+    assert "Expert (RRT*)" in text
+    after = screenshot(page, "paths")
+    assert np.abs(after.astype(int) - before.astype(int)).sum(axis=2).astype(bool).mean() > 0.001
+
+
+def test_zoom_moves_the_browser_camera_to_the_pair(page, console):
+    expected, look_at = pair_camera(*console.picker.picks.pair())
+    click_button(page, "Zoom to start and goal")
+    (browser_client,) = console.server.get_clients().values()
+    wait_for(lambda: np.allclose(browser_client.camera.look_at, look_at, atol=0.5), 20.0, "the camera to move")
+    np.testing.assert_allclose(browser_client.camera.position, expected, atol=0.5)
+    time.sleep(1.5)
+    screenshot(page, "paths-zoomed")
+    if os.environ.get("NOE_UPDATE_DOCS_SCREENSHOT"):
+        (REPO / "docs").mkdir(exist_ok=True)
+        shutil.copy(ARTIFACTS / "paths-zoomed.png", REPO / "docs" / "console.png")
+    position, look_at = overview_camera(console.terrain.emap)  # back to the view the other tests click in
+    browser_client.camera.position, browser_client.camera.look_at = tuple(position), tuple(look_at)
+    wait_for(lambda: np.allclose(browser_client.camera.look_at, look_at, atol=0.5), 20.0, "the overview camera")
+    time.sleep(1.5)
+
+
+def test_policy_views_show_images_depth_and_modes(page, console):
+    """After the plan above: each policy's folder has its cameras, depth pair and mode costs."""
+    for name, view in console.policies.items():
+        reply = console.planning.replies[name]
+        assert reply.modes is not None and len(reply.modes) == len(reply.mode_costs)
+        assert "flown" in view.modes.content
+        seen = reply.images.arrays()["rgb_forward"]
+        np.testing.assert_array_equal(view.rgb_forward.image, enlarged(seen))
+        assert seen.std() > 1.0, f"{name}'s forward image is blank"
+        assert view.depth.image.shape[1] > 2 * view.rgb_forward.image.shape[1] - 1
+        assert len(view.mode_lines) == len(reply.modes) - 1
+    # Open the folders bottom-up, so that no folder's opening animation moves the next title.
+    for name in reversed(list(console.policies)):
+        page.get_by_text(f"{PLANNER_LABELS[name]}: what it saw").click(force=True)
+        cost = console.policies[name].modes.content.split("**")[1]
+        wait_for(lambda c=cost: c in page.locator("body").inner_text(), 20.0, f"{name}'s flown mode cost")
+        time.sleep(1.0)
+    screenshot(page, "policy-views")
+
+
+def test_server_error_is_shown_in_the_page(page, console):
+    """Start and goal on one spot: the server refuses, and the page says why (no traceback)."""
+    click_canvas(page, 0.40, 0.50)
+    wait_for(lambda: console.picker.picks.goal is None, 20.0, "the new start")
+    click_canvas(page, 0.40, 0.50)
+    wait_for(lambda: console.picker.picks.pair() is not None, 20.0, "the goal click")
+    click_button(page, "Plan")
+    wait_for(lambda: "nothing to plan" in page.locator("body").inner_text(), 30.0, "the error in the page")
+    text = page.locator("body").inner_text()
+    assert "Traceback" not in text
+    screenshot(page, "error")
+
+
+def test_fly_shows_the_vehicle_and_its_altitude_profile(page, console):
+    pick_pair(page, console, (0.36, 0.58), (0.50, 0.44))
+    click_button(page, "Fly")
+    wait_for(lambda: any(t.done for t in console.flight.tracks.values()), 120.0, "the flight to finish")
+    (track,) = [t for t in console.flight.tracks.values() if t.done]
+    assert len(track.positions) > 5
+    wait_for(lambda: "finished" in console.flight.status.content, 10.0, "the flight status")
+    assert "finished" in page.locator("body").inner_text()
+    screenshot(page, "flight")

@@ -1,0 +1,139 @@
+"""The console's pure pieces: path thinning, the comparison table, picking, images for the GUI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from console.flight_panel import aircraft_mesh, altitude_profile_image
+from console.paths import PLANNER_COLORS, comparison_markdown, legend_markdown, polyline_segments
+from console.picking import StartGoal, describe, pair_camera
+from console.policy_panel import depth_pair_image, enlarged, lighter, modes_markdown
+from console.terrain_panel import in_rects, overview_camera
+from server.messages import PlanReply
+
+
+def reply(planner: str, **extra) -> PlanReply:
+    fields = dict(request_id="r1", planner=planner, feasible=True, waypoints=[[0, 0, 10], [10, 0, 11], [20, 0, 12]],
+                  length_m=20.05, mean_z_m=11.04, min_clearance_m=4.96, planning_time_s=1.234, mean_agl_m=6.51)
+    fields.update(extra)
+    return PlanReply(**fields)
+
+
+def test_polyline_segments_join_consecutive_points():
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]], dtype=float)
+    segments = polyline_segments(points)
+    assert segments.shape == (3, 2, 3)
+    np.testing.assert_array_equal(segments[:, 1][:-1], segments[:, 0][1:])
+    np.testing.assert_array_equal(segments[0, 0], points[0])
+    np.testing.assert_array_equal(segments[-1, 1], points[-1])
+
+
+def test_polyline_segments_thins_long_paths_but_keeps_both_ends():
+    points = np.cumsum(np.ones((10_000, 3)), axis=0)
+    segments = polyline_segments(points, max_segments=100)
+    assert len(segments) <= 100
+    np.testing.assert_array_equal(segments[0, 0], points[0])
+    np.testing.assert_array_equal(segments[-1, 1], points[-1])
+
+
+def test_polyline_of_one_point_is_a_degenerate_segment():
+    assert polyline_segments(np.array([[1.0, 2.0, 3.0]])).shape == (1, 2, 3)
+
+
+def test_comparison_table_shows_the_servers_numbers_in_planner_order():
+    table = comparison_markdown({"ours": reply("ours"), "expert": reply("expert", feasible=False, mean_agl_m=None)},
+                                pending=("bc",))
+    lines = table.splitlines()
+    assert lines[2].startswith("| Expert (RRT*) | no | 20.1 | 11.0 | – | 5.0 | 1.23 |")
+    assert lines[3].startswith("| BC | planning…")
+    assert lines[4] == "| Ours | yes | 20.1 | 11.0 | 6.5 | 5.0 | 1.23 |"
+
+
+def test_comparison_table_without_plans_says_what_to_do():
+    assert "click a start" in comparison_markdown({})
+
+
+def test_legend_names_each_planner_in_its_colour():
+    legend = legend_markdown(["expert", "ours"])
+    r, g, b = PLANNER_COLORS["ours"]
+    assert f"rgb({r},{g},{b})" in legend and "Expert" in legend and "BC" not in legend
+
+
+def test_start_goal_clicks_alternate_and_a_third_click_starts_a_new_pair():
+    picks = StartGoal()
+    a, b, c = (np.array([i, i, 0.0]) for i in (1.0, 2.0, 3.0))
+    assert picks.pick(a) == "start" and picks.pair() is None
+    assert "click the terrain" in describe(picks)
+    assert picks.pick(b) == "goal"
+    start, goal = picks.pair()
+    np.testing.assert_array_equal(start, a)
+    np.testing.assert_array_equal(goal, b)
+    assert "Distance 1.4 m" in describe(picks)
+    assert picks.pick(c) == "start" and picks.pair() is None
+    picks.reset()
+    assert picks.start is None and picks.goal is None
+
+
+def test_depth_pair_puts_truth_left_and_prediction_right_on_one_scale():
+    truth = np.full((8, 16), 10.0, dtype=np.float32)
+    predicted = np.full((8, 16), 90.0, dtype=np.float32)
+    image = depth_pair_image(truth, predicted, 100.0)
+    assert image.dtype == np.uint8 and image.shape[0] == 8 and image.shape[1] > 32
+    assert not np.array_equal(image[0, 0], image[0, -1])
+    np.testing.assert_array_equal(depth_pair_image(truth, truth, 100.0)[:, :16], image[:, :16])
+
+
+def test_modes_table_marks_the_chosen_mode():
+    text = modes_markdown(reply("ours", mode_costs=[0.5, 0.125, 0.75], chosen_mode=1, render_ms=40.0, inference_ms=9.5))
+    assert "| 1 | **0.125** | flown |" in text
+    assert "| 0 | 0.500 |  |" in text
+    assert "inference 9.5 ms" in text
+    assert modes_markdown(reply("expert")) == "No modes in this reply."
+
+
+def test_enlarged_repeats_pixels_to_the_display_width():
+    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    big = enlarged(image, 256)
+    assert big.shape == (2 * 86, 3 * 86, 3)
+    np.testing.assert_array_equal(big[::86, ::86], image)
+    assert enlarged(np.zeros((4, 300, 3)), 256).shape == (4, 300, 3)
+
+
+def test_lighter_moves_towards_white():
+    assert lighter((0, 100, 255), 0.5) == (127, 177, 255)
+
+
+def test_altitude_profile_is_an_rgb_image(small_terrain):
+    positions = np.array([[10.0, 10.0, 20.0], [40.0, 40.0, 25.0], [80.0, 60.0, 30.0]])
+    image = altitude_profile_image(positions, small_terrain, "vehicle v1")
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert image.std() > 10
+
+
+def test_aircraft_mesh_points_along_body_x():
+    vertices, faces = aircraft_mesh()
+    assert faces.max() < len(vertices)
+    assert vertices[:, 0].argmax() == 0 and vertices[0, 0] > 0
+
+
+def test_in_rects_covers_an_l_shaped_region():
+    points = np.array([[10.0, 10.0], [70.0, 10.0], [10.0, 70.0], [70.0, 70.0], [130.0, 10.0]])
+    unseen = [[60.0, 0.0, 120.0, 120.0], [0.0, 60.0, 60.0, 120.0]]
+    np.testing.assert_array_equal(in_rects(points, unseen), [False, True, True, True, False])
+    np.testing.assert_array_equal(in_rects(points, [[0.0, 0.0, 60.0, 60.0]]), [True, False, False, False, False])
+
+
+def test_overview_camera_looks_at_the_map_centre(small_terrain):
+    position, look_at = overview_camera(small_terrain)
+    np.testing.assert_allclose(look_at[:2], [60.0, 60.0])
+    assert position[2] > small_terrain.z_max
+    assert pytest.approx(look_at[2]) == small_terrain.z_mean
+
+
+def test_pair_camera_frames_both_ends_from_the_south_west():
+    start, goal = np.array([100.0, 100.0, 10.0]), np.array([200.0, 100.0, 20.0])
+    position, look_at = pair_camera(start, goal)
+    np.testing.assert_allclose(look_at, [150.0, 100.0, 15.0])
+    assert position[0] < look_at[0] and position[1] < look_at[1] and position[2] > look_at[2]
+    assert np.linalg.norm(position - look_at) > np.linalg.norm(goal - start)

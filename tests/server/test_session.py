@@ -1,0 +1,43 @@
+"""Server settings: TOML file, then flags; every bad value is a one-line NoeError naming it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from server.session import ServerSettings, ZenohSettings, load_settings
+from terrains.errors import NoeError
+
+
+def test_defaults_bind_loopback_without_scouting() -> None:
+    settings = load_settings(None)
+    assert settings == ServerSettings()
+    assert settings.zenoh.listen == ("tcp/127.0.0.1:7447",) and not settings.zenoh.multicast_scouting
+    assert settings.http_host == "127.0.0.1" and settings.http_port == 8765
+
+
+def test_toml_then_flags(tmp_path: Path) -> None:
+    config = tmp_path / "noe.toml"
+    config.write_text('[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:9000"]\nprefix = "fleet/noe"\n'
+                      '[http]\nport = 0\n[planners]\nours = "o.pt"\npolicy_workers = 3\n')
+    settings = load_settings(config, prefix="other", policy_workers=None, bc="b.pt")
+    assert settings.zenoh == ZenohSettings(mode="router", listen=("tcp/127.0.0.1:9000",), prefix="other")
+    assert (settings.http_port, settings.ours, settings.bc, settings.policy_workers) == (0, "o.pt", "b.pt", 3)
+
+
+@pytest.mark.parametrize(("text", "overrides", "expected"), [
+    ("", {"mode": "client"}, "a zenoh client needs at least one connect endpoint"),
+    ("", {"prefix": "noe/*"}, "key prefix must be a plain key"),
+    ("", {"listen": ("127.0.0.1:7447",)}, "zenoh endpoint must look like"),
+    ("", {"render": "fast"}, "render must be subpixel, training or full"),
+    ("", {"expert_workers": 0}, "expert_workers must be at least 1"),
+    ("[zenoh]\nlisten = [\n", {}, "config"),
+    ("[server]\nport = 1\n", {}, "unknown section [server]"),
+    ("[zenoh]\nendpoint = 'x'\n", {}, "unknown key 'endpoint' in [zenoh]"),
+])
+def test_bad_settings(tmp_path: Path, text: str, overrides: dict, expected: str) -> None:
+    config = tmp_path / "noe.toml"
+    config.write_text(text)
+    with pytest.raises(NoeError, match=expected.replace("[", r"\[").replace("*", r"\*")):
+        load_settings(config, **overrides)

@@ -1,0 +1,187 @@
+"""The zenoh interface end to end: real sessions on loopback, the real planners, the real renderer."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from server.client import NoeClient, ServerError
+from server.messages import (
+    ErrorReply,
+    FlightRequest,
+    GoalPoint,
+    PlanRequest,
+    StartPose,
+    VehiclePlan,
+    VehiclePose,
+)
+from terrains import ElevationLayers, ElevationMap
+
+
+def test_health_lists_every_planner(client: NoeClient, service) -> None:
+    health = client.health()
+    assert health.planners == ["expert", "bc", "ours"]
+    assert health.missing == {}
+    assert health.terrain_id == service.terrain_id
+    assert health.preset == "lite"
+
+
+def test_terrain_reply_is_the_served_grid(client: NoeClient, small_terrain: ElevationMap) -> None:
+    reply = client.terrain()
+    assert np.array_equal(reply.elevation_map().elevations, small_terrain.elevations)
+    assert len(reply.train_rects) == 1 and len(reply.unseen_rects) == 2
+
+
+@pytest.mark.parametrize("planner", ["bc", "ours"])
+def test_policy_plan(client: NoeClient, small_terrain: ElevationMap, planner: str) -> None:
+    reply = client.plan(PlanRequest(planner, StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), include_images=True))
+    assert reply.planner == planner and reply.feasible
+    waypoints = np.asarray(reply.waypoints)
+    assert waypoints.shape == (11, 3)  # the start, then N_T = 10 waypoints
+    layers_mid = float(ElevationLayers.build(small_terrain, 5.0, 15.0).middle(20.0, 20.0))
+    assert waypoints[0] == pytest.approx([20.0, 20.0, layers_mid], abs=1e-3)
+    modes = np.asarray(reply.modes)
+    assert modes.shape == (3, 10, 3)
+    assert reply.chosen_mode == int(np.argmin(reply.mode_costs))
+    assert np.allclose(modes[reply.chosen_mode], waypoints[1:], atol=1e-3)
+    assert reply.render_ms > 0 and reply.inference_ms > 0
+    images = reply.images.arrays()
+    assert images["rgb_forward"].shape == (64, 64, 3) and images["depth"].shape == (64, 64)
+    assert 0 < images["depth"].min() <= images["depth"].max() <= reply.images.depth_max_m
+
+
+def test_expert_plan_with_a_short_budget(client: NoeClient, small_terrain: ElevationMap) -> None:
+    reply = client.plan(PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=1.0))
+    assert reply.planner == "expert" and reply.feasible, reply.reason
+    waypoints = np.asarray(reply.waypoints)
+    assert np.linalg.norm(waypoints[-1, :2] - [70.0, 40.0]) < 2.5
+    assert reply.min_clearance_m > 0
+    assert 1.0 <= reply.planning_time_s < 10.0
+
+
+@pytest.mark.parametrize(("request_json", "expected"), [
+    (b"{oops", "malformed JSON"),
+    (None, "empty payload"),
+    (b'{"planner": "rrt", "start": {"x": 1, "y": 2}, "goal": {"x": 30, "y": 40}}', "planner must be one of"),
+    (b'{"planner": "ours", "start": {"x": NaN, "y": 2}, "goal": {"x": 30, "y": 40}}', "start.x must be a finite"),
+    (b'{"planner": "ours", "start": {"x": 500, "y": 2}, "goal": {"x": 30, "y": 40}}', "outside the map"),
+    (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40, "z": 1}}',
+     "goal.z = 1 m is under the terrain"),
+    (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 10.5, "y": 10}}', "nothing to plan"),
+    (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, "timeout_s": -1}',
+     "timeout_s must be in"),
+    (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, "pad": "'
+     + b"x" * 70_000 + b'"}', "exceeds the limit"),
+])
+def test_bad_requests_get_error_replies(zenoh_server, request_json: bytes | None, expected: str) -> None:
+    """Raw zenoh, as a client in another language would send it; the server answers and lives on."""
+    session = zenoh_server.settings.__class__(mode="client", listen=(), connect=(zenoh_server.endpoint,)).open()
+    try:
+        replies = list(session.get("noetest/plan", payload=request_json, timeout=10.0))
+        assert len(replies) == 1 and replies[0].ok is None
+        error = ErrorReply.from_json(replies[0].err.payload.to_bytes()).error
+        assert expected in error
+    finally:
+        session.close()
+
+
+def test_expert_timeout_is_an_error(client: NoeClient, service, monkeypatch: pytest.MonkeyPatch) -> None:
+    import server.service as service_module
+
+    monkeypatch.setattr(service_module, "EXPERT_GRACE_S", 0.0)  # the reply cannot come within the budget
+    with pytest.raises(ServerError, match="expert timed out"):
+        client.plan(PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=0.3))
+    assert client.health().planners[0] == "expert"  # still serving
+
+
+def test_missing_planner_is_a_clear_error(small_terrain: ElevationMap, tmp_path) -> None:
+    from server.service import PlanningService, RequestError
+
+    with PlanningService(small_terrain, policies={"ours": tmp_path / "nope.pt"}) as svc:
+        assert "ours" in svc.missing and "ours" not in svc.planners
+        with pytest.raises(RequestError, match="planner 'ours' is not available: no checkpoint"):
+            svc.plan(PlanRequest("ours", StartPose(20, 20), GoalPoint(90, 90)))
+
+
+def test_concurrent_clients_get_their_own_answers(zenoh_server) -> None:
+    """Policy plans from 4 clients at once while an expert plan is in flight; each reply matches its request."""
+    goals = [(90.0, 90.0), (100.0, 30.0), (30.0, 100.0), (60.0, 110.0)]
+    results: dict[int, object] = {}
+
+    def ask(i: int) -> None:
+        with NoeClient(zenoh_server.endpoint, prefix="noetest") as c:
+            planner = "expert" if i == 4 else "ours"
+            goal = (70.0, 40.0) if i == 4 else goals[i]
+            results[i] = c.plan(PlanRequest(planner, StartPose(20.0, 20.0), GoalPoint(*goal), timeout_s=2.0))
+
+    threads = [threading.Thread(target=ask, args=(i,)) for i in (4, 0, 1, 2, 3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert sorted(results) == [0, 1, 2, 3, 4]
+    for i, goal in enumerate(goals):
+        heading = np.arctan2(goal[1] - 20.0, goal[0] - 20.0)
+        first = np.asarray(results[i].quaternions_wxyz[0])
+        assert first[3] == pytest.approx(np.sin(heading / 2), abs=1e-6)  # camera faced this request's goal
+    assert len({r.request_id for r in results.values()}) == 5
+
+
+def _collect(client: NoeClient) -> tuple[dict[str, list[VehiclePose]], dict[str, list[VehiclePlan]]]:
+    poses: dict[str, list[VehiclePose]] = {}
+    plans: dict[str, list[VehiclePlan]] = {}
+    client.subscribe_poses("*", lambda p: poses.setdefault(p.vehicle_id, []).append(p))
+    client.subscribe_plans("*", lambda p: plans.setdefault(p.vehicle_id, []).append(p))
+    return poses, plans
+
+
+def _wait_done(poses: dict[str, list[VehiclePose]], vehicle: str, timeout_s: float = 60.0) -> list[VehiclePose]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = poses.get(vehicle, [])
+        if got and got[-1].done:
+            return got
+        time.sleep(0.05)
+    raise AssertionError(f"flight {vehicle} did not finish: {len(poses.get(vehicle, []))} poses")
+
+
+def test_expert_flight_reaches_the_goal_with_ordered_poses(client: NoeClient, small_terrain: ElevationMap) -> None:
+    poses, plans = _collect(client)
+    goal = (70.0, 40.0)
+    vehicle = client.fly(FlightRequest("expert", StartPose(20.0, 20.0), GoalPoint(*goal), rate_hz=20.0,
+                                       time_scale=50.0, timeout_s=1.0))
+    got = _wait_done(poses, vehicle)
+    assert [p.seq for p in got] == list(range(len(got)))
+    assert got[-1].reason == "reached goal"
+    assert np.hypot(got[-1].position[0] - goal[0], got[-1].position[1] - goal[1]) < 2.5
+    assert np.diff([p.t for p in got[:-1]]).min() > 0  # the done pose repeats the arrival
+    assert got[-1].position == got[-2].position and got[-1].t == got[-2].t
+    steps = np.linalg.norm(np.diff([p.position for p in got], axis=0), axis=1)
+    assert steps.max() <= 5.0 / 20.0 + 1e-6  # cruise speed / rate
+    xyz = np.asarray([p.position for p in got])
+    assert (xyz[:, 2] > small_terrain.elevation(xyz[:, 0], xyz[:, 1])).all()
+    assert len(plans[vehicle]) == 1 and plans[vehicle][0].plan.planner == "expert"
+
+
+def test_policy_flights_replan_and_end(client: NoeClient) -> None:
+    """Two vehicles at once; an untrained policy may not reach the goal, but the flight must end cleanly."""
+    poses, plans = _collect(client)
+    request = FlightRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), time_scale=100.0)
+    vehicles = [client.fly(request), client.fly(request)]
+    assert vehicles[0] != vehicles[1]
+    for vehicle in vehicles:
+        got = _wait_done(poses, vehicle)
+        assert [p.seq for p in got] == list(range(len(got)))
+        assert got[-1].reason and not got[-1].reason.startswith("stopped"), got[-1].reason
+        assert [p.seq for p in plans[vehicle]] == list(range(len(plans[vehicle])))
+        assert plans[vehicle][0].plan.waypoints[0] == pytest.approx(got[0].position)
+
+
+def test_bad_flight_request_is_an_error(client: NoeClient) -> None:
+    with pytest.raises(ServerError, match="outside the map"):
+        client.fly(FlightRequest("ours", StartPose(-5.0, 20.0), GoalPoint(90.0, 90.0)))
+    with pytest.raises(ServerError, match="rate_hz"):
+        client.fly(FlightRequest("ours", StartPose(5.0, 20.0), GoalPoint(90.0, 90.0), rate_hz=0.0))
