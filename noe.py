@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMAND_MODULES = ("terrains.cli", "models.cli.expert", "models.cli.collect", "models.cli.train", "models.cli.evaluate", "server.cli", "server.cluster_cli", "console.cli")
@@ -26,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Headless machines have no display: MuJoCo must pick EGL before anything imports it.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     from terrains.errors import NoeError
 
     args = build_parser().parse_args(argv)

@@ -23,5 +23,6 @@ from .messages import StartPose as StartPose
 from .messages import TerrainReply as TerrainReply
 from .messages import VehiclePlan as VehiclePlan
 from .messages import VehiclePose as VehiclePose
+from .scaleout import ServerPool as ServerPool
 from .session import ServerSettings as ServerSettings
 from .session import ZenohSettings as ZenohSettings

@@ -32,6 +32,7 @@ from .messages import (
     VehiclePlan,
     VehiclePose,
 )
+from .scaleout import ServerPool
 from .session import DEFAULT_ENDPOINT, ZenohSettings
 
 M = TypeVar("M", bound=Message)
@@ -56,16 +57,23 @@ class NoeClient:
         """The server's key prefix."""
         self._session = ZenohSettings(mode="client", listen=(), connect=(endpoint,), prefix=prefix).open()
         self._subscribers: list[Any] = []
+        self.pool = ServerPool(self._session, prefix)
+        """The live servers under the prefix; each plan goes to one of them (``server.scaleout``)."""
 
     # -- queries ----------------------------------------------------------------------------
 
     def plan(self, request: PlanRequest) -> PlanReply:
         """One plan; raises :class:`ServerError` with the server's message on a bad request."""
         wait = (request.timeout_s or DEFAULT_PLAN_WAIT_S) + QUERY_MARGIN_S
-        return self._query("plan", request.to_json(), PlanReply, wait)
+        with self.pool.route("plan") as name:
+            return self._query(name, request.to_json(), PlanReply, wait)
 
     def health(self, timeout_s: float = 5.0) -> Health:
         return self._query("health", None, Health, timeout_s)
+
+    def servers(self, timeout_s: float = 5.0) -> list[Health]:
+        """The health of every server under the prefix, each with its ``server_id``."""
+        return self.pool.health_all(timeout_s)
 
     def terrain(self, timeout_s: float = 30.0) -> TerrainReply:
         """The server's elevation grid (``.elevation_map()`` rebuilds the map)."""
@@ -112,6 +120,7 @@ class NoeClient:
         for subscriber in self._subscribers:
             subscriber.undeclare()
         self._subscribers.clear()
+        self.pool.close()
         if not self._session.is_closed():
             self._session.close()
 

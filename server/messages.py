@@ -212,6 +212,8 @@ class PlanReply(Message):
     """Policies: time spent in the network."""
     images: PlanImages | None = None
     """Policies, when the request set ``include_images``."""
+    server_id: str = ""
+    """The server that made the plan (several can share a prefix: ``server.scaleout``)."""
 
 
 @dataclass(frozen=True)
@@ -236,6 +238,8 @@ class Health(Message):
     """Seconds since the server started."""
     preset: str | None = None
     """Configuration preset of the loaded policies (``lite``/``paper``), if any."""
+    server_id: str = ""
+    """This server among those sharing the prefix; ``<prefix>/server/<server_id>/plan`` reaches it alone."""
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ from .messages import (
     encode_png,
 )
 from .metrics import Metrics
+from .scaleout import new_server_id
 
 EXPERT_GRACE_S = 15.0
 """Beyond its budget, how long an expert request may take (worker start, layers, sampling the path)."""
@@ -104,6 +105,8 @@ class PlanningService:
         """The policy renderers' level of detail (see :mod:`server.render_detail`)."""
         self.terrain_id = terrain_id(emap)
         self.prefix = prefix
+        self.server_id = new_server_id()
+        """Names this server in health and plan replies and in its own keys (``server.scaleout``)."""
         self.metrics = Metrics()
         self.flights_active = 0
         """Set by the flight manager; reported in health."""
@@ -190,7 +193,8 @@ class PlanningService:
         except PackageNotFoundError:
             noe_version = "unknown"
         return Health(noe_version, self.planners, dict(self.missing), self.terrain_id, list(self.emap.size_m),
-                      self.prefix, self.flights_active, round(time.monotonic() - self._started, 3), self.preset)
+                      self.prefix, self.flights_active, round(time.monotonic() - self._started, 3), self.preset,
+                      self.server_id)
 
     def terrain(self) -> TerrainReply:
         split = TerrainSplit.of(self.emap)
@@ -344,7 +348,7 @@ class PlanningService:
             request_id=request_id, planner=path.planner, feasible=doc["feasible"], waypoints=doc["waypoints"],
             length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],
             planning_time_s=doc["planning_time_s"], reason=path.reason, mean_agl_m=mean_agl,
-            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), **extra)
+            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id, **extra)
 
     def close(self) -> None:
         """Stop the pools: queued work is cancelled and running expert workers are terminated, so

@@ -23,6 +23,7 @@ from typing import Any
 
 from .flight import FlightManager
 from .messages import MAX_REQUEST_BYTES, ErrorReply, FlightRequest, FlightStarted, Message, MessageError
+from .scaleout import announce_server, instance_key
 from .service import PlanningService, RequestError
 from .session import ZenohSettings
 
@@ -53,10 +54,16 @@ class ZenohServer:
             "terrain": lambda _payload: service.terrain(),
             "fly": self._fly,
         }
+        # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
-            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(handler))
+            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(handler), complete=True)
             for name, handler in handlers.items()
+        ] + [
+            self.session.declare_queryable(instance_key(self.prefix, service.server_id, name),
+                                           self._dispatcher(handlers[name]), complete=True)
+            for name in ("plan", "health")
         ]
+        self._token = announce_server(self.session, self.prefix, service.server_id)
 
     def _dispatcher(self, handler: Handler) -> Callable[[Any], None]:
         def on_query(query: Any) -> None:
@@ -97,6 +104,7 @@ class ZenohServer:
         """Stop flights, undeclare and close the session; queries still in hand are dropped unanswered
         (close the service as well, so that threads waiting on an expert return at once)."""
         self.flights.close()
+        self._token.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
         self._pool.shutdown(wait=False, cancel_futures=True)
