@@ -1,0 +1,114 @@
+"""``noe evaluate`` and ``noe reproduce``: the paper's Table 1, and the whole pipeline that makes it.
+
+    noe evaluate --terrain T.tif --policy bc=models/checkpoints/bc.pt --policy ours=models/checkpoints/ours.pt \\
+        --pairs 20 --seed 0 --expert-time-s 45 --out runs/eval
+    noe evaluate ... --receding-horizon          # re-plan along the way instead of one plan
+    noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from terrains.errors import NoeError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    ev = subparsers.add_parser("evaluate", help="compare the expert and policies on start/goal pairs (Table 1)",
+                               description="Evaluate the expert and policies on the same seeded pairs in the "
+                                           "terrain's unseen part; writes results.json, results.md and figures.")
+    ev.add_argument("--terrain", required=True, type=Path, help="terrain file (.tif, .npy, .npz)")
+    ev.add_argument("--policy", action="append", default=[], metavar="NAME=CKPT",
+                    help="a policy checkpoint under a name (repeatable), e.g. ours=models/checkpoints/ours.pt")
+    _add_common(ev)
+    ev.add_argument("--receding-horizon", action="store_true",
+                    help="re-plan from each executed part of the plan until the goal (not the paper's protocol)")
+    ev.add_argument("--out", required=True, type=Path, help="output directory")
+    ev.set_defaults(func=run_evaluate)
+
+    rp = subparsers.add_parser("reproduce", help="terrain -> collect -> train bc and ours -> evaluate, resumable",
+                               description="Run the whole reproduction; each stage is skipped when its output "
+                                           "exists, so an interrupted run resumes where it stopped.")
+    rp.add_argument("--preset", default="lite", choices=("lite", "paper"))
+    rp.add_argument("--out", required=True, type=Path, help="run directory")
+    rp.add_argument("--trajectories", type=int, default=None, help="expert trajectories (default: the preset's)")
+    rp.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
+    rp.add_argument("--workers", type=int, default=2, help="collection worker processes")
+    rp.add_argument("--terrain-seed", type=int, default=None,
+                    help="generate a terrain with this seed (default: the embedded default terrain)")
+    _add_common(rp)
+    rp.set_defaults(func=run_reproduce)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pairs", type=int, default=20, help="start/goal pairs (paper: 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the pairs")
+    p.add_argument("--expert-time-s", type=float, default=45.0, help="expert planning budget per pair")
+
+
+def parse_policies(specs: list[str]) -> dict[str, Path]:
+    """``NAME=CKPT`` strings into an ordered {name: path}; names unique and not ``expert``."""
+    policies: dict[str, Path] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        name = name.strip()
+        if not sep or not name or not path:
+            raise NoeError(f"--policy wants NAME=CKPT, got {spec!r}")
+        if name == "expert" or name in policies:
+            raise NoeError(f"policy name {name!r} is reserved or given twice")
+        if not Path(path).is_file():
+            raise NoeError(f"checkpoint {path} for policy {name!r} does not exist")
+        policies[name] = Path(path)
+    return policies
+
+
+def check_budget(pairs: int, expert_time_s: float) -> None:
+    if pairs < 1:
+        raise NoeError(f"--pairs must be at least 1, got {pairs}")
+    if not expert_time_s > 0:
+        raise NoeError(f"--expert-time-s must be positive, got {expert_time_s}")
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from terrains import load_terrain
+
+    from ..evaluation import RecedingHorizon
+    from ..results import evaluate_to_dir
+
+    check_budget(args.pairs, args.expert_time_s)
+    policies = parse_policies(args.policy)
+    emap = load_terrain(args.terrain)
+    doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
+                          expert_time_s=args.expert_time_s,
+                          receding=RecedingHorizon() if args.receding_horizon else None)
+    print_summary(doc, args.out)
+    return 0
+
+
+def print_summary(doc: dict, out: Path) -> None:
+    """A few lines per planner on stderr."""
+    print(f"noe evaluate: {doc['pairs']} pairs -> {out}/results.json, results.md, figures", file=sys.stderr)
+    for name, row in doc["planners"].items():
+        length, z, agl = (row.get(k) for k in ("avg_path_length_m", "avg_path_elevation_m",
+                                                "avg_height_above_terrain_m"))
+        print(f"  {name:>8}: length {_m(length)} m, mean z {_m(z)} m, above terrain {_m(agl)} m, "
+              f"collision-free {row['collision_free']}/{doc['pairs']}, "
+              f"{row['inference_ms_mean']:.1f} ms", file=sys.stderr)
+
+
+def _m(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
+def run_reproduce(args: argparse.Namespace) -> int:
+    from ..reproduce import ReproduceSettings, reproduce
+
+    check_budget(args.pairs, args.expert_time_s)
+    settings = ReproduceSettings(preset=args.preset, out=args.out, trajectories=args.trajectories,
+                                 epochs=args.epochs, workers=args.workers, terrain_seed=args.terrain_seed,
+                                 pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s)
+    doc = reproduce(settings)
+    print_summary(doc, args.out / "eval")
+    return 0
