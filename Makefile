@@ -32,7 +32,7 @@ test-slow: setup
 	$(VENV)/bin/python -m pytest -q -m slow
 
 bench: setup
-	$(VENV)/bin/noe bench all
+	for f in tests/bench/bench_*.py; do echo "== $$f"; $(VENV)/bin/python $$f || exit 1; done
 
 lint: setup
 	$(VENV)/bin/ruff check .
