@@ -15,7 +15,6 @@ keys, another preset or method than the caller expects — is refused with a one
 
 from __future__ import annotations
 
-import os
 import pickle
 import zipfile
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 
 import torch
 
+from terrains.atomic import atomic_path
 from terrains.errors import NoeError
 
 from .config import NoeConfig
@@ -41,12 +41,10 @@ def save_checkpoint(path: str | Path, checkpoint: dict[str, Any]) -> Path:
     if missing:
         raise NoeError(f"checkpoint for {path} lacks {', '.join(missing)}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     config = checkpoint["config"]
     raw = config.to_dict() if isinstance(config, NoeConfig) else config
-    torch.save({"format": FORMAT, **checkpoint, "config": raw}, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, **checkpoint, "config": raw}, tmp)
     return path
 
 

@@ -15,7 +15,7 @@ random read touches one chunk): ``rgb_forward``/``rgb_tilted`` (n, H, W, 3) uint
 ``label_collision_cost`` (n, N_T) from ``terrains.CollisionCost``, and the raw expert ``path``
 (T, 3); attributes ``pair``, ``start``, ``goal``, ``planning_time_s``, ``n_samples``.
 
-Files are written to ``*.tmp`` and renamed, so a file that exists is complete: a killed
+Files are written to ``*.tmp`` (:mod:`terrains.atomic`) and renamed, so a file that exists is complete: a killed
 collection loses only the trajectories in flight, and a restart collects only the missing ones.
 """
 
@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from terrains.atomic import atomic_path, atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.io import terrain_id
@@ -65,8 +66,9 @@ def write_meta(root: Path, config: NoeConfig, emap: ElevationMap) -> None:
         if old["config"] != json.loads(json.dumps(meta["config"])):
             raise NoeError(f"{root} was collected with another configuration: use the same preset or another --out")
         return
-    _atomic_write(root / TERRAIN, lambda f: np.save(f, emap.elevations))
-    _atomic_write(root / META, lambda f: f.write(json.dumps(meta, indent=1).encode()))
+    with atomic_path(root / TERRAIN) as tmp, open(tmp, "wb") as f:
+        np.save(f, emap.elevations)
+    atomic_write_bytes(root / META, json.dumps(meta, indent=1).encode())
 
 
 def read_meta(root: Path) -> dict[str, Any]:
@@ -86,30 +88,17 @@ def write_trajectory(path: Path, arrays: dict[str, np.ndarray], attrs: dict[str,
     """One trajectory's samples into ``path``, atomically (temp file, fsync, rename)."""
     import h5py
 
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for key, value in arrays.items():
             per_sample = key in IMAGE_KEYS
             f.create_dataset(key, data=value, chunks=(1, *value.shape[1:]) if per_sample else None,
                              compression="lzf" if per_sample else None)
         for key, value in attrs.items():
             f.attrs[key] = value
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def mark_skipped(path: Path, reason: str) -> None:
-    _atomic_write(path, lambda f: f.write(reason.encode()))
-
-
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, reason.encode())
 
 
 class NoeDataset(Dataset):

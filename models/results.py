@@ -162,7 +162,8 @@ def _comparison(doc: dict[str, Any]) -> str:
     if None in (z_bc, z_ours, agl_bc, agl_ours):
         return "bc or ours planned no path: no comparison."
     lower = 100.0 * (z_bc - z_ours) / z_bc
-    return (f"Ours vs BC: mean planned z {lower:+.1f} % lower (paper: 24.7 % lower); "
+    verdict = f"{lower:.1f} % lower" if lower >= 0 else f"{-lower:.1f} % higher"
+    return (f"Ours vs BC: mean planned z {verdict} (paper: 24.7 % lower); "
             f"height above terrain {agl_ours:.2f} m vs {agl_bc:.2f} m.")
 
 

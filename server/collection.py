@@ -35,7 +35,8 @@ from typing import Any, Literal
 
 from models.collect import MAX_ATTEMPTS_PER_PATH, CollectionSummary, done_pairs
 from models.config import NoeConfig
-from models.dataset import _atomic_write, mark_skipped, trajectory_file, write_meta
+from models.dataset import mark_skipped, trajectory_file, write_meta
+from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.io import terrain_id
@@ -204,7 +205,7 @@ class CollectionCoordinator:
                 self._changed.notify_all()
                 return JobAck(False, f"pair {result.pair} is already collected")
             if result.feasible:
-                _atomic_write(trajectory_file(self.root, result.pair), lambda f: f.write(payload))
+                atomic_write_bytes(trajectory_file(self.root, result.pair), payload)
                 self.feasible.add(result.pair)
                 self.samples_written += result.n_samples
             else:

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .elevation_map import MAX_CELLS, ElevationMap, TerrainError, bilinear
 
 SUFFIXES = (".tif", ".tiff", ".npy", ".npz")
@@ -156,33 +156,19 @@ def load_terrain(path: str | os.PathLike, resolution_m: float = 1.0) -> Elevatio
     return ElevationMap(z.astype(np.float32), resolution_m)
 
 
-def _atomic_target(path: Path) -> tuple[int, Path]:
-    """A temporary file beside ``path`` with the permissions a plain ``open`` would give."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)
-    return fd, Path(tmp)
-
-
 def save_terrain(emap: ElevationMap, path: str | os.PathLike) -> Path:
     """Write ``emap`` as GeoTIFF, ``.npy`` or ``.npz`` (by suffix), atomically; returns the path."""
     path = Path(path)
     suffix = terrain_suffix(path)
-    fd, tmp = _atomic_target(path)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            if suffix == ".npy":
-                np.save(fh, emap.elevations)
-            elif suffix == ".npz":
-                np.savez_compressed(fh, elevations=emap.elevations, resolution_m=np.float64(emap.resolution_m))
+    with atomic_path(path) as tmp:
         if suffix in (".tif", ".tiff"):
             _write_geotiff(emap, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        else:
+            with open(tmp, "wb") as fh:
+                if suffix == ".npy":
+                    np.save(fh, emap.elevations)
+                else:
+                    np.savez_compressed(fh, elevations=emap.elevations, resolution_m=np.float64(emap.resolution_m))
     return path
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write_bytes
 from .elevation_map import ElevationMap, TerrainError
 
 MESH_SUFFIXES = (".glb", ".ply", ".obj")
@@ -84,13 +85,5 @@ def export_mesh(mesh, path: str | os.PathLike) -> Path:
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise TerrainError(f"{path}: unknown mesh type {suffix or '(none)'!r}; use one of {', '.join(MESH_SUFFIXES)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.part")
-    try:
-        data = mesh.export(file_type=suffix[1:])
-        tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    data = mesh.export(file_type=suffix[1:])
+    return atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())

@@ -15,6 +15,7 @@ import json
 import sys
 from pathlib import Path
 
+from terrains.atomic import atomic_write_bytes
 from terrains.errors import NoeError
 
 
@@ -60,9 +61,7 @@ def run_expert(args: argparse.Namespace) -> int:
         bar.n = bar.total
         bar.refresh()
     doc = path.to_json(emap)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(doc) + "\n")
-    tmp.replace(args.out)
+    atomic_write_bytes(args.out, (json.dumps(doc) + "\n").encode())
     if not path.feasible:
         print(f"noe expert: no feasible path: {path.reason} (wrote {args.out})", file=sys.stderr)
         return 1
