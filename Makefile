@@ -26,6 +26,7 @@ demo: setup
 	$(VENV)/bin/noe demo
 
 test: setup
+	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -q
 
 test-slow: setup
