@@ -277,5 +277,5 @@ def test_fly_shows_the_vehicle_and_its_altitude_profile(page, console):
     (track,) = [t for t in console.flight.tracks.values() if t.done]
     assert len(track.positions) > 5
     wait_for(lambda: "finished" in console.flight.status.content, 10.0, "the flight status")
-    assert "finished" in page.locator("body").inner_text()
+    wait_for(lambda: "finished" in page.locator("body").inner_text(), 20.0, "the flight status in the page")
     screenshot(page, "flight")

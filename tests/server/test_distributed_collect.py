@@ -158,6 +158,9 @@ def test_cluster_commands_collect_end_to_end(tmp_path: Path) -> None:
         [*NOE, "cluster", "collect", "--terrain", str(terrain), "--trajectories", "1", "--expert-time-s", "1",
          "--listen", endpoint, "--prefix", PREFIX, "--out", str(tmp_path / "d")],
         stderr=subprocess.PIPE, text=True)
+    for line in coordinator.stderr:  # the worker is a zenoh client: start it once the coordinator listens
+        if "noe cluster: serving" in line:
+            break
     worker = subprocess.run([*NOE, "cluster", "worker", "--connect", endpoint, "--prefix", PREFIX,
                              "--exit-when-done"], capture_output=True, text=True, timeout=180)
     _, err = coordinator.communicate(timeout=60)
