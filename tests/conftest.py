@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import socket
+from collections.abc import Iterator
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -10,6 +12,7 @@ import numpy as np
 import pytest
 
 import models.policy  # noqa: F401  (first: keeps triton out before any test makes a MuJoCo EGL context)
+from server.session import ZenohSettings
 from terrains import ElevationMap
 
 
@@ -34,3 +37,19 @@ def small_terrain() -> ElevationMap:
 def flat_terrain() -> ElevationMap:
     """100 m x 100 m of flat ground at z = 10 m, where the optimal path is known."""
     return ElevationMap(np.full((101, 101), 10.0, dtype=np.float32), 1.0)
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on right now."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    """A zenoh router on a free loopback port (the compose file's ``router`` service); its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    yield endpoint
+    session.close()

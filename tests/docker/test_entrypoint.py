@@ -12,7 +12,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,15 +33,6 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """A zenoh router on a free loopback port, as the compose file's ``router`` service."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = ZenohSettings(mode="router", listen=(endpoint,)).open()
-    yield endpoint
-    session.close()
 
 
 def service_env(service: str, router: str, **overrides: str) -> dict[str, str]:

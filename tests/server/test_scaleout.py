@@ -6,7 +6,6 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,26 +16,10 @@ import pytest
 
 from server.client import NoeClient
 from server.messages import GoalPoint, PlanRequest, StartPose
-from server.session import ZenohSettings
 from terrains import ElevationMap, save_terrain
 
 PREFIX = "noescale"
 REQUEST = PlanRequest("ours", StartPose(30.0, 30.0), GoalPoint(80.0, 70.0))
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """A zenoh router on a free loopback port (the compose file's ``router`` service)."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = ZenohSettings(mode="router", listen=(endpoint,)).open()
-    yield endpoint
-    session.close()
 
 
 @pytest.fixture
