@@ -114,7 +114,8 @@ class NoeConsole:
         observers.append(add_observer_panel(server, emap, on_change=clear_plans))
         panels.append(add_planning_panel(server, client, picker.picks, planners, expert_time_s=expert_time_s,
                                          on_reply=on_reply, observers=observers[0]))
-        flight = add_flight_panel(server, client, emap, picker.picks, planners, expert_time_s=expert_time_s)
+        flight = add_flight_panel(server, client, emap, picker.picks, planners, expert_time_s=expert_time_s,
+                                  guard=panels[0].guard)
         policies.update(add_policy_views(server, [p for p in planners if p != "expert"]))
         terrain = add_terrain_panel(server, emap, reply.train_rects, reply.unseen_rects)
         return cls(server, client, health, terrain, picker, panels[0], policies, flight, observers[0])

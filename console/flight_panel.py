@@ -104,11 +104,12 @@ def altitude_profile_image(positions: np.ndarray, emap: ElevationMap, title: str
 
 def add_flight_panel(
     server: viser.ViserServer, client: NoeClient, emap: ElevationMap, picks: StartGoal, planners: list[Planner],
-    *, expert_time_s: float,
+    *, expert_time_s: float, guard: viser.GuiDropdownHandle,
 ) -> FlightPanel:
     """Add the Fly controls, subscribe to every vehicle, and start the redraw thread.
 
-    ``expert_time_s`` is the budget of an expert-flown flight's one plan.
+    ``expert_time_s`` is the budget of an expert-flown flight's one plan; a policy flight flies
+    with the ``guard`` chosen in the Plan folder.
     """
     with server.gui.add_folder("Fly"):
         planner = server.gui.add_dropdown("Flown by", tuple(planners), initial_value=planners[-1])
@@ -154,13 +155,15 @@ def add_flight_panel(
         flown = next(p for p in planners if p == planner.value)
         request = FlightRequest(flown, StartPose(float(start[0]), float(start[1])),
                                 GoalPoint(float(goal[0]), float(goal[1])), time_scale=float(time_scale.value),
-                                timeout_s=expert_time_s if flown == "expert" else None)
+                                timeout_s=expert_time_s if flown == "expert" else None,
+                                guard=guard.value)
         try:
             vehicle_id = client.fly(request)
         except NoeError as exc:
             status.content = f"**Flight refused**: {exc}"
             return
-        status.content = f"Vehicle `{vehicle_id}` flying with {PLANNER_LABELS[planner.value]}…"
+        guarded = "" if planner.value == "expert" else f", guard {guard.value}"
+        status.content = f"Vehicle `{vehicle_id}` flying with {PLANNER_LABELS[planner.value]}{guarded}…"
 
     threading.Thread(target=_redraw_loop, args=(server, emap, panel), name="noe-console-flights",
                      daemon=True).start()

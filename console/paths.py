@@ -64,37 +64,69 @@ def legend_markdown(planners: Sequence[str]) -> str:
     return " &nbsp; ".join(items)
 
 
+INFEASIBLE_COLOR = "#d62728"
+"""Red: an answer the server's independent check did not pass."""
+
+RAW_THICKNESS_PX = 1.5
+"""Screen-space thickness of a policy's raw (unguarded) waypoints."""
+
+
 def _number(value: float | None, digits: int = 1) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-def comparison_markdown(replies: dict[str, PlanReply], pending: tuple[str, ...] = ()) -> str:
-    """The comparison panel: one row per planner with the server's figures.
+def feasible_cell(reply: PlanReply) -> str:
+    """``yes``, or ``no`` in red (the reason is listed under the table)."""
+    return "yes" if reply.feasible else f'<span style="color:{INFEASIBLE_COLOR}">**no**</span>'
 
-    ``pending`` planners get a row saying they are still planning. When a reply measured exposure
-    (the request named observers) a *seen* column gives its share of length seen and, in brackets,
-    the mean number of observers seeing it.
+
+def repairs_cell(reply: PlanReply) -> str:
+    """What the guard changed, in a few words: plans changed of plans, mean height added."""
+    r = reply.repairs
+    if r is None:
+        return "–"
+    if r.plans_changed == 0:
+        return f"none of {r.plans}"
+    return f"{r.plans_changed} of {r.plans}, {r.mean_height_added_m:+.1f} m"
+
+
+def comparison_markdown(replies: dict[str, PlanReply], pending: tuple[str, ...] = (),
+                        progress: dict[str, str] | None = None) -> str:
+    """The comparison panel: one row per planner with the server's figures, and why each
+    infeasible answer is infeasible.
+
+    ``pending`` planners get a row saying they are still planning (with ``progress[planner]`` when
+    a rollout has reported some). When a reply measured exposure (the request named observers) a
+    *seen* column gives its share of length seen and, in brackets, the mean number of observers
+    seeing it.
     """
     seen = any(r.exposure is not None for r in replies.values())
     header = (
-        "| planner | feasible | length | mean z | mean AGL | min clear | time |" + (" seen |" if seen else "") + "\n"
-        "| --- | --- | --- | --- | --- | --- | --- |" + (" --- |" if seen else "")
+        "| planner | feasible | guard | changed | length | mean z | mean AGL | min clear | time |"
+        + (" seen |" if seen else "") + "\n"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |" + (" --- |" if seen else "")
     )
-    rows = []
+    rows, reasons = [], []
     for planner in PLANNER_COLORS:
         if planner in replies:
             r = replies[planner]
             rows.append(
-                f"| {PLANNER_LABELS[planner]} | {'yes' if r.feasible else 'no'} | {_number(r.length_m)} "
-                f"| {_number(r.mean_z_m)} | {_number(r.mean_agl_m)} | {_number(r.min_clearance_m)} "
-                f"| {_number(r.planning_time_s, 2)} |" + (f" {_seen(r)} |" if seen else "")
+                f"| {PLANNER_LABELS[planner]} | {feasible_cell(r)} | {r.guard or '–'} | {repairs_cell(r)} "
+                f"| {_number(r.length_m)} | {_number(r.mean_z_m)} | {_number(r.mean_agl_m)} "
+                f"| {_number(r.min_clearance_m)} | {_number(r.planning_time_s, 2)} |"
+                + (f" {_seen(r)} |" if seen else "")
             )
+            if not r.feasible:
+                reasons.append(f'<span style="color:{INFEASIBLE_COLOR}">**{PLANNER_LABELS[planner]}**: '
+                               f"{r.reason or 'no reason given'}</span>")
         elif planner in pending:
-            rows.append(f"| {PLANNER_LABELS[planner]} | planning… | | | | | |" + (" |" if seen else ""))
+            rows.append(f"| {PLANNER_LABELS[planner]} | {(progress or {}).get(planner, 'planning…')} "
+                        "| | | | | | | |" + (" |" if seen else ""))
     if not rows:
         return "No plans yet: click a start and a goal, then plan."
     note = "; seen: share of length the observers see (mean observers seeing it)" if seen else ""
-    return "\n".join([header, *rows]) + f"\n\nMetres (z absolute, AGL above ground); time in seconds, server-side{note}."
+    note = f"Metres (z absolute, AGL above ground); time in seconds, server-side{note}."
+    return "\n".join([header, *rows]) + "\n\n" + "  \n".join([*reasons, note])
 
 
 def _seen(reply: PlanReply) -> str:

@@ -26,6 +26,7 @@ from .messages import (
     Health,
     Message,
     MessageError,
+    PlanProgress,
     PlanReply,
     PlanRequest,
     TerrainReply,
@@ -104,6 +105,17 @@ class NoeClient:
     def subscribe_plans(self, vehicle_id: str, callback: Callable[[VehiclePlan], None]) -> Any:
         """Call ``callback`` with each plan a vehicle makes (``"*"``: every vehicle); returns the subscriber."""
         return self._subscribe(f"{self.prefix}/vehicle/{vehicle_id}/plan", VehiclePlan, callback)
+
+    def subscribe_progress(self, request_id: str, callback: Callable[[PlanProgress], None]) -> Any:
+        """Call ``callback`` with the progress of the plan request that names ``request_id``
+        (subscribe before sending it); returns the subscriber."""
+        return self._subscribe(f"{self.prefix}/plan/progress/{request_id}", PlanProgress, callback)
+
+    def unsubscribe(self, subscriber: Any) -> None:
+        """Undeclare a subscriber this client made (one that follows a single request, say)."""
+        if subscriber in self._subscribers:
+            self._subscribers.remove(subscriber)
+            subscriber.undeclare()
 
     def _subscribe(self, key: str, message: type[M], callback: Callable[[M], None]) -> Any:
         def on_sample(sample: Any) -> None:

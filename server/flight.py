@@ -1,10 +1,15 @@
 """Simulated flights: a vehicle follows its plan at cruise speed and re-plans as it goes.
 
-With a policy the flight is receding-horizon, as the vehicle would fly it: at each re-plan the
-server renders the cameras at the vehicle's current position (facing the goal, roll = pitch = 0,
-as in training), flies the first ``REPLAN_EVERY_M`` metres of the chosen path, and plans again,
-until the goal is within one re-plan distance; then it flies straight to the goal. With the expert
-it plans once, with the whole map, and flies that path.
+With a policy the flight is the receding-horizon rollout of ``models.flight`` (the same routine
+that answers ``mode: rollout`` plan requests and ``noe evaluate --receding-horizon``): at each
+re-plan the server renders the cameras at the vehicle's pose (facing the goal, roll = pitch = 0, as
+in training), the request's guard checks and repairs the plan, and the vehicle flies the committed
+part (30 m), verified against the map before it is flown. With the expert it plans once, with the
+whole map, and flies that path.
+
+A flight never flies under the terrain: a step the independent check finds unsafe is not flown,
+whatever the guard. The vehicle then climbs into the band on a circle at its turn radius and holds
+there (or, if even that circle is not safe, holds where it is), and the flight ends saying why.
 
 Simulated time stops while a plan is being made (poses resume from where the vehicle was), so the
 published trajectory does not depend on how loaded the server is. Poses go out at ``rate_hz`` of
@@ -20,11 +25,14 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from models.path import densify
-from terrains.camera import quaternion_from_euler
+from models.expert.verification import verify_path
+from models.flight import RolloutResult, holding_circle
+from models.path import PlannedPath, densify
+from terrains.camera import euler_from_quaternion, quaternion_from_euler
 
 from .messages import (
     FlightRequest,
@@ -38,12 +46,6 @@ from .messages import (
 )
 from .service import PlanningService, RequestError, ResolvedPlan
 
-REPLAN_EVERY_M = 10.0
-"""Arc length flown of each policy plan before re-planning: one waypoint spacing (the paper's d)."""
-MAX_PLANS = 200
-"""A flight that needs more plans than this is stopped (the policy is going round in circles)."""
-MIN_PROGRESS_M = 0.5
-"""A plan that moves the vehicle less than this ends the flight (it would never get anywhere)."""
 MAX_FLIGHTS = 16
 """Vehicles flying at once; more are refused."""
 
@@ -141,38 +143,57 @@ class _Flight:
         return self._follow(np.asarray(reply.waypoints)) or "reached goal"
 
     def _fly_policy(self) -> str:
+        """The rollout, one committed step at a time; an unsafe step is not flown (the vehicle holds)."""
         service = self.manager.service
-        goal = self.job.goal
-        for _ in range(MAX_PLANS):
-            remaining = float(np.hypot(*(goal[:2] - self.position[:2])))
-            if remaining <= REPLAN_EVERY_M:
-                return self._follow(np.stack([self.position, goal])) or "reached goal"
-            future = service.submit_policy_plan(self.job.planner, self.position, goal)
-            wait_s = self.timeout_s or 30.0
-            try:
-                path, plan, _, render_ms = future.result(timeout=wait_s)
-            except cf.TimeoutError:
-                future.cancel()
-                raise RequestError(f"the {self.job.planner} plan took longer than {wait_s:g} s") from None
-            self._announce(service.reply_for(uuid.uuid4().hex[:12], path, chosen_mode=int(plan.chosen),
-                                          render_ms=round(render_ms, 3),
-                                          inference_ms=round(float(plan.inference_ms), 3)))
-            before = self.position
-            stop = self._follow(path.positions, max_m=REPLAN_EVERY_M)
+        name, guard = self.job.planner, self.job.guard
+        rollout = service.rollout(name, guard, plan_at=self._plan_at)
+        run = rollout.start(self.position, self.job.goal)
+        for step in run:
+            result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
+                                   step.raw, [step], step.final)
+            self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path,
+                                             **service.rollout_extras(result, "rollout", guard)))
+            if step.crashed or not step.safe and guard != "none":
+                return self._hold(f"no safe plan: step {step.index + 1} {step.check.unsafe_reason()}")
+            stop = self._follow(step.positions)
             if stop:
                 return stop
-            if np.linalg.norm(self.position - before) < MIN_PROGRESS_M:
-                return "the policy's plan does not move the vehicle"
-        return f"gave up after {MAX_PLANS} plans"
+        return "reached goal" if run.reached_goal else self._hold(run.reason)
 
-    def _follow(self, positions: np.ndarray, max_m: float | None = None) -> str:
-        """Fly along ``positions`` (up to ``max_m`` of arc); a non-empty return ends the flight."""
+    def _plan_at(self, position: np.ndarray, goal: np.ndarray) -> tuple[Any, Any, Any, float]:
+        """One policy plan on the policy pool (flights must not render on their own thread)."""
+        future = self.manager.service.submit_policy_plan(self.job.planner, position, goal)
+        wait_s = self.timeout_s or 30.0
+        try:
+            return future.result(timeout=wait_s)
+        except cf.TimeoutError:
+            future.cancel()
+            raise RequestError(f"the {self.job.planner} plan took longer than {wait_s:g} s") from None
+
+    def _hold(self, reason: str) -> str:
+        """Climb into the band on a circle at the turn radius and hold there, if that circle is
+        safe; else hold where the vehicle is. Returns the flight's final reason."""
+        service = self.manager.service
+        x, y, z = self.position
+        middle = float(service.layers.middle(x, y))
+        _, _, yaw = euler_from_quaternion(self.quaternion)
+        positions, _ = holding_circle(self.position, yaw, middle - z, service.expert_config)
+        if verify_path(positions, service.emap, service.expert_config, service.layers).safe:
+            stop = self._follow(positions[1:])
+            if stop:
+                return stop
+            return f"{reason}; climbed to {self.position[2]:.1f} m and holding"
+        return f"{reason}; holding at ({x:.1f}, {y:.1f}, {z:.1f})"
+
+    def _follow(self, positions: np.ndarray) -> str:
+        """Fly along ``positions``; a non-empty return ends the flight."""
         dense = densify(np.vstack([self.position, positions]), self.step_m)
         steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
         arc = np.concatenate([[0.0], np.cumsum(steps)])
-        end = arc[-1] if max_m is None else min(arc[-1], max_m)
+        end = arc[-1]
         emap = self.manager.service.emap
-        for s in np.arange(self.step_m, end + 1e-9, self.step_m):
+        marks = np.arange(self.step_m, end, self.step_m)
+        for s in np.append(marks, end) if end > 1e-9 else marks:  # end exactly where the path ends
             if self.manager.stopping:
                 return "server shutting down"
             point = np.array([np.interp(s, arc, dense[:, k]) for k in range(3)])

@@ -62,6 +62,17 @@ Planner = Literal["expert", "bc", "ours"]
 
 PLANNERS: tuple[Planner, ...] = typing.get_args(Planner)
 
+Mode = Literal["rollout", "single"]
+"""How a policy answers: ``rollout`` flies plan after plan from the start to the goal (receding
+horizon); ``single`` is the paper's one plan from the start, about 100 m long."""
+
+GuardName = Literal["map", "onboard", "none"]
+"""The guard around a policy's plans (``models.flight.guard``): ``map`` keeps them in the expert's
+band, ``onboard`` lifts them over the terrain the policy itself predicts, ``none`` flies them raw."""
+
+MODES: tuple[str, ...] = typing.get_args(Mode)
+GUARD_NAMES: tuple[str, ...] = typing.get_args(GuardName)
+
 M = TypeVar("M", bound="Message")
 
 
@@ -203,6 +214,14 @@ class PlanRequest(Message):
     """Expert only: the RRT* random seed, so a request can be repeated exactly."""
     observers: Annotated[list[ObserverSpec], MaxLength(MAX_OBSERVERS)] | None = None
     """Observers to measure the reply's ``exposure`` against; the expert also plans to hide from them."""
+    mode: Mode | None = None
+    """Policies only: ``rollout`` (``None``'s meaning: a path from start to goal) or ``single``."""
+    guard: GuardName = "map"
+    """Policies only: the guard around every plan; the reply says which ran and what it changed."""
+    request_id: str | None = None
+    """Client-chosen id (1-64 letters, digits, ``-`` or ``_``): echoed in the reply, and over zenoh
+    a policy rollout publishes a :class:`PlanProgress` on ``<prefix>/plan/progress/<request_id>``
+    after each plan. ``None``: the server picks the reply's id and publishes no progress."""
 
 
 @dataclass(frozen=True)
@@ -223,6 +242,9 @@ class FlightRequest(Message):
     """Simulated seconds per wall-clock second (``> 1`` flies faster than real time)."""
     timeout_s: Annotated[float, Range(0.0, MAX_TIMEOUT_S, open_lo=True)] | None = None
     """Budget of each plan the flight makes. ``None``: server default."""
+    guard: GuardName = "map"
+    """Policies only: the guard around every plan flown (a flight never flies under the terrain:
+    a plan that would is not flown, whatever the guard)."""
 
 
 REQUESTS: tuple[type[Message], ...] = (PlanRequest, FlightRequest)
@@ -278,6 +300,48 @@ class ExposureReply(Message):
 
 
 @dataclass(frozen=True)
+class PlanRepairs(Message):
+    """What the guard and the flyable-path step changed in a policy's answer (``models.flight.Repairs``)."""
+
+    plans: int
+    """Plans the guard looked at."""
+    plans_changed: int
+    """Plans whose flown part it moved by more than 1 cm."""
+    waypoints_lifted: int
+    """Waypoints raised over the floor (onboard) or into the band (map)."""
+    waypoints_lowered: int
+    """Waypoints lowered under the band's top (map)."""
+    modes_switched: int
+    """Plans where the onboard guard flew another mode than the lowest-cost one."""
+    waypoints_dropped: int
+    """Waypoints left out (bunched, outside the map, or unreachable by an Owen curve)."""
+    mean_height_added_m: float
+    """Arc-length mean of (flown z - the raw plan's z) over the path; negative: lowered."""
+    max_height_added_m: float
+    """Largest lift at any point."""
+    max_height_removed_m: float
+    """Largest drop at any point."""
+
+
+@dataclass(frozen=True)
+class PlanProgress(Message):
+    """Published on ``<prefix>/plan/progress/<request_id>`` after each plan of a policy rollout."""
+
+    request_id: str
+    """The request's own ``request_id``."""
+    planner: Planner
+    """The policy rolling out."""
+    plans: int
+    """Plans made so far."""
+    flown_m: float
+    """Length of the path committed so far."""
+    remaining_m: float
+    """Horizontal distance from its end to the goal."""
+    waypoints: list[list[float]]
+    """(T, 3) the stretch this plan added, thinned to about one point a metre."""
+
+
+@dataclass(frozen=True)
 class PlanReply(Message):
     """A planned path: the ``path.json`` form (docs/CONVENTIONS.md) plus the request id and, for policies, the modes."""
 
@@ -286,9 +350,12 @@ class PlanReply(Message):
     planner: Planner
     """Which planner made it."""
     feasible: bool
-    """False when the planner found no path (then ``reason`` says why)."""
+    """The independent check's verdict (``models.expert.verification``, the same dense check as the
+    evaluation): the path exists, stays inside the map and above the terrain, keeps the turn radius
+    and climb limit, and (a policy's ``rollout``) reaches the goal. False: ``reason`` says what failed first and where."""
     waypoints: list[list[float]]
-    """(T, 3) world positions; the expert's at 0.15 m spacing, a policy's the start then N_T waypoints."""
+    """(T, 3) world positions; the expert's and a guarded policy's at 0.15 m spacing; an unguarded
+    policy's its own waypoints (``single``: the start then N_T waypoints)."""
     length_m: float
     """Length of the polyline through ``waypoints``."""
     mean_z_m: float | None
@@ -298,27 +365,42 @@ class PlanReply(Message):
     planning_time_s: float
     """Server-side time to make the plan (rendering included for policies)."""
     reason: str = ""
-    """Why the path is infeasible; empty otherwise."""
+    """Why the path is infeasible, the first failure and where ("under the terrain 37.2 m along the path, at (x, y)")."""
     mean_agl_m: float | None = None
     """Mean height above ground along the path."""
     quaternions_wxyz: list[list[float]] | None = None
     """(T, 4) body-to-world attitude at each waypoint."""
     modes: list[list[list[float]]] | None = None
-    """Policies: (M, N_T, 3) all candidate paths in world coordinates."""
+    """Policies: (M, N_T, 3) all candidate paths of the first plan (from the start), world coordinates."""
     mode_costs: list[float] | None = None
-    """Policies: (M,) predicted collision cost of each mode; the lowest is flown."""
+    """Policies: (M,) predicted collision cost of each mode of the first plan; the lowest is the policy's choice."""
     chosen_mode: int | None = None
-    """Policies: index into ``modes`` of the path in ``waypoints``."""
+    """Policies: index into ``modes`` of the mode flown from the start (the onboard guard may pick another)."""
     render_ms: float | None = None
-    """Policies: time spent rendering the two cameras."""
+    """Policies: time spent rendering the two cameras, all plans together."""
     inference_ms: float | None = None
-    """Policies: time spent in the network."""
+    """Policies: time spent in the network, all plans together."""
     images: PlanImages | None = None
-    """Policies, when the request set ``include_images``."""
+    """Policies, when the request set ``include_images``: the first plan's inputs and predicted depth."""
     server_id: str = ""
     """The server that made the plan (several can share a prefix: ``server.scaleout``)."""
     exposure: ExposureReply | None = None
     """When the request named observers: how much of the path they see."""
+    between_layers: bool | None = None
+    """Whether the path stays inside the expert's band everywhere (not part of ``feasible``: the
+    band is how low the expert aims, not a safety limit); ``None`` without a path."""
+    mode: Mode | None = None
+    """Policies: ``rollout`` or ``single``."""
+    guard: GuardName | None = None
+    """Policies: the guard that ran."""
+    reached_goal: bool | None = None
+    """Policies: the path ends at the goal (always false for ``single`` unless the one plan gets there)."""
+    plans: int | None = None
+    """Policies: plans made (renders and forward passes)."""
+    repairs: PlanRepairs | None = None
+    """Policies: what the guard and the flyable-path step changed."""
+    raw_waypoints: list[list[float]] | None = None
+    """Policies: (K, 3) the policy's own waypoints for the stretches flown, before the guard."""
 
 
 @dataclass(frozen=True)

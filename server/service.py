@@ -32,9 +32,11 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import re
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -42,6 +44,8 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from models.config import PRESETS, ExpertConfig
+from models.expert.verification import verify_path
+from models.flight import PlanAt, Repairs, Rollout, RolloutConfig, RolloutResult, RolloutStep
 from models.path import PlannedPath, Waypoint
 from models.policy.inference import BACKENDS, PolicyBackend, PolicyPlanner
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
@@ -59,6 +63,8 @@ from .messages import (
     PayloadTooLarge,
     PlanImages,
     Planner,
+    PlanProgress,
+    PlanRepairs,
     PlanReply,
     PlanRequest,
     StartPose,
@@ -77,7 +83,15 @@ CEILING_LAYERS = 10.0
 highest point: far above anything nap-of-the-earth, and low enough that every number in a plan
 stays an ordinary float."""
 POLICY_TIMEOUT_S = 10.0
-"""Default wait for a policy plan (one is about 0.1 s; this only bounds a stuck queue)."""
+"""Default budget of a policy answer: a 300 m rollout takes about a second, one plan tens of ms."""
+ROLLOUT_GRACE_S = 5.0
+"""Beyond its budget, how long a policy answer may take: the rollout stops itself at the budget and
+returns what it has, so this only bounds a queue of other plans ahead of it."""
+REQUEST_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+"""A client-chosen request id names a zenoh key: letters, digits, ``-`` and ``_`` only."""
+
+Progress = Callable[[PlanProgress], None]
+"""Receives a policy rollout's progress after each plan (the zenoh transport publishes it)."""
 
 
 RenderMode = Literal["subpixel", "training", "full"]
@@ -116,6 +130,12 @@ class ResolvedPlan:
     seed: int
     observers: tuple[Observer, ...] = ()
     """Who the path hides from: the reply's exposure is measured against them, the expert plans with them."""
+    mode: str = "rollout"
+    """Policies: ``rollout`` or ``single``."""
+    guard: str = "map"
+    """Policies: ``map``, ``onboard`` or ``none``."""
+    request_id: str | None = None
+    """The client's id, if it chose one."""
 
 
 class PlanningService:
@@ -165,6 +185,8 @@ class PlanningService:
         self._policy_pool = cf.ThreadPoolExecutor(self._policy_workers, thread_name_prefix="noe-policy")
         self.closed = False
         """Set by :meth:`close`: every request from then on is a 503."""
+        self.rollout_config = RolloutConfig()
+        """How policy rollouts fly their plans (``models.flight.RolloutConfig``)."""
 
     # -- set-up -----------------------------------------------------------------------------
 
@@ -250,7 +272,8 @@ class PlanningService:
         split = TerrainSplit.of(self.emap)
         return TerrainReply.of(self.emap, self.terrain_id, split.train.rects, split.unseen.rects)
 
-    def plan_payload(self, payload: bytes | None, request_id: str | None = None) -> PlanReply:
+    def plan_payload(self, payload: bytes | None, request_id: str | None = None,
+                     on_progress: Progress | None = None) -> PlanReply:
         """Parse, validate and answer a JSON plan request; a client's mistake is a :class:`RequestError`."""
         t0 = time.perf_counter()
         try:
@@ -258,28 +281,36 @@ class PlanningService:
         except MessageError as exc:
             self.metrics.record("invalid", False, time.perf_counter() - t0)
             raise RequestError.of(exc) from None
-        return self.plan(request, request_id)
+        return self.plan(request, request_id, on_progress)
 
-    def plan(self, request: PlanRequest, request_id: str | None = None) -> PlanReply:
-        """Answer one request, recording its latency; raises :class:`RequestError`."""
+    def plan(self, request: PlanRequest, request_id: str | None = None,
+             on_progress: Progress | None = None) -> PlanReply:
+        """Answer one request, recording its latency; raises :class:`RequestError`.
+
+        The reply's id is the request's own ``request_id`` if it chose one, else ``request_id``
+        (the transport's), else a new one; ``on_progress`` gets a policy rollout's progress after
+        each plan when the request chose its id."""
         t0 = time.perf_counter()
         ok = False
         try:
-            reply = self._plan(self.resolve(request), request_id or uuid.uuid4().hex[:12])
+            job = self.resolve(request)
+            reply = self._plan(job, job.request_id or request_id or uuid.uuid4().hex[:12],
+                               on_progress if job.request_id else None)
             ok = True
             return reply
         finally:
             self.metrics.record(request.planner, ok, time.perf_counter() - t0)
 
-    def _plan(self, job: ResolvedPlan, request_id: str) -> PlanReply:
+    def _plan(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None = None) -> PlanReply:
         if job.planner == "expert":
             return self._expert_reply(job, request_id)
         try:
-            future = self._policy_pool.submit(self._policy_reply, job, request_id)
-            return future.result(timeout=job.timeout_s)
+            future = self._policy_pool.submit(self._policy_reply, job, request_id, on_progress)
+            return future.result(timeout=job.timeout_s + ROLLOUT_GRACE_S)
         except cf.TimeoutError:
             future.cancel()
-            raise RequestError(f"{job.planner} plan timed out after {job.timeout_s:g} s", 504) from None
+            raise RequestError(f"{job.planner} plan timed out after {job.timeout_s + ROLLOUT_GRACE_S:g} s "
+                               "(other plans may be ahead of it)", 504) from None
         except RenderError as exc:
             raise RequestError(SHUTTING_DOWN if self.closed else f"{job.planner}: {exc}", 503) from None
         except (RuntimeError, cf.CancelledError):
@@ -311,9 +342,13 @@ class PlanningService:
             raise RequestError(f"start and goal are {distance:.2f} m apart: nothing to plan")
         default = self.expert_config.time_budget_s if request.planner == "expert" else POLICY_TIMEOUT_S
         timeout = default if request.timeout_s is None else request.timeout_s
+        request_id = getattr(request, "request_id", None)
+        if request_id is not None and not REQUEST_ID.fullmatch(request_id):
+            raise RequestError(f"request_id must be 1-64 letters, digits, '-' or '_', got {request_id[:70]!r}")
         return ResolvedPlan(request.planner, start, goal, getattr(request.start, "yaw", None), float(timeout),
                             bool(getattr(request, "include_images", False)), int(getattr(request, "seed", 0)),
-                            self._observers(getattr(request, "observers", None)))
+                            self._observers(getattr(request, "observers", None)),
+                            getattr(request, "mode", None) or "rollout", getattr(request, "guard", "map"), request_id)
 
     def _observers(self, specs: list[Any] | None) -> tuple[Observer, ...]:
         """The request's observers, each on the map with a valid height and range, not too many."""
@@ -396,20 +431,46 @@ class PlanningService:
         """:meth:`policy_plan` on the policy pool (for flights, which must not render on their own thread)."""
         return self._policy_pool.submit(self.policy_plan, name, start, goal)
 
-    def _policy_reply(self, job: ResolvedPlan, request_id: str) -> PlanReply:
+    def rollout(self, name: str, guard: str, plan_at: PlanAt | None = None, *,
+                timeout_s: float | None = None) -> Rollout:
+        """The rollout of policy ``name`` with ``guard`` (``models.flight``), planning with ``plan_at``
+        (default: :meth:`policy_plan` on the calling thread, each plan waiting at most ``timeout_s``
+        for a renderer)."""
+        policy = self.policies[name]
+
+        def plan_here(position: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, Any, Any, float]:
+            return self.policy_plan(name, position, goal, timeout_s=timeout_s)
+
+        return Rollout(plan_at or plan_here, self.emap, self.expert_config,
+                       guard=guard, config=self.rollout_config, layers=self.layers,
+                       fov_deg=policy.config.camera.fov_deg, name=name)
+
+    def _policy_reply(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None) -> PlanReply:
         t0 = time.perf_counter()
-        path, plan, images, render_ms = self.policy_plan(job.planner, job.start, job.goal, timeout_s=job.timeout_s)
-        path.planning_time_s = time.perf_counter() - t0
+        on_step = None if on_progress is None else _progress_reporter(request_id, job, on_progress)
+        rollout = self.rollout(job.planner, job.guard, timeout_s=job.timeout_s)
+        result = rollout.run(job.start, job.goal, single=job.mode == "single", deadline=t0 + job.timeout_s,
+                             on_step=on_step)
+        result.path.planning_time_s = time.perf_counter() - t0
+        return self.reply_for(request_id, result.path, observers=job.observers,
+                              **self.rollout_extras(result, job.mode, job.guard, images=job.include_images))
+
+    def rollout_extras(self, result: RolloutResult, mode: str, guard: str, *, images: bool = False) -> dict[str, Any]:
+        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs."""
         extra: dict[str, Any] = {
-            "modes": np.asarray(plan.modes).tolist(),
-            "mode_costs": np.asarray(plan.costs, dtype=np.float64).tolist(),
-            "chosen_mode": int(plan.chosen),
-            "render_ms": round(render_ms, 3),
-            "inference_ms": round(float(plan.inference_ms), 3),
+            "mode": mode, "guard": guard, "reached_goal": result.reached_goal, "plans": result.plans,
+            "repairs": wire_repairs(result.repairs), "raw_waypoints": np.round(result.raw, 6).tolist(),
+            "render_ms": round(sum(s.render_ms for s in result.steps), 3),
+            "inference_ms": round(sum(s.plan.inference_ms for s in result.steps if s.plan is not None), 3),
         }
-        if job.include_images:
-            extra["images"] = self._images(job.planner, images, plan)
-        return self.reply_for(request_id, path, observers=job.observers, **extra)
+        first = result.steps[0] if result.steps and result.steps[0].plan is not None else None
+        if first is not None:
+            plan = first.plan
+            extra.update(modes=np.asarray(plan.modes).tolist(),
+                         mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(), chosen_mode=int(first.mode))
+            if images:
+                extra["images"] = self._images(result.path.planner, first.images, plan)
+        return extra
 
     def _images(self, name: str, images: Any, plan: Any) -> PlanImages:
         config = self.policies[name].config
@@ -420,17 +481,31 @@ class PlanningService:
 
     def reply_for(self, request_id: str, path: PlannedPath, observers: tuple[Observer, ...] = (),
                   **extra: Any) -> PlanReply:
-        """The wire form of a planner's answer, with its metrics (exposure to ``observers``) on this terrain."""
+        """The wire form of a planner's answer, with its metrics (exposure to ``observers``) on this terrain.
+
+        ``feasible`` is the independent dense check's verdict on the path (inside the map, above the
+        terrain, within the vehicle's limits) and the planner's own (the expert's band, a rollout
+        reaching its goal); ``reason`` names the planner's failure, or the check's first one and where."""
         doc = path.to_json(self.emap, observers)
         metrics = path.metrics(self.emap)
         mean_agl = metrics.mean_agl_m if np.isfinite(metrics.mean_agl_m) else None
         if observers:
             extra["exposure"] = ExposureReply(**doc["exposure"])
+        feasible, reason, between = path.feasible and len(path.positions) >= 2, path.reason, None
+        if len(path.positions) >= 2:
+            check = verify_path(path.positions, self.emap, self.expert_config, self.layers)
+            between = check.between_layers
+            if not check.safe:
+                feasible = False
+                reason = reason or f"the path goes {check.unsafe_reason()}"
+        elif feasible is False and not reason:
+            reason = "no path"
         return PlanReply(
-            request_id=request_id, planner=cast(Planner, path.planner), feasible=doc["feasible"], waypoints=doc["waypoints"],
+            request_id=request_id, planner=cast(Planner, path.planner), feasible=feasible, waypoints=doc["waypoints"],
             length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],
-            planning_time_s=doc["planning_time_s"], reason=path.reason, mean_agl_m=mean_agl,
-            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id, **extra)
+            planning_time_s=doc["planning_time_s"], reason=reason, mean_agl_m=mean_agl,
+            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id,
+            between_layers=between, **extra)
 
     def close(self) -> None:
         """Stop the pools: queued work is cancelled and running expert workers and renderer processes
@@ -478,6 +553,32 @@ class _TimedRenderer:
         images = self._renderer.render(position, quaternion_wxyz, timeout_s=left)
         self.elapsed_ms += 1e3 * (time.perf_counter() - t0)
         return images
+
+
+def wire_repairs(repairs: Repairs) -> PlanRepairs:
+    """``models.flight.Repairs`` in the wire form."""
+    return PlanRepairs(
+        repairs.plans, repairs.plans_changed, repairs.waypoints_lifted, repairs.waypoints_lowered,
+        repairs.modes_switched, repairs.waypoints_dropped,
+        round(repairs.mean_height_added_m, 4), round(repairs.max_height_added_m, 4),
+        round(repairs.max_height_removed_m, 4))
+
+
+def _progress_reporter(request_id: str, job: ResolvedPlan, on_progress: Progress) -> Callable[[RolloutStep], None]:
+    """Turns each rollout step into a :class:`PlanProgress` for ``on_progress``."""
+    state = {"plans": 0, "flown": 0.0}
+
+    def report(step: RolloutStep) -> None:
+        length = float(np.linalg.norm(np.diff(step.positions, axis=0), axis=1).sum())
+        state["plans"] += step.plan is not None
+        state["flown"] += length
+        end = step.positions[-1]
+        thin = step.positions[:: max(1, int(len(step.positions) / max(length, 1.0)))]  # about one a metre
+        on_progress(PlanProgress(request_id, job.planner, int(state["plans"]), round(state["flown"], 3),
+                                 round(float(np.hypot(*(job.goal[:2] - end[:2]))), 3),
+                                 np.round(np.vstack([thin, end]), 3).tolist()))
+
+    return report
 
 
 # -- expert worker process --------------------------------------------------------------------

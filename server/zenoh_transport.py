@@ -7,6 +7,8 @@ Key expressions under the prefix (default ``noe``), JSON payloads from :mod:`ser
 - ``noe/terrain`` queryable: -> :class:`TerrainReply`
 - ``noe/fly``     queryable: :class:`FlightRequest` -> :class:`FlightStarted`
 - ``noe/vehicle/<id>/pose`` and ``noe/vehicle/<id>/plan``: publications of each flight
+- ``noe/plan/progress/<request_id>``: a :class:`PlanProgress` after each plan of a policy rollout
+  whose request chose its ``request_id``
 
 Bad requests get ``reply_err`` with an :class:`ErrorReply` (:mod:`server.failures` says which
 and what is logged); nothing a request does stops the server. zenoh runs queryable callbacks one
@@ -25,7 +27,7 @@ from typing import Any
 
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
-from .messages import MAX_REQUEST_BYTES, FlightRequest, FlightStarted, Message, MessageError
+from .messages import MAX_REQUEST_BYTES, FlightRequest, FlightStarted, Message, MessageError, PlanProgress
 from .scaleout import announce_server, instance_key
 from .service import PlanningService, RequestError
 from .session import ZenohSettings
@@ -57,7 +59,7 @@ class ZenohServer:
         self._in_hand_lock = threading.Lock()
         self.flights = FlightManager(service, self.publish)
         handlers: dict[str, Handler] = {
-            "plan": service.plan_payload,
+            "plan": lambda payload, request_id: service.plan_payload(payload, request_id, self._progress),
             "health": lambda _payload, _id: service.health(),
             "terrain": lambda _payload, _id: service.terrain(),
             "fly": self._fly,
@@ -111,6 +113,9 @@ class ZenohServer:
         vehicle_id = self.flights.start(request)
         base = f"{self.prefix}/vehicle/{vehicle_id}"
         return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan")
+
+    def _progress(self, progress: PlanProgress) -> None:
+        self.publish(f"plan/progress/{progress.request_id}", progress)
 
     def publish(self, suffix: str, message: Message) -> None:
         """Put ``message`` on ``<prefix>/<suffix>``."""

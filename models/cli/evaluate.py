@@ -2,7 +2,9 @@
 
     noe evaluate --terrain T.tif --policy bc=models/checkpoints/bc.pt --policy ours=models/checkpoints/ours.pt \\
         --pairs 20 --seed 0 --expert-time-s 45 --out runs/eval
-    noe evaluate ... --receding-horizon          # re-plan along the way instead of one plan
+    noe evaluate ... --receding-horizon          # add the closed-loop table: every guard (none, onboard, map)
+    noe evaluate ... --guard map,onboard         # the closed-loop table with these guards only
+    noe evaluate ... --min-distance-m 100 --max-distance-m 400   # longer pairs than the paper's 50-100 m
     noe evaluate ... --policy-backend torch      # the checkpoints on torch (default: onnxruntime, as served)
     noe evaluate ... --workers 2                 # the expert's pairs on 2 local processes
     noe evaluate ... --cluster tcp://HEAD:8786   # or on a running Dask cluster (docs/scaling.md)
@@ -31,7 +33,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--workers", type=int, default=1,
                     help="local processes planning the expert's pairs (default 1: this process)")
     ev.add_argument("--receding-horizon", action="store_true",
-                    help="re-plan from each executed part of the plan until the goal (not the paper's protocol)")
+                    help="also fly each policy closed loop to the goal, re-planning (not the paper's protocol), "
+                         "once per guard")
+    ev.add_argument("--guard", default=None, metavar="G[,G...]",
+                    help="guards of the closed-loop table: none, onboard, map (default all; implies "
+                         "--receding-horizon)")
+    ev.add_argument("--min-distance-m", type=float, default=50.0, help="shortest start-goal distance (paper: 50)")
+    ev.add_argument("--max-distance-m", type=float, default=100.0, help="longest start-goal distance (paper: 100)")
     ev.add_argument("--policy-backend", choices=("onnx", "torch"), default="onnx",
                     help="what runs the policies: onnx (default, onnxruntime, as `noe serve`) or torch")
     ev.add_argument("--out", required=True, type=Path, help="output directory")
@@ -75,6 +83,19 @@ def parse_policies(specs: list[str]) -> dict[str, Path]:
     return policies
 
 
+def parse_guards(spec: str | None, receding: bool) -> tuple[str, ...]:
+    """``--guard`` as a tuple of guards (every guard when only ``--receding-horizon`` is given)."""
+    from ..flight import GUARDS
+
+    if spec is None:
+        return GUARDS if receding else ()
+    guards = tuple(g.strip() for g in spec.split(",") if g.strip())
+    unknown = [g for g in guards if g not in GUARDS]
+    if unknown or not guards or len(set(guards)) != len(guards):
+        raise NoeError(f"--guard wants distinct guards among {', '.join(GUARDS)}, got {spec!r}")
+    return guards
+
+
 def check_budget(pairs: int, expert_time_s: float, workers: int) -> None:
     if workers < 1:
         raise NoeError(f"--workers must be at least 1, got {workers}")
@@ -88,14 +109,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from terrains import load_terrain
 
     from ..evaluation.results import evaluate_to_dir
-    from ..evaluation.runs import RecedingHorizon
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
+    guards = parse_guards(args.guard, args.receding_horizon)
+    if not 0 < args.min_distance_m <= args.max_distance_m:
+        raise NoeError(f"need 0 < --min-distance-m <= --max-distance-m, got {args.min_distance_m:g} "
+                       f"and {args.max_distance_m:g}")
     policies = parse_policies(args.policy)
     emap = load_terrain(args.terrain)
     doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
                           expert_time_s=args.expert_time_s, workers=args.workers, cluster=args.cluster,
-                          receding=RecedingHorizon() if args.receding_horizon else None,
+                          guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
                           policy_backend=args.policy_backend)
     print_summary(doc, args.out)
     return 0
@@ -110,6 +134,11 @@ def print_summary(doc: dict, out: Path) -> None:
         print(f"  {name:>8}: length {_m(length)} m, mean z {_m(z)} m, above terrain {_m(agl)} m, "
               f"collision-free {row['collision_free']}/{doc['pairs']}, seen {_share(row.get('avg_exposure_share'))}, "
               f"{row['inference_ms_mean']:.1f} ms", file=sys.stderr)
+    for name, by_guard in doc.get("closed_loop", {}).get("planners", {}).items():
+        for guard, row in by_guard.items():
+            print(f"  {name:>8} closed loop, guard {guard}: collision-free {row['collision_free']}/{doc['pairs']}, "
+                  f"reached goal {row['reached_goal']}/{doc['pairs']}, above terrain "
+                  f"{_m(row['avg_height_above_terrain_m'])} m", file=sys.stderr)
 
 
 def _m(value: float | None) -> str:

@@ -34,7 +34,8 @@ def _colour(name: str, i: int) -> str:
     return PLANNER_COLOURS.get(name, f"C{(i + 2) % 10}")
 
 
-def plot_paths_map(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path) -> Path:
+def plot_paths_map(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path, *,
+                   title: str = "Planned paths on the unseen part of the terrain") -> Path:
     """Every planner's paths, top-down over the hill-shaded terrain, start and goal marked."""
     from matplotlib.colors import LightSource
     from matplotlib.patches import Rectangle
@@ -61,8 +62,7 @@ def plot_paths_map(emap: ElevationMap, by_planner: dict[str, list[PairResult]], 
     ax.scatter(goals[:, 0], goals[:, 1], marker="*", s=60, c="gold", edgecolors="k", zorder=3, label="goal")
     for r in first:
         ax.annotate(str(r.pair.index), r.pair.start[:2], fontsize=7, xytext=(3, 3), textcoords="offset points")
-    ax.set(xlabel="x east (m)", ylabel="y north (m)", title="Planned paths on the unseen part of the terrain",
-           xlim=(0, sx), ylim=(0, sy))
+    ax.set(xlabel="x east (m)", ylabel="y north (m)", title=title, xlim=(0, sx), ylim=(0, sy))
     ax.legend(loc="upper right", fontsize=8)
     return _save(fig, path)
 
@@ -162,3 +162,15 @@ def write_figures(emap: ElevationMap, by_planner: dict[str, list[PairResult]], o
         if results and results[0].depth_images is not None:
             written.append(plot_depth(results, out_dir / f"depth_{name}.png", log_depth_scale=log_depth_scales[name]))
     return written
+
+
+def write_closed_loop_figures(emap: ElevationMap, closed: dict[str, dict[str, list[PairResult]]],
+                              out_dir: Path) -> list[Path]:
+    """The closed-loop paths over the map (every policy, each guard in its own colour) and the altitude
+    profiles of ``ours`` (or the first policy) raw and with each guard."""
+    runs = {f"{name} ({guard})": rs for name, by_guard in closed.items() for guard, rs in by_guard.items()}
+    focus = "ours" if "ours" in closed else next(iter(closed))
+    profiles = {f"{focus} ({guard})": rs for guard, rs in closed[focus].items()}
+    return [plot_paths_map(emap, runs, out_dir / "closed_loop_paths.png",
+                           title="Closed loop (receding horizon) on the unseen part of the terrain"),
+            plot_altitude_profiles(emap, profiles, out_dir / "closed_loop_profiles.png")]

@@ -62,7 +62,7 @@ class PairResult:
     metrics: PathMetrics
     """Length, mean z, mean height above ground, minimum clearance, exposure to the pair's observers."""
     collision_free: bool
-    """Planned and never below the terrain on the dense check."""
+    """A path, never below the terrain on the dense check."""
     dynamic_infeasible_share: float
     """Share of segments beyond the Dubins airplane's limits (NaN without a path)."""
     inference_ms: float
@@ -72,7 +72,7 @@ class PairResult:
     depth_images: tuple[np.ndarray, np.ndarray] | None = None
     """(true depth in metres, predicted scaled log depth), each (H, W), at the start (policies only)."""
     extras: dict = field(default_factory=dict)
-    """Mode-specific details (re-plans made, goal reached in receding-horizon mode)."""
+    """Mode-specific details (closed loop: the guard, plans made, goal reached, what the guard changed)."""
 
 
 def is_collision_free(positions: np.ndarray, emap: ElevationMap) -> bool:
@@ -135,8 +135,8 @@ def depth_error_m(predicted_log_depth: np.ndarray, depth_m: np.ndarray, *, log_d
 def result_for(planner: str, pair: EvaluationPair, path: PlannedPath, emap: ElevationMap,
                expert: ExpertConfig, inference_ms: float, depth_error: float | None = None,
                depth_images: tuple[np.ndarray, np.ndarray] | None = None, **extras: object) -> PairResult:
-    """Measure one answer."""
-    has_path = path.feasible and len(path.positions) >= 2
+    """Measure one answer; a path that was flown is measured even when it stopped short of the goal."""
+    has_path = len(path.positions) >= 2
     return PairResult(
         planner=planner,
         pair=pair,

@@ -8,6 +8,12 @@ top level (seed, terrain, the pairs, per-pair numbers) for anyone who wants to r
 Averages run over the pairs a planner answered with a path (``planned``); a policy always answers,
 the expert may fail within its budget. ``collision_free`` counts answered pairs that never touch
 the terrain, out of all pairs.
+
+With ``--receding-horizon`` a second table, *closed loop*, flies each policy with the rollout of
+``models.flight`` once per guard (``results.json``'s ``closed_loop``): collision-free, reached goal,
+mean z and height above the terrain, dynamically infeasible share, plans per pair, and how often and
+by how much the guard changed a plan. A raw (``none``) rollout stops where it first hits the
+terrain, so its averages run over shorter paths.
 """
 
 from __future__ import annotations
@@ -24,10 +30,11 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 
 from ..config import ExpertConfig
+from ..flight import RolloutConfig
 from ..path import json_safe
 from .exposure import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
 from .metrics import EvaluationPair, PairResult
-from .runs import RecedingHorizon, run_expert, run_policy, sample_pairs
+from .runs import run_closed_loop, run_expert, run_policy, sample_pairs
 
 if TYPE_CHECKING:
     from ..policy.inference import PolicyBackend
@@ -50,7 +57,7 @@ def _mean(values: list[float]) -> float:
 
 def summarise(results: list[PairResult]) -> dict[str, Any]:
     """One planner's row of Table 1 (the documented fields first, extras after)."""
-    planned = [r for r in results if r.path.feasible and len(r.path.positions) >= 2]
+    planned = [r for r in results if len(r.path.positions) >= 2]
     times = [r.inference_ms for r in results]
     depth = [r.depth_error_m for r in results if r.depth_error_m is not None]
     row: dict[str, Any] = {
@@ -66,9 +73,6 @@ def summarise(results: list[PairResult]) -> dict[str, Any]:
         "dynamic_infeasible_share": _mean([r.dynamic_infeasible_share for r in planned]),
     }
     row.update(exposure_summary(planned))
-    reached = [r.extras["reached_goal"] for r in results if "reached_goal" in r.extras]
-    if reached:
-        row["reached_goal"] = int(sum(reached))
     return row
 
 
@@ -103,6 +107,59 @@ def results_document(by_planner: dict[str, list[PairResult]], pairs: list[Evalua
                        "observers": [[o.x, o.y, o.height_m] for o in p.observers]} for p in pairs],
         "per_pair": {name: [pair_row(r) for r in rs] for name, rs in by_planner.items()},
     })
+
+
+def summarise_closed_loop(results: list[PairResult]) -> dict[str, Any]:
+    """One policy with one guard flown closed loop: Table 1's row plus goals reached and the guard's changes."""
+    row = summarise(results)
+    plans = sum(int(r.extras.get("plans", 0)) for r in results)
+    changed = sum(int(r.extras.get("plans_changed", 0)) for r in results)
+    row.update({
+        "reached_goal": sum(bool(r.extras.get("reached_goal")) for r in results),
+        "plans_per_pair": plans / len(results) if results else float("nan"),
+        "guard_changed_share": changed / plans if plans else 0.0,
+        "mean_height_added_m": _mean([r.extras.get("mean_height_added_m") for r in results]),
+        "max_height_added_m": max((float(r.extras.get("max_height_added_m", 0.0)) for r in results), default=0.0),
+    })
+    return row
+
+
+CLOSED_LOOP_HEAD = ("| planner | guard | collision-free | reached goal | mean z (m) | mean AGL (m) | dyn. infeasible "
+                    "| plans / pair | plans changed by the guard | height added (m, mean / max) |")
+
+
+def closed_loop_markdown(doc: dict[str, Any]) -> str:
+    """The closed-loop table: each policy with each guard, the expert's one plan as the reference."""
+    loop, pairs = doc["closed_loop"], doc["pairs"]
+    lines = [CLOSED_LOOP_HEAD, "|" + " --- |" * 10]
+    expert = doc["planners"].get("expert")
+    if expert is not None:
+        lines.append(f"| expert | – | {expert['collision_free']} / {pairs} | {expert['planned']} / {pairs} "
+                     f"| {_fmt(expert['avg_path_elevation_m'], 2)} | {_fmt(expert['avg_height_above_terrain_m'], 2)} "
+                     f"| {_fmt(expert['dynamic_infeasible_share'])} | 1 | – | – |")
+    for name, by_guard in loop["planners"].items():
+        for guard, row in by_guard.items():
+            lines.append(
+                f"| {name} | {guard} | {row['collision_free']} / {pairs} | {row['reached_goal']} / {pairs} "
+                f"| {_fmt(row['avg_path_elevation_m'], 2)} | {_fmt(row['avg_height_above_terrain_m'], 2)} "
+                f"| {_fmt(row['dynamic_infeasible_share'])} | {_fmt(row['plans_per_pair'], 1)} "
+                f"| {100 * row['guard_changed_share']:.0f} % | {_fmt(row['mean_height_added_m'], 2)} / "
+                f"{_fmt(row['max_height_added_m'], 2)} |")
+    return "\n".join(lines + ["", _closed_loop_comparison(loop["planners"])]) + "\n"
+
+
+def _closed_loop_comparison(planners: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Ours against BC above the terrain, per guard."""
+    if "bc" not in planners or "ours" not in planners:
+        return "No bc/ours pair in this run: no closed-loop comparison."
+    parts = []
+    for guard in planners["ours"]:
+        ours = planners["ours"][guard]["avg_height_above_terrain_m"]
+        bc = planners["bc"].get(guard, {}).get("avg_height_above_terrain_m")
+        if ours is None or bc is None or not bc:
+            continue
+        parts.append(f"{guard}: ours {ours:.2f} m vs BC {bc:.2f} m ({100 * (bc - ours) / bc:.1f} % lower)")
+    return "Above the terrain, closed loop — " + "; ".join(parts) + "." if parts else ""
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -142,10 +199,6 @@ def results_markdown(doc: dict[str, Any]) -> str:
             else:
                 cells.append(_fmt(value, digits))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    if any("reached_goal" in doc["planners"][n] for n in names):
-        cells = [f"{doc['planners'][n]['reached_goal']} / {doc['pairs']}" if "reached_goal" in doc["planners"][n]
-                 else "–" for n in names]
-        lines.append("| Reached goal (receding horizon) | – | – | " + " | ".join(cells) + " |")
     lines += ["", _comparison(doc), "", _exposure_sentence(doc), "",
               f"{doc['pairs']} pairs, seed {doc.get('seed')}; terrain mean z {_fmt(doc.get('terrain_mean_z_m'), 2)} m "
               f"(paper: {PAPER_TERRAIN_MEAN_Z_M} m). Paper's times are on an RTX 4090, ours on this machine's CPU; "
@@ -199,14 +252,18 @@ def write_results(out_dir: Path, doc: dict[str, Any]) -> tuple[Path, Path]:
     """Write ``results.md``, then ``results.json``, each atomically: a ``results.json`` that exists is
     a complete evaluation (``noe reproduce`` skips the stage on it)."""
     json_path, md_path = out_dir / "results.json", out_dir / "results.md"
-    atomic_write_bytes(md_path, ("# Evaluation (paper Table 1)\n\n" + results_markdown(doc)).encode())
+    text = "# Evaluation (paper Table 1)\n\n" + results_markdown(doc)
+    if doc.get("closed_loop"):
+        text += "\n## Closed loop (receding horizon, per guard)\n\n" + closed_loop_markdown(doc)
+    atomic_write_bytes(md_path, text.encode())
     atomic_write_bytes(json_path, (json.dumps(doc, indent=2) + "\n").encode())
     return json_path, md_path
 
 
 def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path, *, pairs: int = 20,
-                    seed: int = 0, expert_time_s: float = 45.0, receding: RecedingHorizon | None = None,
-                    expert_config: ExpertConfig | None = None, policy_backend: PolicyBackend = "onnx",
+                    seed: int = 0, expert_time_s: float = 45.0, guards: tuple[str, ...] = (),
+                    rollout: RolloutConfig | None = None, expert_config: ExpertConfig | None = None,
+                    distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
                     cluster: str | None = None) -> dict[str, Any]:
     """``noe evaluate``: the expert and every policy on the same pairs; results and figures into ``out_dir``.
@@ -215,7 +272,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     and the feasibility check use the limits the policy was trained under. ``policy_backend``
     runs the checkpoints on onnxruntime (as ``noe serve`` does) or torch. The expert's pairs run
     on ``workers`` local processes or the Dask cluster at ``cluster`` (:func:`.runs.run_expert`);
-    the policies run here, one after the other.
+    the policies run here, one after the other. ``guards`` (``none``, ``onboard``, ``map``) adds
+    the closed-loop table, each policy flown once per guard.
     """
     from tqdm import tqdm
 
@@ -223,14 +281,16 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     from terrains.rendering import TerrainRenderer
 
     from ..policy.inference import PolicyPlanner
-    from .figures import write_figures
+    from .figures import write_closed_loop_figures, write_figures
 
     loaded = {name: PolicyPlanner.load(ckpt, backend=policy_backend) for name, ckpt in policies.items()}
     first = next(iter(loaded.values()), None)
     expert = expert_config or (first.config.expert if first is not None else ExpertConfig())
-    pair_list = sample_pairs(emap, pairs, seed, expert=expert, observers=OBSERVERS_PER_PAIR)
+    pair_list = sample_pairs(emap, pairs, seed, expert=expert, min_distance_m=distance_m[0],
+                             max_distance_m=distance_m[1], observers=OBSERVERS_PER_PAIR)
     runs: dict[str, list[PairResult]] = {}
-    with tqdm(total=pairs * (1 + len(loaded)), desc="evaluate", unit="plan") as bar:
+    closed: dict[str, dict[str, list[PairResult]]] = {}
+    with tqdm(total=pairs * (1 + len(loaded) * (1 + len(guards))), desc="evaluate", unit="pair") as bar:
         bar.set_postfix_str("expert")  # first: an unreachable cluster is reported before any other work
         runs["expert"] = run_expert(emap, pair_list, expert, time_s=expert_time_s, seed=seed,
                                     iterations=expert_iterations, workers=workers, cluster=cluster,
@@ -239,17 +299,36 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             bar.set_postfix_str(name)
             renderer = TerrainRenderer(emap, policy.config.camera)
             try:
-                runs[name] = run_policy(name, policy, renderer, emap, pair_list, expert, receding=receding,
-                                        progress=bar.update)
+                runs[name] = run_policy(name, policy, renderer, emap, pair_list, expert, progress=bar.update)
+                for guard in guards:
+                    bar.set_postfix_str(f"{name}, closed loop, guard {guard}")
+                    closed.setdefault(name, {})[guard] = run_closed_loop(
+                        name, policy, renderer, emap, pair_list, expert, guard,  # type: ignore[arg-type]
+                        config=rollout, progress=bar.update)
             finally:
                 renderer.close()
     meta = {"seed": seed, "terrain_id": terrain_id(emap), "terrain_size_m": list(emap.size_m),
             "terrain_mean_z_m": emap.z_mean, "expert_time_s": expert_time_s,
-            "expert_iterations": expert_iterations,
-            "receding_horizon": None if receding is None else asdict(receding),
+            "expert_iterations": expert_iterations, "distance_m": list(distance_m),
             "checkpoints": {name: str(p) for name, p in policies.items()},
             "exposure_vs_height": exposure_vs_height(emap, runs)}
     doc = results_document(runs, pair_list, meta)
+    if closed:
+        doc["closed_loop"] = closed_loop_document(closed, rollout or RolloutConfig())
     write_figures(emap, runs, out_dir, log_depth_scales={n: p.config.data.log_depth_scale for n, p in loaded.items()})
+    if closed:
+        write_closed_loop_figures(emap, closed, out_dir)
     write_results(out_dir, doc)  # last: its presence says the whole evaluation is there
     return doc
+
+
+def closed_loop_document(closed: dict[str, dict[str, list[PairResult]]], rollout: RolloutConfig) -> dict[str, Any]:
+    """``results.json``'s ``closed_loop``: per policy and guard the summary, and the per-pair rows."""
+    return json_safe({
+        "rollout": asdict(rollout),
+        "guards": list(next(iter(closed.values()))),
+        "planners": {name: {guard: summarise_closed_loop(rs) for guard, rs in by_guard.items()}
+                     for name, by_guard in closed.items()},
+        "per_pair": {f"{name}/{guard}": [pair_row(r) for r in rs]
+                     for name, by_guard in closed.items() for guard, rs in by_guard.items()},
+    })

@@ -8,16 +8,15 @@ Protocol, as the paper describes it (docs/evaluation.md):
 - A policy plans once from renders at the start pose, camera yawed to face the goal, roll = pitch = 0,
   heading = goal - start (``PolicyPlanner.plan_to_goal``); its path is the start followed by the
   chosen mode's waypoints. The expert plans the same pairs with the same budget.
-- *Receding horizon* (optional, not the paper's): re-plan with ``plan_to_goal`` from the last executed
-  waypoint, flying ``execute_waypoints`` of each plan, until a plan passes within ``reach_m`` of the
-  goal (that plan is flown up to its nearest point) or ``max_replans`` plans were made.
+- *Closed loop* (``--receding-horizon``, not the paper's): the rollout of ``models.flight`` that the
+  server flies — plan, guard, fly 30 m, re-plan, until the goal — once per guard (``none``,
+  ``onboard``, ``map``), so the table shows what each guard buys and costs.
 """
 
 from __future__ import annotations
 
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING
 
@@ -33,6 +32,7 @@ from .metrics import EvaluationPair, PairResult, depth_error_m, result_for
 if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
 
+    from ..flight import Guard, RolloutConfig
     from ..policy.inference import PolicyPlan, PolicyPlanner
 
 
@@ -136,27 +136,10 @@ def _expert_task(run: str, index: int) -> tuple[int, PlannedPath]:
     return index, expert.plan(index)
 
 
-@dataclass(frozen=True)
-class RecedingHorizon:
-    """Re-plan along the way instead of flying one plan (off by default: not the paper's protocol)."""
-
-    execute_waypoints: int = 3
-    """Waypoints of each plan flown before re-planning."""
-    reach_m: float = 5.0
-    """A plan passing this close to the goal (horizontally) ends the flight."""
-    max_replans: int = 20
-    """Give up after this many plans."""
-
-    def __post_init__(self) -> None:
-        if self.execute_waypoints < 1 or self.max_replans < 1 or not self.reach_m > 0:
-            raise NoeError(f"receding horizon needs positive settings, got {self}")
-
-
 def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
                pairs: list[EvaluationPair], expert: ExpertConfig, *,
-               receding: RecedingHorizon | None = None,
                progress: Callable[[], object] | None = None) -> list[PairResult]:
-    """A policy on every pair: one plan from the start (the paper's protocol) or receding horizon."""
+    """A policy on every pair: one plan from the start, the paper's protocol (Table 1)."""
     cfg = policy.config
     policy.plan_to_goal(renderer, pairs[0].start, pairs[0].goal)  # warm-up, not timed
     results = []
@@ -164,45 +147,36 @@ def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap
         path, plan, images = policy.plan_to_goal(renderer, pair.start, pair.goal)
         depth = depth_error_m(plan.log_depth, images.depth_m, log_depth_scale=cfg.data.log_depth_scale,
                               max_depth_m=cfg.camera.max_depth_m)
-        extras: dict[str, object] = {"chosen_mode": int(plan.chosen)}
-        times = [plan.inference_ms]
-        if receding is not None:
-            path, times, extras = fly_receding(name, policy, renderer, pair, receding, path, plan)
         images_pair = (np.asarray(images.depth_m), np.asarray(plan.log_depth))
-        results.append(result_for(name, pair, path, emap, expert, float(np.mean(times)), depth, images_pair,
-                                  **extras))
+        results.append(result_for(name, pair, path, emap, expert, plan.inference_ms, depth, images_pair,
+                                  chosen_mode=int(plan.chosen)))
         if progress is not None:
             progress()
     return results
 
 
-def fly_receding(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, pair: EvaluationPair,
-                 receding: RecedingHorizon, first_path: PlannedPath, first_plan: PolicyPlan
-                 ) -> tuple[PlannedPath, list[float], dict[str, object]]:
-    """Fly ``execute_waypoints`` of each plan and re-plan from there, until a plan reaches the goal.
+def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
+                    pairs: list[EvaluationPair], expert: ExpertConfig, guard: Guard, *,
+                    config: RolloutConfig | None = None,
+                    progress: Callable[[], object] | None = None) -> list[PairResult]:
+    """A policy flown closed loop on every pair: the receding-horizon rollout of ``models.flight``
+    (the server's), with ``guard``."""
+    from ..flight import Rollout
 
-    Returns the flown path (start, executed waypoints, the last plan up to its point nearest the
-    goal), the inference time of every plan, and the re-plan count and whether the goal was reached.
-    """
-    from ..policy.inference import path_quaternions
+    def plan_at(position: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, PolicyPlan, object, float]:
+        return (*policy.plan_to_goal(renderer, position, goal), 0.0)
 
-    flown = [np.asarray(pair.start, dtype=np.float64)[None]]
-    path, plan, times = first_path, first_plan, [first_plan.inference_ms]
-    reached = False
-    for replans in range(1, receding.max_replans + 1):
-        waypoints = path.positions[1:]
-        near = np.hypot(*(waypoints[:, :2] - pair.goal[:2]).T)
-        if near.min() <= receding.reach_m:
-            flown.append(waypoints[: int(np.argmin(near)) + 1])
-            reached = True
-            break
-        flown.append(waypoints[: receding.execute_waypoints])
-        if replans == receding.max_replans:
-            break
-        path, plan, _ = policy.plan_to_goal(renderer, flown[-1][-1], pair.goal)
-        times.append(plan.inference_ms)
-    positions = np.vstack(flown)
-    quaternions = path_quaternions(positions, first_path.quaternions_wxyz[0])
-    total = PlannedPath(name, True, positions, quaternions, float(sum(times)) / 1000.0,
-                        extras={"receding_horizon": True})
-    return total, times, {"replans": len(times), "reached_goal": reached}
+    rollout = Rollout(plan_at, emap, expert, guard=guard, config=config, fov_deg=policy.config.camera.fov_deg,
+                      name=name)
+    results = []
+    for pair in pairs:
+        done = rollout.run(pair.start, pair.goal)
+        times = [s.plan.inference_ms for s in done.steps if s.plan is not None] or [float("nan")]
+        repairs = done.repairs
+        results.append(result_for(
+            name, pair, done.path, emap, expert, float(np.mean(times)), guard=guard,
+            reached_goal=done.reached_goal, plans=done.plans, plans_changed=repairs.plans_changed,
+            mean_height_added_m=repairs.mean_height_added_m, max_height_added_m=repairs.max_height_added_m))
+        if progress is not None:
+            progress()
+    return results

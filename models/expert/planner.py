@@ -36,7 +36,6 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from terrains.camera import quaternion_from_euler
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.layers import ElevationLayers
@@ -46,6 +45,7 @@ from ..config import ExpertConfig
 from ..path import PlannedPath
 from .exposure import ExposureFloor
 from .objective import NoeObjective
+from .owen import owen_space, sample_quaternions, sample_states
 from .validity import LayerValidity
 from .verification import verify_path
 
@@ -178,9 +178,9 @@ class ExpertPlanner:
             return PlannedPath.infeasible(self.name, reason, time.perf_counter() - t0, **extras)
         solution = setup.getSolutionPath()
         extras["cost"] = solution.cost(problem.objective).value()
-        positions, yaws = self._sample(problem.space, solution)
-        pitch = _flight_path_angles(positions)
-        quats = np.asarray(quaternion_from_euler(np.zeros_like(yaws), pitch, yaws)).T
+        states = [solution.getState(i) for i in range(solution.getStateCount())]
+        positions, yaws, _ = sample_states(problem.space, states, self.config.step_m)
+        quats = sample_quaternions(positions, yaws)
         check = verify_path(positions, self.emap, self.config, self.layers)
         extras["verification"] = check
         elapsed = time.perf_counter() - t0
@@ -190,7 +190,7 @@ class ExpertPlanner:
 
     def _problem(self, start: State, goal: State, observers: tuple[Observer, ...] = ()) -> _Problem:
         cfg = self.config
-        space = ob.OwenStateSpace(cfg.turn_radius_m, cfg.max_climb_rad)
+        space = owen_space(cfg.turn_radius_m, cfg.max_climb_rad)
         bounds = ob.RealVectorBounds(3)
         box = self._search_box(start, goal)
         for axis, (low, high) in enumerate(box):
@@ -238,26 +238,6 @@ class ExpertPlanner:
         z0 = float(self.layers.lower.elevations[rows, cols].min())
         z1 = float(self.layers.upper.elevations[rows, cols].max())
         return (x0, x1), (y0, y1), (z0, z1)
-
-    def _sample(self, space: ob.OwenStateSpace, solution: og.PathGeometric) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (T, 3) and yaws (T,) every ``step_m`` of arc length along the Owen segments."""
-        step = self.config.step_m
-        states = [solution.getState(i) for i in range(solution.getStateCount())]
-        lengths = [space.distance(a, b) for a, b in zip(states[:-1], states[1:], strict=True)]
-        total = float(sum(lengths))
-        arc = np.append(np.arange(0.0, total, step), total)
-        scratch = space.allocState()
-        out = np.empty((len(arc), 4))
-        seg, seg_start = 0, 0.0
-        for k, s in enumerate(arc):
-            while seg < len(lengths) - 1 and s > seg_start + lengths[seg]:
-                seg_start += lengths[seg]
-                seg += 1
-            frac = 0.0 if lengths[seg] <= 0 else min(1.0, (s - seg_start) / lengths[seg])
-            space.interpolate(states[seg], states[seg + 1], frac, scratch)
-            out[k] = (scratch[0], scratch[1], scratch[2], scratch.getYaw())
-        return out[:, :3], out[:, 3]
-
 
 @dataclass
 class _Problem:
@@ -323,10 +303,3 @@ def _termination(
 def _stopped_by_iterations(planner: ob.Planner, iterations: int | None) -> bool:
     """Whether the iteration limit, not the time budget, ended the search."""
     return iterations is not None and hasattr(planner, "numIterations") and planner.numIterations() >= iterations
-
-
-def _flight_path_angles(positions: np.ndarray) -> np.ndarray:
-    """Pitch of each sample: the angle of the segment leaving it (the last repeats the one before)."""
-    d = np.diff(positions, axis=0)
-    gamma = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
-    return np.append(gamma, gamma[-1]) if len(gamma) else np.zeros(len(positions))

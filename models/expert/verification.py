@@ -2,9 +2,23 @@
 
 Independent of the planner on purpose: it shares no code with :mod:`models.expert.validity` (numpy
 lookups on a dense resampling instead of the planner's scalar checks at its motion resolution)
-and looks only at the positions, not at OMPL's states. The tests and the evaluation use it to
-check any planner's path: between the layers, clear of the terrain, within the Dubins airplane's
-turn radius and climb angle.
+and looks only at the positions, not at OMPL's states. The tests, the evaluation and every server
+reply use it to check any planner's path: inside the map, clear of the terrain, between the layers,
+within the Dubins airplane's turn radius and climb angle.
+
+Two verdicts, because the two questions differ:
+
+- :attr:`PathVerification.safe` — what *feasible* means in every reply, for every planner: inside
+  the map, above the terrain everywhere on the dense resampling, within the turn radius and climb
+  limit. A path that does this can be flown without hitting anything.
+- :attr:`PathVerification.ok` — the expert's own contract, stricter: also between the layers
+  ``[Elevation_min, Elevation_max]`` everywhere. The band is a planning choice (how low the expert
+  aims, what the map guard enforces on the policies), not a safety limit, so a policy path below
+  5 m but above the terrain is feasible and says ``between_layers: false``.
+
+Each violation is located: :attr:`PathVerification.failures` lists the first place of each kind
+along the path (metres of arc length and x, y), so a reply can say "under the terrain 37.2 m along
+the path, at (120.3, 455.1)".
 """
 
 from __future__ import annotations
@@ -33,6 +47,30 @@ CLIMB_TOLERANCE_RAD = 2e-3
 
 
 @dataclass(frozen=True)
+class Failure:
+    """The first place along a path where one constraint breaks."""
+
+    kind: str
+    """What breaks: ``outside the map``, ``under the terrain``, ``outside the elevation layers``,
+    ``turn too tight`` or ``climb too steep``."""
+    along_m: float
+    """Arc length from the path's first point to where it first breaks, metres."""
+    x: float
+    """East of that place, metres."""
+    y: float
+    """North of that place, metres."""
+    detail: str
+    """How badly, in words (``by 1.60 m``, ``radius 2.10 m``)."""
+    safety: bool
+    """Whether it makes the path unsafe (everything but the elevation layers)."""
+
+    def describe(self, offset_m: float = 0.0) -> str:
+        """``kind``, where and how badly; ``offset_m`` is added to ``along_m`` (a stretch of a longer path)."""
+        along = self.along_m + offset_m
+        return f"{self.kind} {along:.1f} m along the path, at ({self.x:.1f}, {self.y:.1f}), {self.detail}".rstrip(", ")
+
+
+@dataclass(frozen=True)
 class PathVerification:
     """How one path measures against the layers and the vehicle limits."""
 
@@ -50,6 +88,10 @@ class PathVerification:
     """1 / minimum turn radius."""
     climb_limit_rad: float
     """Maximum flight-path angle."""
+    inside_map: bool = True
+    """Every dense sample is inside the map."""
+    failures: tuple[Failure, ...] = ()
+    """The first place of each broken constraint, in order along the path."""
 
     @property
     def within_limits(self) -> bool:
@@ -58,8 +100,13 @@ class PathVerification:
 
     @property
     def ok(self) -> bool:
-        """Between the layers and within the vehicle's limits."""
+        """Between the layers and within the vehicle's limits (the expert's contract)."""
         return self.between_layers and self.within_limits
+
+    @property
+    def safe(self) -> bool:
+        """Inside the map, above the terrain and within the vehicle's limits: *feasible* in a reply."""
+        return self.inside_map and self.min_clearance_m > 0 and self.within_limits
 
     def describe(self) -> str:
         """One line saying what fails, for an infeasible answer's ``reason``."""
@@ -71,6 +118,16 @@ class PathVerification:
         if self.max_climb_rad > self.climb_limit_rad + CLIMB_TOLERANCE_RAD:
             problems.append(f"climbs at {self.max_climb_rad:.3f} rad")
         return "; ".join(problems) or "within every constraint"
+
+    def unsafe_reason(self, offset_m: float = 0.0) -> str:
+        """The first safety failure along the path and where, the other kinds named; empty when safe.
+
+        ``offset_m``: the path checked is a stretch starting this far along a longer one."""
+        unsafe = [f for f in self.failures if f.safety]
+        if not unsafe:
+            return ""
+        more = f" (then also: {', '.join(f.kind for f in unsafe[1:])})" if len(unsafe) > 1 else ""
+        return unsafe[0].describe(offset_m) + more
 
 
 def horizontal_curvature(positions: np.ndarray) -> np.ndarray:
@@ -130,14 +187,50 @@ def verify_path(
     inside = np.asarray(emap.contains(x, y))
     margin = np.minimum(z - layers.lower.elevation(x, y), layers.upper.elevation(x, y) - z)
     margin = np.where(inside, margin, -np.inf)
-    clearance = z - np.asarray(emap.elevation(x, y))
-    climb = climb_angles(p)
+    clearance = np.where(inside, z - np.asarray(emap.elevation(x, y)), np.inf)
+    climb = np.abs(climb_angles(p))
+    corners = thinned(p, CURVATURE_MIN_STEP_M)
+    curvature = horizontal_curvature(corners)
+    limits = (1.0 / config.turn_radius_m, config.max_climb_rad)
+    failures = _locate(dense, inside, clearance, margin, (corners, curvature), (p, climb), limits)
     return PathVerification(
         between_layers=bool((margin >= 0).all()),
-        min_clearance_m=float(clearance.min()),
+        min_clearance_m=float(clearance.min()) if inside.any() else float("-inf"),
         min_layer_margin_m=float(margin.min()),
-        max_curvature_per_m=float(horizontal_curvature(thinned(p, CURVATURE_MIN_STEP_M)).max(initial=0.0)),
-        max_climb_rad=float(np.abs(climb).max(initial=0.0)),
-        curvature_limit_per_m=1.0 / config.turn_radius_m,
-        climb_limit_rad=config.max_climb_rad,
+        max_curvature_per_m=float(curvature.max(initial=0.0)),
+        max_climb_rad=float(climb.max(initial=0.0)),
+        curvature_limit_per_m=limits[0],
+        climb_limit_rad=limits[1],
+        inside_map=bool(inside.all()),
+        failures=failures,
     )
+
+
+def _arc(points: np.ndarray) -> np.ndarray:
+    """Cumulative arc length at each point of a polyline."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def _locate(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray, margin: np.ndarray,
+            turns: tuple[np.ndarray, np.ndarray], climbs: tuple[np.ndarray, np.ndarray],
+            limits: tuple[float, float]) -> tuple[Failure, ...]:
+    """The first place of each broken constraint, sorted along the path."""
+    arc = _arc(dense)
+    found: list[Failure] = []
+
+    def first(points: np.ndarray, along: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool) -> None:
+        if bad.any():
+            i = int(np.argmax(bad))
+            found.append(Failure(kind, float(along[i]), float(points[i, 0]), float(points[i, 1]), detail, safety))
+
+    first(dense, arc, ~inside, "outside the map", "", True)
+    first(dense, arc, clearance <= 0, "under the terrain", f"by {-clearance.min():.2f} m", True)
+    first(dense, arc, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False)
+    corners, curvature = turns
+    tight = curvature > limits[0] * (1 + CURVATURE_TOLERANCE)
+    first(corners[1:-1], _arc(corners)[1:-1], tight, "turn too tight",
+          f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m", True)
+    positions, climb = climbs
+    steep = climb > limits[1] + CLIMB_TOLERANCE_RAD
+    first(positions[:-1], _arc(positions)[:-1], steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True)
+    return tuple(sorted(found, key=lambda f: f.along_m))

@@ -25,6 +25,8 @@ every client outside it (zenoh ``NoeClient`` or ``urllib``), as a user's would b
 Targets (issue 13): 4 clients p50 <= 50 ms and >= 1.6x today's plans/s; 16 clients for 60 s:
 0 lost. Starts and goals are random pairs 50-100 m apart in the unseen part of the map, as in
 evaluation. ``uptime``'s load average is printed beside every row: the machine is shared.
+Each request is one plan (``mode: single, guard: none``); rollouts to the goal, with a guard, are
+``tests/bench/bench_rollout.py``'s.
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ def pairs(emap, n: int, seed: int = 0) -> list:
         angle, dist = rng.uniform(-np.pi, np.pi), rng.uniform(50, 100)
         goal = start + dist * np.array([np.cos(angle), np.sin(angle)])
         if unseen.contains(*goal):
-            out.append(PlanRequest("ours", StartPose(*map(float, start)), GoalPoint(*map(float, goal))))
+            out.append(PlanRequest("ours", StartPose(*map(float, start)), GoalPoint(*map(float, goal)),
+                                   mode="single", guard="none"))  # one plan: what this benchmark measures
     return out
 
 

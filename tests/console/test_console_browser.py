@@ -369,3 +369,52 @@ def test_fly_shows_the_vehicle_and_its_altitude_profile(page, console):
     wait_for(lambda: "finished" in console.flight.status.content, 10.0, "the flight status")
     wait_for(lambda: "finished" in page.locator("body").inner_text(), 20.0, "the flight status in the page")
     screenshot(page, "flight")
+
+
+def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console):
+    """Order-independent: sets its own pair and choices and puts them back. Raw, the untrained
+    policy's level prior runs into the 28 m hill at (70, 120): the page says *no* in red, and why;
+    guarded it rolls out over the hill to the goal, its progress arriving plan by plan."""
+    panel, emap = console.planning, console.terrain.emap
+    panel.clear()
+    console.picker.picks.reset()
+    for x, y in ((30.0, 120.0), (170.0, 120.0)):
+        console.picker.picks.pick(np.array([x, y, float(emap.elevation(x, y))]))
+    progress = []
+    subscriber = console.client.subscribe_progress("*", progress.append)
+    try:
+        panel.planner.value, panel.guard.value, panel.mode.value = "ours", "none", "single"
+        click_button(page, "Plan")
+        wait_for(lambda: "ours" in panel.replies and not panel.pending, 60.0, "the raw plan")
+        raw = panel.replies["ours"]
+        assert not raw.feasible and "under the terrain" in raw.reason and raw.guard == "none"
+        wait_for(lambda: "under the terrain" in page.locator("body").inner_text(), 20.0, "the reason in the page")
+        colours = page.evaluate("() => [...document.querySelectorAll('span')]"
+                                ".filter(s => s.textContent.trim() === 'no').map(s => getComputedStyle(s).color)")
+        assert "rgb(214, 39, 40)" in colours  # feasible: no, in red (#d62728)
+        screenshot(page, "raw-infeasible")
+
+        panel.guard.value, panel.mode.value = "map", "rollout"
+        click_button(page, "Plan")
+        wait_for(lambda: panel.replies.get("ours") is not raw and not panel.pending, 60.0, "the guarded rollout")
+        guarded = panel.replies["ours"]
+        assert guarded.feasible and guarded.reached_goal and guarded.guard == "map", guarded.reason
+        assert guarded.repairs.plans_changed >= 1
+        assert [p.plans for p in progress if p.planner == "ours"][-1] == guarded.plans >= 2
+        row = f"| Ours | yes | map | {guarded.repairs.plans_changed} of {guarded.repairs.plans}"
+        assert row in panel.table.content
+        wait_for(lambda: f"{guarded.length_m:.1f}" in page.locator("body").inner_text(), 20.0, "the guarded row")
+        time.sleep(1.0)
+        before = screenshot(page, "guarded")
+        page.get_by_text("Show raw policy waypoints").click(force=True)
+        wait_for(lambda: "ours" in panel.raw_lines, 20.0, "the raw waypoints drawn")
+        time.sleep(1.5)
+        shown = screenshot(page, "guarded-and-raw")
+        assert np.abs(shown.astype(int) - before.astype(int)).sum(axis=2).astype(bool).mean() > 0.0005
+        page.get_by_text("Show raw policy waypoints").click(force=True)
+        wait_for(lambda: not panel.raw_lines, 20.0, "the raw waypoints hidden")
+    finally:
+        console.client.unsubscribe(subscriber)
+        panel.planner.value, panel.guard.value, panel.mode.value = panel.planner.options[0], "map", "rollout"
+        panel.clear()
+        console.picker.picks.reset()

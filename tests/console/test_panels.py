@@ -6,11 +6,19 @@ import numpy as np
 import pytest
 
 from console.flight_panel import aircraft_mesh, altitude_profile_image
-from console.paths import PLANNER_COLORS, comparison_markdown, legend_markdown, polyline_segments
+from console.paths import (
+    INFEASIBLE_COLOR,
+    PLANNER_COLORS,
+    comparison_markdown,
+    feasible_cell,
+    legend_markdown,
+    polyline_segments,
+    repairs_cell,
+)
 from console.picking import StartGoal, describe, pair_camera
 from console.policy_panel import depth_pair_image, enlarged, lighter, modes_markdown
 from console.terrain_panel import in_rects, overview_camera
-from server.messages import ExposureReply, PlanReply
+from server.messages import ExposureReply, PlanRepairs, PlanReply
 
 
 def reply(planner: str, **extra) -> PlanReply:
@@ -42,12 +50,27 @@ def test_polyline_of_one_point_is_a_degenerate_segment():
 
 
 def test_comparison_table_shows_the_servers_numbers_in_planner_order():
-    table = comparison_markdown({"ours": reply("ours"), "expert": reply("expert", feasible=False, mean_agl_m=None)},
-                                pending=("bc",))
+    repairs = PlanRepairs(4, 3, 5, 0, 0, 1, 1.25, 4.0, 0.0)
+    table = comparison_markdown({"ours": reply("ours", guard="map", repairs=repairs),
+                                 "expert": reply("expert", feasible=False, mean_agl_m=None,
+                                                 reason="no path between the layers found within 10 s")},
+                                pending=("bc",), progress={"bc": "plan 3, 120 m to go…"})
     lines = table.splitlines()
-    assert lines[2].startswith("| Expert (RRT*) | no | 20.1 | 11.0 | – | 5.0 | 1.23 |")
-    assert lines[3].startswith("| BC | planning…")
-    assert lines[4] == "| Ours | yes | 20.1 | 11.0 | 6.5 | 5.0 | 1.23 |"
+    assert lines[2].startswith(f"| Expert (RRT*) | {feasible_cell(reply('x', feasible=False))} | – | – | 20.1 | 11.0 | – "
+                               "| 5.0 | 1.23 |")
+    assert lines[3].startswith("| BC | plan 3, 120 m to go…")
+    assert lines[4] == "| Ours | yes | map | 3 of 4, +1.2 m | 20.1 | 11.0 | 6.5 | 5.0 | 1.23 |"
+    assert f'<span style="color:{INFEASIBLE_COLOR}">**Expert (RRT*)**: no path between the layers' in table
+
+
+def test_infeasible_is_red_and_repairs_say_what_changed():
+    assert INFEASIBLE_COLOR in feasible_cell(reply("bc", feasible=False)) and "no" in feasible_cell(
+        reply("bc", feasible=False))
+    assert feasible_cell(reply("bc")) == "yes"
+    assert repairs_cell(reply("bc")) == "–"
+    assert repairs_cell(reply("bc", repairs=PlanRepairs(3, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0))) == "none of 3"
+    lifted = PlanRepairs(3, 2, 1, 0, 0, 0, 0.5, 2.0, 0.0)
+    assert repairs_cell(reply("bc", repairs=lifted)) == "2 of 3, +0.5 m"
 
 
 def test_comparison_table_adds_what_the_observers_see_when_a_reply_measured_it():

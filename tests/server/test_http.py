@@ -41,11 +41,11 @@ def test_healthz(http) -> None:
 
 def test_post_plan_and_metrics_count_it(http) -> None:
     before = json.loads(_call(f"{http.url}/metrics")[1]).get("ours", {}).get("requests", 0)
-    body = b'{"planner": "ours", "start": {"x": 20, "y": 20}, "goal": {"x": 90, "y": 90}}'
+    body = b'{"planner": "ours", "start": {"x": 20, "y": 20}, "goal": {"x": 90, "y": 90}, "mode": "single"}'
     status, raw, _ = _call(f"{http.url}/plan", body)
     assert status == 200
     reply = PlanReply.from_json(raw)
-    assert reply.planner == "ours" and len(reply.waypoints) == 11
+    assert reply.planner == "ours" and reply.mode == "single" and reply.guard == "map"
     metrics = json.loads(_call(f"{http.url}/metrics")[1])
     assert metrics["ours"]["requests"] == before + 1
     assert 0 < metrics["ours"]["p50_ms"] <= metrics["ours"]["p99_ms"]

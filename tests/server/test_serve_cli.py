@@ -64,7 +64,7 @@ def test_noe_serve_subprocess(tmp_path: Path, small_terrain: ElevationMap, check
         with NoeClient(f"tcp/127.0.0.1:{zenoh_port}", prefix="noecli") as client:
             assert client.health().planners == ["expert", "bc", "ours"]
             reply = client.plan(PlanRequest("ours", StartPose(20, 20), GoalPoint(90, 90)))
-            assert reply.feasible and len(reply.waypoints) == 11
+            assert reply.feasible and reply.reached_goal and reply.guard == "map", reply.reason
         with urllib.request.urlopen(f"http://127.0.0.1:{http_port}/healthz", timeout=10) as response:
             assert Health.from_json(response.read()).prefix == "noecli"
         process.send_signal(stop_signal)

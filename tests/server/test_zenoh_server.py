@@ -8,18 +8,23 @@ import time
 import numpy as np
 import pytest
 
+from models.config import ExpertConfig
+from models.expert.verification import verify_path
+from models.path import densify, path_metrics
 from server.client import NoeClient, ServerError
 from server.messages import (
     ErrorReply,
     FlightRequest,
     GoalPoint,
     ObserverSpec,
+    PlanProgress,
     PlanRequest,
     StartPose,
     VehiclePlan,
     VehiclePose,
 )
 from terrains import ElevationLayers, ElevationMap, Observer, path_exposure
+from terrains.camera import euler_from_quaternion
 
 
 def test_health_lists_every_planner(client: NoeClient, service) -> None:
@@ -37,13 +42,18 @@ def test_terrain_reply_is_the_served_grid(client: NoeClient, small_terrain: Elev
 
 
 @pytest.mark.parametrize("planner", ["bc", "ours"])
-def test_policy_plan(client: NoeClient, small_terrain: ElevationMap, planner: str) -> None:
-    reply = client.plan(PlanRequest(planner, StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), include_images=True))
-    assert reply.planner == planner and reply.feasible
+def test_policy_plan_single_unguarded_is_the_papers_plan(client: NoeClient, small_terrain: ElevationMap,
+                                                         planner: str) -> None:
+    """``mode: single, guard: none``: the start then the policy's N_T waypoints, as before the guard."""
+    reply = client.plan(PlanRequest(planner, StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), include_images=True,
+                                    mode="single", guard="none"))
+    assert reply.planner == planner and reply.feasible, reply.reason
+    assert reply.mode == "single" and reply.guard == "none" and reply.plans == 1 and not reply.reached_goal
+    assert reply.repairs.plans_changed == 0 and reply.raw_waypoints == reply.waypoints
     waypoints = np.asarray(reply.waypoints)
     assert waypoints.shape == (11, 3)  # the start, then N_T = 10 waypoints
-    layers_mid = float(ElevationLayers.build(small_terrain, 5.0, 15.0).middle(20.0, 20.0))
-    assert waypoints[0] == pytest.approx([20.0, 20.0, layers_mid], abs=1e-3)
+    layers_mid = float(ElevationLayers.build(small_terrain, 5.0, 15.0).middle(10.0, 110.0))
+    assert waypoints[0] == pytest.approx([10.0, 110.0, layers_mid], abs=1e-3)
     modes = np.asarray(reply.modes)
     assert modes.shape == (3, 10, 3)
     assert reply.chosen_mode == int(np.argmin(reply.mode_costs))
@@ -52,6 +62,53 @@ def test_policy_plan(client: NoeClient, small_terrain: ElevationMap, planner: st
     images = reply.images.arrays()
     assert images["rgb_forward"].shape == (64, 64, 3) and images["depth"].shape == (64, 64)
     assert 0 < images["depth"].min() <= images["depth"].max() <= reply.images.depth_max_m
+
+
+def test_raw_path_under_the_terrain_is_infeasible_with_the_place(client: NoeClient,
+                                                                 small_terrain: ElevationMap) -> None:
+    """The untrained policy flies straight and level from (20, 20) into the 25 m hill at (36, 48)."""
+    reply = client.plan(PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), mode="single",
+                                    guard="none"))
+    assert path_metrics(np.asarray(reply.waypoints), small_terrain).min_clearance_m < 0  # checked here, apart
+    assert not reply.feasible
+    assert "under the terrain" in reply.reason and "m along the path, at (" in reply.reason
+    along = float(reply.reason.split("under the terrain ")[1].split(" m along")[0])
+    dense = densify(np.asarray(reply.waypoints), 0.05)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    first = arc[np.argmax(dense[:, 2] <= small_terrain.elevation(dense[:, 0], dense[:, 1]))]
+    assert along == pytest.approx(first, abs=0.15)
+
+
+def test_guarded_rollout_reaches_the_goal_and_passes_the_check(client: NoeClient,
+                                                               small_terrain: ElevationMap) -> None:
+    """The same pair with the defaults (rollout, map guard): around or over the hill, to the goal."""
+    reply = client.plan(PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0)))
+    assert reply.mode == "rollout" and reply.guard == "map"
+    assert reply.feasible and reply.reached_goal, reply.reason
+    positions = np.asarray(reply.waypoints)
+    assert np.linalg.norm(positions[-1] - [90.0, 90.0, positions[-1][2]]) < 1e-6
+    check = verify_path(positions, small_terrain, ExpertConfig())
+    assert check.safe and check.min_clearance_m > 4.0  # the band's 5 m, where the climb limit allows it
+    assert check.max_curvature_per_m <= 1 / 3.0 * 1.001 and check.max_climb_rad <= 0.6 + 1e-3
+    assert reply.repairs.plans == reply.plans >= 2 and reply.repairs.plans_changed >= 1
+    assert reply.repairs.max_height_added_m > 5.0  # the raw plans went through the hill
+    raw = np.asarray(reply.raw_waypoints)
+    assert path_metrics(raw, small_terrain).min_clearance_m < 0 < path_metrics(positions, small_terrain).min_clearance_m
+
+
+def test_rollout_progress_is_published(client: NoeClient) -> None:
+    got: list[PlanProgress] = []
+    client.subscribe_progress("ours-progress-1", got.append)
+    reply = client.plan(PlanRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0),
+                                    request_id="ours-progress-1"))
+    assert reply.request_id == "ours-progress-1" and reply.reached_goal
+    deadline = time.monotonic() + 5.0
+    while len(got) < reply.plans and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert [p.plans for p in got][-1] == reply.plans
+    assert got[-1].remaining_m < 1e-6 and got[-1].flown_m == pytest.approx(reply.length_m, rel=1e-3)
+    with pytest.raises(ServerError, match="request_id must be"):
+        client.plan(PlanRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), request_id="a/b"))
 
 
 def test_expert_plan_with_a_short_budget(client: NoeClient, small_terrain: ElevationMap) -> None:
@@ -180,8 +237,8 @@ def test_concurrent_clients_get_their_own_answers(zenoh_server) -> None:
     assert sorted(results) == [0, 1, 2, 3, 4]
     for i, goal in enumerate(goals):
         heading = np.arctan2(goal[1] - 20.0, goal[0] - 20.0)
-        first = np.asarray(results[i].quaternions_wxyz[0])
-        assert first[3] == pytest.approx(np.sin(heading / 2), abs=1e-6)  # camera faced this request's goal
+        _, _, yaw = euler_from_quaternion(np.asarray(results[i].quaternions_wxyz[0]))
+        assert yaw == pytest.approx(heading, abs=1e-5)  # the vehicle set off toward this request's goal
     assert len({r.request_id for r in results.values()}) == 5
 
 

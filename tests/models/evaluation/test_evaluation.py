@@ -284,9 +284,9 @@ def _replan_and_compare(run, doc) -> None:
                 assert row["collision_free"] == is_collision_free(path.positions, emap), name
 
 
-def test_receding_horizon_replans_toward_the_goal(tiny_run, wide_terrain: ElevationMap) -> None:
-    from models.evaluation.results import summarise
-    from models.evaluation.runs import RecedingHorizon, run_policy
+def test_closed_loop_replans_to_the_goal_with_every_guard(tiny_run, wide_terrain: ElevationMap) -> None:
+    from models.evaluation.results import summarise, summarise_closed_loop
+    from models.evaluation.runs import run_closed_loop, run_policy
     from models.policy.inference import PolicyPlanner
     from terrains.rendering import TerrainRenderer
 
@@ -297,18 +297,57 @@ def test_receding_horizon_replans_toward_the_goal(tiny_run, wide_terrain: Elevat
     pairs = [EvaluationPair(0, np.append(ends[0], z[0]), np.append(ends[1], z[1]))]
     with TerrainRenderer(wide_terrain, policy.config.camera) as renderer:
         once = run_policy("ours", policy, renderer, wide_terrain, pairs, ExpertConfig())[0]
-        receding = run_policy("ours", policy, renderer, wide_terrain, pairs, ExpertConfig(),
-                              receding=RecedingHorizon(execute_waypoints=2, reach_m=8.0, max_replans=12))[0]
+        loops = {guard: run_closed_loop("ours", policy, renderer, wide_terrain, pairs, ExpertConfig(), guard)[0]
+                 for guard in ("none", "onboard", "map")}
     assert len(once.path.positions) == 11
     assert once.extras == {"chosen_mode": once.extras["chosen_mode"]}
-    # An untrained network flies its straight prior along the camera's yaw, which faces the goal.
-    assert receding.extras["reached_goal"]
-    assert receding.extras["replans"] >= 5
-    p = receding.path.positions
-    np.testing.assert_allclose(p[0], pairs[0].start)
-    assert np.hypot(*(p[-1, :2] - pairs[0].goal[:2])) <= 8.0
-    assert len(receding.path.quaternions_wxyz) == len(p)
-    assert summarise([receding])["reached_goal"] == 1 and "reached_goal" not in summarise([once])
+    assert "reached_goal" not in summarise([once])
+    for guard, result in loops.items():
+        assert result.extras["guard"] == guard and result.extras["plans"] >= 3
+        p = result.path.positions
+        np.testing.assert_allclose(p[0], pairs[0].start)
+        assert len(result.path.quaternions_wxyz) == len(p)
+        if result.extras["reached_goal"]:
+            np.testing.assert_allclose(p[-1, :2], pairs[0].goal[:2], atol=1e-6)
+    guarded = loops["map"]
+    assert guarded.extras["reached_goal"] and guarded.collision_free
+    assert guarded.dynamic_infeasible_share == 0.0
+    row = summarise_closed_loop([guarded])
+    assert row["reached_goal"] == 1 and row["collision_free"] == 1
+    assert 0.0 <= row["guard_changed_share"] <= 1.0 and row["plans_per_pair"] == guarded.extras["plans"]
+
+
+def test_evaluate_writes_the_closed_loop_table(tiny_run) -> None:
+    import json
+
+    import noe
+
+    out = tiny_run / "eval-closed"
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                   "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5", "--guard", "none,map", "--out", str(out)])
+    assert rc == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["closed_loop"]["guards"] == ["none", "map"]
+    row = doc["closed_loop"]["planners"]["ours"]["map"]
+    assert {"collision_free", "reached_goal", "avg_height_above_terrain_m", "dynamic_infeasible_share",
+            "plans_per_pair", "guard_changed_share", "mean_height_added_m"} <= set(row)
+    assert len(doc["closed_loop"]["per_pair"]["ours/none"]) == 2
+    table = (out / "results.md").read_text()
+    assert "## Closed loop" in table and "| ours | map |" in table and "| ours | none |" in table
+    for figure in ("closed_loop_paths.png", "closed_loop_profiles.png"):
+        assert (out / figure).stat().st_size > 1000, figure
+
+
+@pytest.mark.parametrize("args", [["--guard", "wings"], ["--guard", "map,map"], ["--min-distance-m", "0"],
+                                  ["--min-distance-m", "90", "--max-distance-m", "60"]])
+def test_evaluate_refuses_bad_closed_loop_arguments(args: list[str], tiny_run, capsys) -> None:
+    import noe
+
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                   *args, "--out", str(tiny_run / "bad")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("noe: error:")
 
 
 @pytest.mark.parametrize("spec", ["ours", "=x.pt", "expert=x.pt", "ours=/no/such.pt"])

@@ -1,0 +1,78 @@
+"""The Dubins airplane in OMPL (``ompl.base.OwenStateSpace``): states, segments, and their samples.
+
+Shared by the expert (its RRT* solution) and the flyable paths of ``models.flight`` (segments
+through a policy's guarded waypoints), so that both sample their curves the same way: one
+position every ``step_m`` of arc length (the cruise speed times the time step, 0.15 m), yaw from
+the Owen state, pitch the flight-path angle of the segment leaving the sample, roll 0 (the model
+has none).
+
+STACK.md: ``getPath(a, b)`` is None for some steep, short pairs while ``distance`` stays finite and
+``interpolate`` stays at ``a``; :func:`segment_length` returns None for those, so callers can
+repair them instead of sampling a curve that does not exist.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ompl import base as ob
+
+from terrains.camera import quaternion_from_euler
+
+Pose = tuple[float, float, float, float]
+"""(x, y, z, yaw) of one Owen state."""
+
+
+def owen_space(turn_radius_m: float, max_climb_rad: float) -> ob.OwenStateSpace:
+    """The Dubins airplane: minimum turn radius, maximum flight-path angle (no bounds needed to sample)."""
+    return ob.OwenStateSpace(turn_radius_m, max_climb_rad)
+
+
+def owen_state(space: ob.OwenStateSpace, pose: Pose) -> ob.State:
+    """An OMPL state at ``pose``."""
+    state = space.allocState()
+    state[0], state[1], state[2] = float(pose[0]), float(pose[1]), float(pose[2])
+    state.setYaw(float(pose[3]))
+    return state
+
+
+def segment_length(space: ob.OwenStateSpace, a: ob.State, b: ob.State) -> float | None:
+    """Length of the Owen curve from ``a`` to ``b``; None where OMPL has no such curve."""
+    return None if space.getPath(a, b) is None else float(space.distance(a, b))
+
+
+def sample_states(space: ob.OwenStateSpace, states: list, step_m: float,
+                  lengths: list[float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions (T, 3), yaws (T,) and segment parameters (T,) every ``step_m`` of arc length.
+
+    The curve runs through ``states`` segment by segment; ``lengths`` are the segments' lengths
+    (computed when not given). The segment parameter of a sample is ``i + f``: segment i, fraction
+    f of its length, so a caller can tell which two states each sample lies between.
+    """
+    if lengths is None:
+        lengths = [float(space.distance(a, b)) for a, b in zip(states[:-1], states[1:], strict=True)]
+    total = float(sum(lengths))
+    arc = np.append(np.arange(0.0, total, step_m), total)
+    scratch = space.allocState()
+    out = np.empty((len(arc), 5))
+    seg, seg_start = 0, 0.0
+    for k, s in enumerate(arc):
+        while seg < len(lengths) - 1 and s > seg_start + lengths[seg]:
+            seg_start += lengths[seg]
+            seg += 1
+        frac = 0.0 if lengths[seg] <= 0 else min(1.0, (s - seg_start) / lengths[seg])
+        space.interpolate(states[seg], states[seg + 1], frac, scratch)
+        out[k] = (scratch[0], scratch[1], scratch[2], scratch.getYaw(), seg + frac)
+    return out[:, :3], out[:, 3], out[:, 4]
+
+
+def flight_path_angles(positions: np.ndarray) -> np.ndarray:
+    """Pitch of each sample: the angle of the segment leaving it (the last repeats the one before)."""
+    d = np.diff(positions, axis=0)
+    gamma = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+    return np.append(gamma, gamma[-1]) if len(gamma) else np.zeros(len(positions))
+
+
+def sample_quaternions(positions: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(T, 4) wxyz attitudes of samples: the given yaw, the flight-path pitch, no roll."""
+    pitch = flight_path_angles(positions)
+    return np.asarray(quaternion_from_euler(np.zeros_like(yaws), pitch, yaws)).T.reshape(-1, 4)

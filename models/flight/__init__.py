@@ -1,0 +1,23 @@
+"""Flying a learned policy safely: the receding-horizon rollout, the guard, and flyable paths.
+
+- ``rollout`` — :class:`Rollout`: plan, guard, make flyable, commit part, verify, re-plan, until
+  the goal; the one routine behind server plans, server flights and ``noe evaluate --receding-horizon``;
+- ``guard`` — the ``onboard`` (map-free: the policy's predicted terrain and costs) and ``map``
+  (the expert's band) guards, and :class:`Repairs`, what they changed;
+- ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's,
+  and the holding circle a flight falls back on.
+
+Importing this package does not import torch.
+"""
+
+from .flyable import FlyablePath as FlyablePath
+from .flyable import flyable_path as flyable_path
+from .flyable import holding_circle as holding_circle
+from .guard import GUARDS as GUARDS
+from .guard import Guard as Guard
+from .guard import Repairs as Repairs
+from .rollout import PlanAt as PlanAt
+from .rollout import Rollout as Rollout
+from .rollout import RolloutConfig as RolloutConfig
+from .rollout import RolloutResult as RolloutResult
+from .rollout import RolloutStep as RolloutStep

@@ -1,0 +1,470 @@
+"""The receding-horizon rollout: how a policy flies from a start to a goal, plan after plan.
+
+One routine for every caller: server plans (``mode: rollout``), server flights and
+``noe evaluate --receding-horizon``. It knows nothing of renderers or networks: it is given a
+``plan_at(position, goal)`` callable (the server's ``PlanningService.policy_plan``, or a renderer
+and a :class:`models.policy.PolicyPlanner` in the evaluation) that renders the cameras at a
+position facing the goal (roll = pitch = 0, the training distribution) and returns the policy's plan.
+
+Each step, from the vehicle's pose:
+
+1. plan at the pose (or, within ``reach_m`` of the goal, skip the policy and fly to the goal);
+   a plan passing within ``reach_m`` of the goal is cut at its nearest point and continued to the goal;
+2. guard it (``models.flight.guard``) and, unless the guard is ``none``, make it flyable
+   (``models.flight.flyable``: Owen curves, 0.15 m samples), fitted into the guard's floor and ceiling;
+3. commit the first ``execute_m`` of it (all of it when it ends at the goal), and verify that part
+   with the independent check (``models.expert.verification``: map, terrain, vehicle limits);
+4. if it is unsafe (with a guard; or, unguarded, if it goes under the terrain or off the map), the
+   rollout stops there, saying where and why, and returns what it has flown.
+
+It gives up, with the reason, after ``max_plans`` plans, when the path grows longer than
+``max_length_factor`` times the straight line (plus ``length_slack_m``), when ``stall_plans`` plans
+in a row bring it no closer to the goal, when the policy's plan does not move the vehicle, or when
+the deadline passes. ``mode: single`` is one step, the whole plan committed, no goal approach:
+the paper's protocol (with guard ``none`` exactly ``PolicyPlanner.plan_to_goal``'s path).
+
+Guard ``none`` commits the policy's own waypoints (the polyline), as before this layer existed;
+the onboard guard uses the map only to *judge* (step 3), never to repair.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from terrains.camera import quaternion_from_euler
+from terrains.elevation_map import ElevationMap
+from terrains.errors import NoeError
+from terrains.layers import ElevationLayers
+
+from ..config import ExpertConfig
+from ..expert.owen import sample_quaternions
+from ..expert.verification import PathVerification, verify_path
+from ..path import PlannedPath
+from .flyable import FlyablePath, flyable_path, profile_slope
+from .guard import (
+    CHANGE_EPS_M,
+    GUARDS,
+    Guard,
+    PredictedTerrain,
+    Repairs,
+    band,
+    choose_mode,
+    fit_profile,
+    guard_waypoints,
+)
+
+if TYPE_CHECKING:
+    from ..policy.inference import PolicyPlan
+
+PlanAt = Callable[[np.ndarray, np.ndarray], tuple[PlannedPath, "PolicyPlan", Any, float]]
+"""``plan_at(position (3,), goal (3,)) -> (path, plan, images, render_ms)``: one policy plan at a
+position, facing the goal (``PlanningService.policy_plan``'s form)."""
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How a rollout flies its plans and when it gives up."""
+
+    execute_m: float = 30.0
+    """Arc length flown of each plan before the next (three of the policy's 10 m waypoints)."""
+    reach_m: float = 10.0
+    """A plan passing this close to the goal (horizontally) is flown to the goal; this close, no plan is needed."""
+    max_plans: int = 60
+    """Plans at most; then the rollout gives up."""
+    max_length_factor: float = 3.0
+    """Give up when the path is longer than this times the start-goal distance plus ``length_slack_m``."""
+    length_slack_m: float = 100.0
+    """Added to the length cap, so short requests may detour."""
+    stall_plans: int = 5
+    """Give up when this many plans in a row bring the vehicle no closer to the goal."""
+    min_spacing_m: float = 6.0
+    """Waypoints closer than this (horizontally) to the previous one are dropped (two turn radii)."""
+    band_margin_m: float = 0.25
+    """The map guard keeps this far inside the band, so the exact dense check still passes."""
+    onboard_margin_per_m: float = 0.05
+    """The onboard guard adds this much clearance per metre from where the plan was made."""
+
+    def __post_init__(self) -> None:
+        positive = ("execute_m", "reach_m", "max_plans", "max_length_factor", "stall_plans", "min_spacing_m")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise NoeError(f"RolloutConfig.{name} must be positive, got {getattr(self, name)!r}")
+        if not (self.length_slack_m >= 0 and self.band_margin_m >= 0 and self.onboard_margin_per_m >= 0):
+            raise NoeError("RolloutConfig.length_slack_m, band_margin_m and onboard_margin_per_m must be non-negative")
+
+
+@dataclass(frozen=True)
+class RolloutStep:
+    """One plan and the part of it that is flown."""
+
+    index: int
+    """0 for the plan from the start."""
+    positions: np.ndarray
+    """(T, 3) the committed path of this step, from the pose it started at."""
+    quaternions_wxyz: np.ndarray
+    """(T, 4) attitude at each position."""
+    raw: np.ndarray
+    """(K, 3) the pose and the policy's own waypoints toward the same stretch (what the guard changed)."""
+    plan: PolicyPlan | None
+    """The policy's plan; None for the last stretch to the goal, flown without one."""
+    images: Any
+    """The camera images the plan was made from (None without a plan)."""
+    mode: int | None
+    """The mode flown (the onboard guard may prefer another than the policy's lowest-cost one)."""
+    render_ms: float
+    """Time spent rendering the cameras for this plan."""
+    check: PathVerification
+    """The independent check of ``positions``."""
+    repairs: Repairs
+    """What the guard and the flyable-path step changed in this step."""
+    final: bool
+    """The step ends at the goal."""
+    end_yaw: float
+    """Heading at the last position, where the next step starts."""
+
+    @property
+    def safe(self) -> bool:
+        """Inside the map, above the terrain, within the vehicle's limits."""
+        return self.check.safe
+
+    @property
+    def crashed(self) -> bool:
+        """Leaves the map or goes under the terrain: a flight cannot go on after it."""
+        return not self.check.inside_map or self.check.min_clearance_m <= 0
+
+
+@dataclass
+class RolloutRun:
+    """A rollout in progress: iterate for its steps; ``reached_goal`` and ``reason`` are set at the end."""
+
+    steps: Iterator[RolloutStep]
+    """The steps, made as they are asked for."""
+    reached_goal: bool = False
+    """The last step ended at the goal."""
+    reason: str = ""
+    """Why it stopped short of the goal; empty when it reached it."""
+
+    def __iter__(self) -> Iterator[RolloutStep]:
+        return self.steps
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """A whole rollout: the path flown, and what happened on the way."""
+
+    path: PlannedPath
+    """Start to the last committed point, feasible only if it reached the goal (the caller verifies it)."""
+    raw: np.ndarray
+    """(K, 3) the policy's raw waypoints of every step, joined."""
+    steps: list[RolloutStep] = field(default_factory=list)
+    """Every step made."""
+    reached_goal: bool = False
+    """It ended at the goal."""
+    repairs: Repairs = field(default_factory=Repairs)
+    """What the guard changed, over all steps."""
+
+    @property
+    def plans(self) -> int:
+        return sum(step.plan is not None for step in self.steps)
+
+
+class Rollout:
+    """Flies a policy with a guard over one terrain; one instance serves many rollouts."""
+
+    def __init__(self, plan_at: PlanAt, emap: ElevationMap, expert: ExpertConfig, *, guard: Guard = "map",
+                 config: RolloutConfig | None = None, layers: ElevationLayers | None = None,
+                 fov_deg: float = 90.0, name: str = "policy") -> None:
+        if guard not in GUARDS:
+            raise NoeError(f"guard must be one of {', '.join(GUARDS)}, got {guard!r}")
+        self.plan_at = plan_at
+        self.name = name
+        """The planner named in the paths it makes."""
+        self.emap = emap
+        self.expert = expert
+        self.guard = guard
+        self.config = config or RolloutConfig()
+        self.layers = layers or ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m,
+                                                      expert.clearance_mode)
+        self.fov_deg = fov_deg
+        """Vertical field of view of the policy's forward camera (the onboard guard reads its depth)."""
+
+    # -- whole rollouts ---------------------------------------------------------------------
+
+    def run(self, start: np.ndarray, goal: np.ndarray, *, single: bool = False,
+            deadline: float | None = None, on_step: Callable[[RolloutStep], None] | None = None) -> RolloutResult:
+        """All steps from ``start`` to ``goal`` joined into one path; ``on_step`` sees each as it is made."""
+        t0 = time.perf_counter()
+        run = self.start(start, goal, single=single, deadline=deadline)
+        steps = []
+        for step in run:
+            steps.append(step)
+            if on_step is not None:
+                on_step(step)
+        return self._joined(np.asarray(start, dtype=np.float64), goal, steps, run, time.perf_counter() - t0)
+
+    def start(self, start: np.ndarray, goal: np.ndarray, *, single: bool = False,
+              deadline: float | None = None) -> RolloutRun:
+        """A rollout whose steps are made one at a time, as a flight flies them."""
+        run = RolloutRun(iter(()))
+        run.steps = self._steps(run, np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64),
+                                single, deadline)
+        return run
+
+    def _joined(self, start: np.ndarray, goal: np.ndarray, steps: list[RolloutStep], run: RolloutRun,
+                elapsed_s: float) -> RolloutResult:
+        positions = [start[None]] + [s.positions[1:] for s in steps]
+        quaternions = [steps[0].quaternions_wxyz[:1] if steps else _facing(start, goal)[None]]
+        quaternions += [s.quaternions_wxyz[1:] for s in steps]
+        raw = np.vstack([start[None]] + [s.raw[1:] for s in steps])
+        repairs = sum((s.repairs for s in steps), Repairs())
+        feasible = run.reached_goal or (bool(steps) and steps[-1].index == 0 and not run.reason)
+        path = PlannedPath(self.name, feasible and all(s.safe for s in steps), np.vstack(positions), np.vstack(quaternions),
+                           elapsed_s, "" if feasible else run.reason)
+        return RolloutResult(path, raw, steps, run.reached_goal, repairs)
+
+    # -- steps ------------------------------------------------------------------------------
+
+    def _steps(self, run: RolloutRun, start: np.ndarray, goal: np.ndarray, single: bool,
+               deadline: float | None) -> Iterator[RolloutStep]:
+        cfg = self.config
+        position, yaw = start, _yaw(start, goal)
+        straight = _horizontal(start, goal)
+        flown, plans, best, stalled = 0.0, 0, straight, 0
+        memory = PredictedTerrain(self.emap.size_m)  # the onboard guard's: its own predictions only
+        refused = self._refuse_goal(goal)
+        if refused:
+            run.reason = refused
+            return
+        for index in range(cfg.max_plans + 1):
+            if index and np.linalg.norm(goal - position) <= self.expert.goal_tolerance_m:
+                run.reached_goal = True
+                return
+            remaining = _horizontal(position, goal)
+            stop = self._stop_reason(plans, flown, straight, remaining, stalled, deadline) if index else ""
+            if stop:
+                run.reason = stop
+                return
+            step = self._step(index, position, yaw, goal, single, memory)
+            if isinstance(step, str):
+                run.reason = step
+                return
+            plans += step.plan is not None
+            yield step
+            if step.crashed or (self.guard != "none" and not step.safe):
+                run.reason = f"the path goes {step.check.unsafe_reason(flown)} (plan {plans})"
+                return
+            if single:
+                return
+            flown += _length(step.positions)
+            position, yaw = step.positions[-1], step.end_yaw
+            if step.final:
+                run.reached_goal = True
+                return
+            now = _horizontal(position, goal)
+            stalled = 0 if now < best - 1.0 else stalled + 1
+            best = min(best, now)
+        run.reason = f"gave up after {plans} plans, {_horizontal(position, goal):.1f} m from the goal"
+
+    def _refuse_goal(self, goal: np.ndarray) -> str:
+        """Why the goal cannot be reached at all, or empty."""
+        if not self.emap.contains(goal[0], goal[1]):
+            return f"the goal ({goal[0]:.1f}, {goal[1]:.1f}) is outside the map"
+        ground = float(self.emap.elevation(goal[0], goal[1]))
+        if goal[2] <= ground:
+            return f"the goal z = {goal[2]:.1f} m is under the terrain ({ground:.1f} m)"
+        if self.guard == "map":
+            lo, hi = (float(v[0]) for v in band(self.layers, goal[None, :2], 0.0))
+            if not lo <= goal[2] <= hi:
+                return (f"the goal z = {goal[2]:.1f} m is outside the elevation layers ({lo:.1f}..{hi:.1f} m) "
+                        "that the map guard keeps to")
+        return ""
+
+    def _stop_reason(self, plans: int, flown: float, straight: float, remaining: float, stalled: int,
+                     deadline: float | None) -> str:
+        cfg = self.config
+        where = f"{remaining:.1f} m from the goal"
+        if deadline is not None and time.perf_counter() > deadline:
+            return f"ran out of its time budget after {plans} plans, {where}"
+        if plans >= cfg.max_plans:
+            return f"gave up after {plans} plans, {where}"
+        cap = cfg.max_length_factor * straight + cfg.length_slack_m
+        if flown > cap:
+            return f"gave up: the path is {flown:.0f} m long, over its cap of {cap:.0f} m, {where}"
+        if stalled >= cfg.stall_plans:
+            return f"gave up: {stalled} plans in a row came no closer to the goal, {where}"
+        return ""
+
+    def _step(self, index: int, position: np.ndarray, yaw: float, goal: np.ndarray, single: bool,
+              memory: PredictedTerrain) -> RolloutStep | str:
+        """One plan from the pose, guarded, flyable, committed and checked; or why there is none."""
+        cfg = self.config
+        plan, images, render_ms, mode, terrain = None, None, 0.0, None, None
+        if not single and _horizontal(position, goal) <= cfg.reach_m:
+            waypoints, predicted, final = goal[None], None, True
+        else:
+            _, plan, images, render_ms = self.plan_at(position, goal)
+            mode, ground = plan.chosen, plan.elevations
+            if self.guard == "onboard":
+                terrain = memory
+                terrain.add_depth(plan.depth_m, position, _yaw(position, goal), self.fov_deg)
+                terrain.add_points(np.concatenate([plan.modes[..., :2], ground[..., None]], axis=-1))
+                ground = terrain.ground(plan.modes[..., :2].reshape(-1, 2)).reshape(ground.shape)
+                mode = choose_mode(plan.modes, plan.costs, ground)
+            waypoints, predicted = plan.modes[mode], ground[mode]
+            final = False
+            if not single:
+                near = np.hypot(*(waypoints[:, :2] - goal[:2]).T)
+                if near.min() <= cfg.reach_m:
+                    cut = int(np.argmin(near)) + 1
+                    waypoints, predicted, final = np.vstack([waypoints[:cut], goal]), predicted[:cut], True
+        raw = np.vstack([position, waypoints])
+        if self.guard == "none":
+            n = self._commit(raw, final, single, samples=False)
+            committed = raw[:n]
+            quaternions = _polyline_quaternions(committed, yaw)
+            repairs = Repairs(plans=int(plan is not None), flown_m=_length(committed))
+            step_raw, end_yaw, complete = committed, _yaw(committed[-2], committed[-1]), n == len(raw)
+        else:
+            made = self._guarded(yaw, raw, predicted, terrain, final, single)
+            if isinstance(made, str):
+                return made
+            committed, quaternions, repairs, step_raw, end_yaw, complete = made
+            if plan is not None and mode != plan.chosen:
+                repairs = replace(repairs, modes_switched=1, plans_changed=1)
+        check = verify_path(committed, self.emap, self.expert, self.layers)
+        return RolloutStep(index, committed, quaternions, step_raw, plan, images, mode, render_ms, check,
+                           repairs, final and complete, end_yaw)
+
+    def _commit(self, points: np.ndarray, final: bool, single: bool, *, samples: bool) -> int:
+        """How many of a plan's points (its waypoints, or its flyable samples) are flown: all of a
+        single plan; ``execute_m`` of the others, or all of a plan ending at the goal once what is
+        left after that is within ``reach_m`` of it (no step is then left to do without a plan)."""
+        cfg = self.config
+        if single:
+            return len(points)
+        n = _samples_within(points, cfg.execute_m) if samples else _waypoints_within(points, cfg.execute_m) + 1
+        if final and (n >= len(points) or _horizontal(points[n - 1], points[-1]) <= cfg.reach_m):
+            return len(points)
+        return n
+
+    def _guarded(self, yaw: float, raw: np.ndarray, predicted: np.ndarray | None, terrain: PredictedTerrain | None,
+                 final: bool, single: bool) -> tuple[np.ndarray, np.ndarray, Repairs, np.ndarray, float, bool] | str:
+        """The guard and the flyable path: (committed positions, quaternions, repairs, raw part, end yaw,
+        whether all of it is committed).
+
+        ``predicted`` is the onboard guard's ground under each waypoint, ``terrain`` what the
+        predicted depth showed (for the points between waypoints)."""
+        cfg = self.config
+        points = raw.copy()
+        dropped = 0
+        if self.guard == "map":
+            inside = np.asarray(self.emap.contains(points[:, 0], points[:, 1]), dtype=bool)
+            inside[0] = True
+            dropped = int((~inside).sum())
+            points, raw = points[inside], raw[inside]
+            floor, ceiling = band(self.layers, points[1:, :2], cfg.band_margin_m)
+        elif predicted is None:  # the last few metres to the goal, flown without a plan
+            floor, ceiling = np.full(len(points) - 1, -np.inf), np.full(len(points) - 1, np.inf)
+        else:
+            ground = np.append(predicted, predicted[-1]) if final else predicted
+            floor = np.asarray(ground, dtype=np.float64) + self._onboard_clearance(points[1:], points[0])
+            ceiling = np.full_like(floor, np.inf)
+        if final:  # the goal is where it is
+            floor[-1], ceiling[-1] = min(floor[-1], points[-1, 2]), max(ceiling[-1], points[-1, 2])
+        points[1:, 2], lifted, lowered = guard_waypoints(points[1:, 2], floor, ceiling)
+        fly = flyable_path(yaw, points, self.expert, min_spacing_m=cfg.min_spacing_m)
+        if fly is None:
+            return "the policy's plan does not move the vehicle"
+        z = self._profile(fly, floor, terrain, final)
+        fly = fly.with_altitudes(z)
+        n = self._commit(fly.positions, final, single, samples=True)
+        committed = fly.positions[:n]
+        raw_z = _raw_altitude(fly.segment[:n], raw[fly.kept, 2])
+        change = committed[:, 2] - raw_z
+        steps = np.linalg.norm(np.diff(committed, axis=0), axis=1)
+        flown = float(steps.sum())
+        area = float((0.5 * (change[1:] + change[:-1]) * steps).sum())
+        toward = fly.kept[min(int(fly.segment[n - 1]) + 1, len(fly.kept) - 1)]
+        repairs = Repairs(
+            plans=1, plans_changed=int(np.abs(change).max(initial=0.0) > CHANGE_EPS_M),
+            waypoints_lifted=lifted, waypoints_lowered=lowered,
+            waypoints_dropped=dropped + fly.dropped,
+            flown_m=flown, height_added_m2=area,
+            max_height_added_m=float(max(change.max(initial=0.0), 0.0)),
+            max_height_removed_m=float(max(-change.min(initial=0.0), 0.0)),
+        )
+        quaternions = sample_quaternions(committed, fly.yaws[:n])
+        return committed, quaternions, repairs, raw[: toward + 1], float(fly.yaws[n - 1]), n == len(fly.positions)
+
+    def _profile(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None,
+                 final: bool) -> np.ndarray:
+        """The flyable curve's altitudes fitted into the guard's floor and ceiling at every sample."""
+        p = fly.positions
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+        slope = profile_slope(self.expert)
+        if self.guard == "map":
+            floor, ceiling = band(self.layers, p[:, :2], self.config.band_margin_m)
+        else:  # between two waypoints the higher of their predicted floors
+            kept_floor = np.concatenate([[-np.inf], waypoint_floor])[fly.kept]
+            seg = np.minimum(np.floor(fly.segment).astype(int), len(fly.kept) - 2)
+            floor = np.maximum(kept_floor[seg], kept_floor[seg + 1])
+            if terrain is not None:
+                floor = np.maximum(floor, terrain.ground(p[:, :2]) + self._onboard_clearance(p, p[0]))
+            ceiling = np.full(len(p), np.inf)
+        return fit_profile(s, p[:, 2], floor, ceiling, slope, pin_end=final)
+
+    def _onboard_clearance(self, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """The onboard guard's clearance over its predicted ground at each point: the lower layer's
+        clearance, plus a margin growing with the distance from where the plan was made (the
+        predictions get worse with range)."""
+        distance = np.hypot(points[:, 0] - origin[0], points[:, 1] - origin[1])
+        return self.expert.min_clearance_m + self.config.onboard_margin_per_m * distance
+
+# -- helpers ----------------------------------------------------------------------------------
+
+
+def _horizontal(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.hypot(b[0] - a[0], b[1] - a[1]))
+
+
+def _yaw(a: np.ndarray, b: np.ndarray) -> float:
+    return math.atan2(b[1] - a[1], b[0] - a[0])
+
+
+def _facing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return quaternion_from_euler(0.0, 0.0, _yaw(a, b))
+
+
+def _length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def _waypoints_within(points: np.ndarray, execute_m: float) -> int:
+    """How many waypoints after the first lie within ``execute_m`` of arc length (at least one)."""
+    arc = np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))
+    return max(1, int(np.searchsorted(arc, execute_m + 1e-9, side="right")))
+
+
+def _samples_within(points: np.ndarray, execute_m: float) -> int:
+    """How many samples from the first lie within ``execute_m`` of arc length (at least two)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    return max(2, int(np.searchsorted(arc, execute_m + 1e-9, side="right")))
+
+
+def _raw_altitude(segment: np.ndarray, kept_z: np.ndarray) -> np.ndarray:
+    """The raw plan's altitude under each sample: its waypoints' z, linear along each curve."""
+    i = np.minimum(np.floor(segment).astype(int), len(kept_z) - 2)
+    f = segment - i
+    return kept_z[i] + f * (kept_z[i + 1] - kept_z[i])
+
+
+def _polyline_quaternions(points: np.ndarray, start_yaw: float) -> np.ndarray:
+    from ..policy.inference import path_quaternions
+
+    return path_quaternions(points, quaternion_from_euler(0.0, 0.0, start_yaw))
