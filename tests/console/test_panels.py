@@ -78,8 +78,8 @@ def test_comparison_table_adds_what_the_observers_see_when_a_reply_measured_it()
                                  "bc": reply("bc", exposure=ExposureReply(None, None))}, pending=("ours",))
     lines = table.splitlines()
     assert lines[0].endswith("| time | seen |")
-    assert lines[2] == "| Expert (RRT*) | yes | 20.1 | 11.0 | 6.5 | 5.0 | 1.23 | 26 % (1.0) |"
-    assert lines[3].endswith("| 1.23 | – |") and lines[4] == "| Ours | planning… | | | | | | |"
+    assert lines[2] == "| Expert (RRT*) | yes | – | – | 20.1 | 11.0 | 6.5 | 5.0 | 1.23 | 26 % (1.0) |"
+    assert lines[3].endswith("| 1.23 | – |") and lines[4] == "| Ours | planning… | | | | | | | | |"
     assert "share of length the observers see" in table
     assert "seen" not in comparison_markdown({"bc": reply("bc")})
 
