@@ -153,3 +153,18 @@ def test_clients_that_go_away_cost_nothing(http, service) -> None:
         assert time.monotonic() < deadline, "the abandoned expert plan was never finished"
         time.sleep(0.2)
     assert _call(f"{http.url}/healthz")[0] == 200
+
+
+def test_raw_path_under_the_terrain_is_infeasible_over_http(http, small_terrain) -> None:
+    """The untrained policy's level prior from (20, 20) runs into the hill at (36, 48): HTTP says so too."""
+    from models.path import path_metrics
+
+    body = (b'{"planner": "bc", "start": {"x": 20, "y": 20}, "goal": {"x": 90, "y": 90}, "mode": "single", '
+            b'"guard": "none"}')
+    status, raw, _ = _call(f"{http.url}/plan", body)
+    assert status == 200
+    reply = PlanReply.from_json(raw)
+    assert path_metrics(reply.waypoints, small_terrain).min_clearance_m < 0  # checked here, apart
+    assert not reply.feasible and "under the terrain" in reply.reason and "m along the path, at (" in reply.reason
+    guarded = PlanReply.from_json(_call(f"{http.url}/plan", body.replace(b'"none"', b'"map"'))[1])
+    assert guarded.feasible and guarded.guard == "map" and guarded.min_clearance_m > 0
