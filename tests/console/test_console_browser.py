@@ -402,7 +402,7 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
         assert guarded.repairs.plans_changed >= 1
         assert [p.plans for p in progress if p.planner == "ours"][-1] == guarded.plans >= 2
         row = f"| Ours | yes | map | {guarded.repairs.plans_changed} of {guarded.repairs.plans}"
-        assert row in panel.table.content
+        wait_for(lambda: row in panel.table.content, 20.0, "the guarded row in the table")
         wait_for(lambda: f"{guarded.length_m:.1f}" in page.locator("body").inner_text(), 20.0, "the guarded row")
         time.sleep(1.0)
         before = screenshot(page, "guarded")
