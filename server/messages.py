@@ -218,7 +218,7 @@ class PlanRequest(Message):
     """Policies only: ``rollout`` (``None``'s meaning: a path from start to goal) or ``single``."""
     guard: GuardName = "map"
     """Policies only: the guard around every plan; the reply says which ran and what it changed."""
-    request_id: str | None = None
+    request_id: Annotated[str, MaxLength(64)] | None = None
     """Client-chosen id (1-64 letters, digits, ``-`` or ``_``): echoed in the reply, and over zenoh
     a policy rollout publishes a :class:`PlanProgress` on ``<prefix>/plan/progress/<request_id>``
     after each plan. ``None``: the server picks the reply's id and publishes no progress."""

@@ -58,8 +58,10 @@ from .messages import (
     PLANNERS,
     ExposureReply,
     GoalPoint,
+    GuardName,
     Health,
     MessageError,
+    Mode,
     PayloadTooLarge,
     PlanImages,
     Planner,
@@ -130,9 +132,9 @@ class ResolvedPlan:
     seed: int
     observers: tuple[Observer, ...] = ()
     """Who the path hides from: the reply's exposure is measured against them, the expert plans with them."""
-    mode: str = "rollout"
+    mode: Mode = "rollout"
     """Policies: ``rollout`` or ``single``."""
-    guard: str = "map"
+    guard: GuardName = "map"
     """Policies: ``map``, ``onboard`` or ``none``."""
     request_id: str | None = None
     """The client's id, if it chose one."""
@@ -431,7 +433,7 @@ class PlanningService:
         """:meth:`policy_plan` on the policy pool (for flights, which must not render on their own thread)."""
         return self._policy_pool.submit(self.policy_plan, name, start, goal)
 
-    def rollout(self, name: str, guard: str, plan_at: PlanAt | None = None, *,
+    def rollout(self, name: str, guard: GuardName, plan_at: PlanAt | None = None, *,
                 timeout_s: float | None = None) -> Rollout:
         """The rollout of policy ``name`` with ``guard`` (``models.flight``), planning with ``plan_at``
         (default: :meth:`policy_plan` on the calling thread, each plan waiting at most ``timeout_s``
@@ -446,16 +448,29 @@ class PlanningService:
                        fov_deg=policy.config.camera.fov_deg, name=name)
 
     def _policy_reply(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None) -> PlanReply:
+        """A policy's answer: its rollout (or single plan) within ``timeout_s``. Past the budget a
+        rollout returns what it has flown, infeasible; a first plan not made within it is a 504, as
+        any plan not made in time."""
         t0 = time.perf_counter()
-        on_step = None if on_progress is None else _progress_reporter(request_id, job, on_progress)
+        deadline = t0 + job.timeout_s
+        report = None if on_progress is None else _progress_reporter(request_id, job, on_progress)
+        first_done: list[float] = []
+
+        def on_step(step: RolloutStep) -> None:
+            first_done.append(time.perf_counter())
+            if report is not None:
+                report(step)
+
         rollout = self.rollout(job.planner, job.guard, timeout_s=job.timeout_s)
-        result = rollout.run(job.start, job.goal, single=job.mode == "single", deadline=t0 + job.timeout_s,
-                             on_step=on_step)
+        result = rollout.run(job.start, job.goal, single=job.mode == "single", deadline=deadline, on_step=on_step)
+        if first_done and first_done[0] > deadline:
+            raise RequestError(f"{job.planner} plan timed out after {job.timeout_s:g} s", 504)
         result.path.planning_time_s = time.perf_counter() - t0
         return self.reply_for(request_id, result.path, observers=job.observers,
                               **self.rollout_extras(result, job.mode, job.guard, images=job.include_images))
 
-    def rollout_extras(self, result: RolloutResult, mode: str, guard: str, *, images: bool = False) -> dict[str, Any]:
+    def rollout_extras(self, result: RolloutResult, mode: Mode, guard: GuardName, *,
+                       images: bool = False) -> dict[str, Any]:
         """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs."""
         extra: dict[str, Any] = {
             "mode": mode, "guard": guard, "reached_goal": result.reached_goal, "plans": result.plans,
@@ -463,11 +478,12 @@ class PlanningService:
             "render_ms": round(sum(s.render_ms for s in result.steps), 3),
             "inference_ms": round(sum(s.plan.inference_ms for s in result.steps if s.plan is not None), 3),
         }
-        first = result.steps[0] if result.steps and result.steps[0].plan is not None else None
-        if first is not None:
-            plan = first.plan
+        first = result.steps[0] if result.steps else None
+        plan = None if first is None else first.plan
+        if first is not None and plan is not None:
             extra.update(modes=np.asarray(plan.modes).tolist(),
-                         mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(), chosen_mode=int(first.mode))
+                         mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(),
+                         chosen_mode=plan.chosen if first.mode is None else first.mode)
             if images:
                 extra["images"] = self._images(result.path.planner, first.images, plan)
         return extra
@@ -574,7 +590,7 @@ def _progress_reporter(request_id: str, job: ResolvedPlan, on_progress: Progress
         state["flown"] += length
         end = step.positions[-1]
         thin = step.positions[:: max(1, int(len(step.positions) / max(length, 1.0)))]  # about one a metre
-        on_progress(PlanProgress(request_id, job.planner, int(state["plans"]), round(state["flown"], 3),
+        on_progress(PlanProgress(request_id, cast(Planner, job.planner), int(state["plans"]), round(state["flown"], 3),
                                  round(float(np.hypot(*(job.goal[:2] - end[:2]))), 3),
                                  np.round(np.vstack([thin, end]), 3).tolist()))
 

@@ -118,7 +118,7 @@ def summarise_closed_loop(results: list[PairResult]) -> dict[str, Any]:
         "reached_goal": sum(bool(r.extras.get("reached_goal")) for r in results),
         "plans_per_pair": plans / len(results) if results else float("nan"),
         "guard_changed_share": changed / plans if plans else 0.0,
-        "mean_height_added_m": _mean([r.extras.get("mean_height_added_m") for r in results]),
+        "mean_height_added_m": _mean([float(r.extras.get("mean_height_added_m", 0.0)) for r in results]),
         "max_height_added_m": max((float(r.extras.get("max_height_added_m", 0.0)) for r in results), default=0.0),
     })
     return row

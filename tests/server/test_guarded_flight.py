@@ -75,8 +75,6 @@ def test_goal_inside_the_terrain_is_an_error(client: NoeClient, small_terrain: E
         client.plan(PlanRequest("ours", StartPose(*START), GoalPoint(36.0, 48.0, z=ground - 3.0)))
 
 
-def test_rollout_over_budget_returns_what_it_has_as_infeasible(client: NoeClient) -> None:
-    reply = client.plan(PlanRequest("ours", StartPose(10.0, 10.0), GoalPoint(110.0, 110.0), timeout_s=0.02))
-    assert not reply.feasible and not reply.reached_goal
-    assert "ran out of its time budget" in reply.reason
-    assert reply.plans >= 1 and len(reply.waypoints) >= 2  # what it flew before the budget ran out
+def test_a_rollout_with_no_time_for_its_first_plan_is_a_timeout(client: NoeClient) -> None:
+    with pytest.raises(ServerError, match="ours plan timed out after 0.0001 s"):
+        client.plan(PlanRequest("ours", StartPose(10.0, 10.0), GoalPoint(110.0, 110.0), timeout_s=1e-4))

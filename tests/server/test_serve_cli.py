@@ -120,8 +120,10 @@ def test_shipped_checkpoints_are_served_and_a_ctrl_c_answers_the_plan_in_flight(
             assert health.planners == ["expert", "bc", "ours"] and health.missing == {}
             assert health.preset == "lite" and health.terrain_id == results["terrain_id"]
             for name in health.planners:
+                policy = name != "expert"  # the table's plan: the paper's single plan, unguarded
                 reply = client.plan(PlanRequest(name, StartPose(*pair["start"][:2]), GoalPoint(*pair["goal"][:2]),
-                                                timeout_s=2.0 if name == "expert" else None))
+                                                timeout_s=None if policy else 2.0, mode="single" if policy else None,
+                                                guard="none" if policy else "map"))
                 assert reply.planner == name and reply.feasible, reply.reason
                 assert reply.waypoints[0] == pytest.approx(pair["start"], abs=1e-3)
                 if name != "expert":  # the policies are deterministic: the table's own plan

@@ -121,6 +121,26 @@ def test_gives_up_after_max_plans(policy, renderer, small_terrain, layers) -> No
     assert len(result.path.positions) > 2  # what it flew
 
 
+def test_past_its_budget_a_rollout_returns_what_it_has(policy, renderer, small_terrain, layers) -> None:
+    """The budget runs out while the first plan is flown (its plan_at waits past the deadline after
+    planning): the rollout stops there, infeasible, with what it has and why."""
+    import time
+
+    deadline = time.perf_counter() + 5.0
+
+    def slow_plan_at(position, goal):
+        made = (*policy.plan_to_goal(renderer, position, goal), 0.0)
+        time.sleep(max(0.0, deadline - time.perf_counter()) + 0.01)
+        return made
+
+    start, goal = pair(small_terrain, layers, (10.0, 10.0), (110.0, 110.0))
+    rollout = Rollout(slow_plan_at, small_terrain, EXPERT, guard="map", layers=layers, name="ours")
+    result = rollout.run(start, goal, deadline=deadline)
+    assert result.plans == 1 and not result.reached_goal and not result.path.feasible
+    assert result.path.reason.startswith("ran out of its time budget after 1 plans")
+    assert len(result.path.positions) > 100  # the 30 m it flew, sampled every 0.15 m
+
+
 def test_the_map_guard_refuses_a_goal_outside_the_band(policy, renderer, small_terrain, layers) -> None:
     start, goal = pair(small_terrain, layers)
     goal[2] = float(layers.upper.elevation(goal[0], goal[1])) + 10.0
