@@ -263,10 +263,13 @@ class RenderPool:
 
     def _stop(self, worker: _Worker, *, polite: bool) -> None:
         """End a worker's process: ``polite`` (only for one nobody is using) asks it to return,
-        else, or if it does not, it is terminated."""
+        else, or if it does not, it is terminated. Once per worker: close() and the thread whose
+        render it cut short may both stop it, and a second close of its pipe would close whatever
+        file has taken the descriptor's number since."""
         with self._lock:
-            if worker in self._all:
-                self._all.remove(worker)
+            if worker not in self._all:
+                return
+            self._all.remove(worker)
         if polite and worker.process.is_alive():
             try:
                 worker.conn.send(None)  # asks it to free its GL context and return

@@ -117,7 +117,7 @@ class ExpertPairs:
 
     def __init__(self, emap: ElevationMap, config: ExpertConfig, pairs: list[EvaluationPair], time_s: float,
                  seed: int, iterations: int | None) -> None:
-        from ..expert import ExpertPlanner
+        from ..expert.planner import ExpertPlanner
 
         self.planner = ExpertPlanner(emap, config)
         self.pairs, self.time_s, self.seed, self.iterations = pairs, time_s, seed, iterations

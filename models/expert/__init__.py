@@ -4,8 +4,7 @@
 - ``objective`` — the NOE cost ``alpha * length + beta * sum z`` as an OMPL objective;
 - ``validity`` — the layer check the planner runs on its states;
 - ``verification`` — the independent dense check any planner's path is judged by.
-"""
 
-from .planner import ExpertPlanner as ExpertPlanner
-from .verification import PathVerification as PathVerification
-from .verification import verify_path as verify_path
+Nothing is imported here: the verification (which every server reply runs) must not pull in
+OMPL, so a server whose OMPL is missing still serves its policies.
+"""

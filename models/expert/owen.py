@@ -9,14 +9,21 @@ has none).
 STACK.md: ``getPath(a, b)`` is None for some steep, short pairs while ``distance`` stays finite and
 ``interpolate`` stays at ``a``; :func:`segment_length` returns None for those, so callers can
 repair them instead of sampling a curve that does not exist.
+
+OMPL is imported when a space is made, not with this module: the server imports the flight layer
+at start, and one whose OMPL is missing must still start and say so.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from ompl import base as ob
 
 from terrains.camera import quaternion_from_euler
+
+if TYPE_CHECKING:
+    from ompl import base as ob
 
 Pose = tuple[float, float, float, float]
 """(x, y, z, yaw) of one Owen state."""
@@ -24,6 +31,8 @@ Pose = tuple[float, float, float, float]
 
 def owen_space(turn_radius_m: float, max_climb_rad: float) -> ob.OwenStateSpace:
     """The Dubins airplane: minimum turn radius, maximum flight-path angle (no bounds needed to sample)."""
+    from ompl import base as ob
+
     return ob.OwenStateSpace(turn_radius_m, max_climb_rad)
 
 

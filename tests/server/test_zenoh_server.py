@@ -10,6 +10,7 @@ import pytest
 
 from models.config import ExpertConfig
 from models.expert.verification import verify_path
+from models.flight import RolloutConfig
 from models.path import densify, path_metrics
 from server.client import NoeClient, ServerError
 from server.messages import (
@@ -279,8 +280,9 @@ def test_expert_flight_reaches_the_goal_with_ordered_poses(client: NoeClient, sm
 
 
 def test_policy_flights_replan_and_end(client: NoeClient) -> None:
-    """Two vehicles at once over 60 m of nearly flat ground, re-planning every 10 m: each makes several
-    plans, each plan starts where its vehicle was when it was made, and both reach the goal."""
+    """Two vehicles at once over 60 m of nearly flat ground, re-planning every ``execute_m`` (30 m, the
+    rollout's): each makes several plans, each plan starts where its vehicle was when it was made, and
+    both reach the goal."""
     poses, plans = _collect(client)
     request = FlightRequest("ours", StartPose(10.0, 110.0), GoalPoint(70.0, 110.0), time_scale=100.0)
     vehicles = [client.fly(request), client.fly(request)]
@@ -291,7 +293,7 @@ def test_policy_flights_replan_and_end(client: NoeClient) -> None:
         assert got[-1].reason == "reached goal", got[-1].reason
         made = plans[vehicle]
         assert [p.seq for p in made] == list(range(len(made)))
-        assert len(made) >= 4, f"{len(made)} plans for 60 m at one plan per 10 m"
+        assert len(made) >= 2, f"{len(made)} plans for 60 m at one plan per {RolloutConfig().execute_m:g} m"
         by_time = {p.t: p.position for p in got}
         for plan in made:  # simulated time stops while a plan is made: the pose at that time is its start
             assert plan.plan.waypoints[0] == pytest.approx(by_time[plan.t], abs=1e-6)
