@@ -13,8 +13,12 @@ Choices the paper leaves open (also in README, "Method"):
 - The ``lite`` network is a narrow ResNet (widths 16-128, one BasicBlock a stage): 0.84 M
   parameters, 10 MB checkpoints with Adam's state (budget 20 MB), about 90 training samples/s
   at 64x64 on 2 CPU cores, so ~2000 samples x 30 epochs train in about 15 minutes.
-- ``dz_des`` = 6 m: just above the expert's 5 m lower layer, so "ours" is pulled below the
-  expert's conservative mid-band altitude without aiming into the terrain.
+- ``dz_des`` = 6 m in ``paper`` (just above the expert's 5 m lower layer); ``lite`` aims at 4 m.
+- ``lite`` is the recipe of the training study (issue 18, README "Results", ``docs/results/``):
+  300 trajectories of a fixed 2000 RRT* iterations each (a collection independent of the machine's
+  load), a sample every 5 m, a depth stage of 15 epochs shared by both methods and then frozen,
+  20 joint epochs, the stop-gradient on x, y in the terrain terms, L_terrain inside the segments,
+  dz_des 4 m. The ``paper`` preset keeps the paper's recipe.
 """
 
 from __future__ import annotations
@@ -119,15 +123,31 @@ class DataConfig:
     log_depth_scale: float = 10.0
     """Log depth images are divided by this."""
     expert_time_s: float = 10.0
-    """Expert budget per trajectory during collection."""
+    """Expert budget per trajectory during collection (with ``expert_iterations``: only a cap)."""
     edge_margin_m: float = 30.0
     """Starts and goals keep this far from the map's edge, so the cameras see terrain, not its end."""
+    expert_iterations: int | None = None
+    """RRT* iterations per trajectory. A fixed count makes the dataset the same on an idle and a
+    busy machine (a time budget buys fewer iterations under load); ``expert_time_s`` then only
+    caps a search the load slows down badly. None: the time budget alone."""
+    sample_step_m: float | None = None
+    """Arc length between the start positions of samples along a path; the labels stay
+    ``spacing_m`` apart whatever this is. None: ``spacing_m`` (the paper's one sample every d)."""
 
     def __post_init__(self) -> None:
         _positive(self, "trajectories", "min_pair_distance_m", "spacing_m", "horizon_steps",
                   "n_waypoints", "heading_scale", "log_depth_scale", "expert_time_s")
         if not self.edge_margin_m >= 0:
             raise NoeError(f"DataConfig.edge_margin_m must be non-negative, got {self.edge_margin_m!r}")
+        for name in ("expert_iterations", "sample_step_m"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise NoeError(f"DataConfig.{name} must be None or positive, got {value!r}")
+
+    @property
+    def sample_every_m(self) -> float:
+        """Arc length between sample start positions."""
+        return self.spacing_m if self.sample_step_m is None else self.sample_step_m
 
 
 @dataclass(frozen=True)
@@ -158,11 +178,47 @@ class TrainConfig:
     """Relaxed winner-takes-all: weight spread over the losing modes."""
     seed: int = 0
     loss_weights: LossWeights = field(default_factory=LossWeights)
+    stop_gradient_xy: bool = False
+    """L_elevation and L_terrain look the terrain up at detached x, y, so they refine z only and
+    x, y are left to L_bc (the paper's split: BC for the planar motion, self-supervision for z).
+    False lets the terrain's slope move x, y too."""
+    terrain_moves_xy: bool = False
+    """With ``stop_gradient_xy``: L_terrain keeps its gradient in x, y, so a waypoint under the terrain
+    may step sideways out of it as well as up, while L_elevation still refines z only (the pull
+    towards low ground, which shortens the paths, comes from L_elevation)."""
+    depth_epochs: int = 0
+    """Epochs of a depth stage before the joint training: L_depth alone on the depth branch, which
+    is then frozen (the paper's alternative to a large k_depth). 0: everything jointly from the start."""
+    terrain_samples_per_segment: int = 0
+    """L_terrain also at this many points evenly inside each straight segment of the path (vehicle
+    to first waypoint, and between waypoints), so that the path as flown clears the terrain and
+    not only its vertices 10 m apart. 0: the waypoints alone (the paper's)."""
+    lr_schedule: Literal["linear", "cosine"] = "linear"
+    """Decay of the learning rate to zero over each stage: linear (the paper's) or cosine."""
+    colour_jitter: float = 0.0
+    """Augmentation of the joint training (the depth stage sees the images as rendered): brightness
+    and contrast of both images scaled by factors drawn uniformly from 1 +- this (the same for the
+    pair: one camera, one light). 0: none."""
+    pose_noise_rad: float = 0.0
+    """Augmentation of the joint training: Gaussian noise of this standard deviation on the roll
+    and pitch inputs and on the heading's bearing. 0: none."""
 
     def __post_init__(self) -> None:
         _positive(self, "epochs", "batch_size", "lr")
         if not 0 < self.val_fraction < 1:
             raise NoeError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.terrain_samples_per_segment < 0:
+            raise NoeError(f"terrain_samples_per_segment must be non-negative, got {self.terrain_samples_per_segment}")
+        if self.depth_epochs < 0 or not 0 <= self.colour_jitter < 1 or self.pose_noise_rad < 0:
+            raise NoeError(f"need depth_epochs >= 0, 0 <= colour_jitter < 1 and pose_noise_rad >= 0, got "
+                           f"{self.depth_epochs}, {self.colour_jitter} and {self.pose_noise_rad}")
+        if self.lr_schedule not in ("linear", "cosine"):
+            raise NoeError(f"unknown lr_schedule {self.lr_schedule!r}: use 'linear' or 'cosine'")
+
+    @property
+    def total_epochs(self) -> int:
+        """Depth stage and joint training together: what a finished checkpoint has done."""
+        return self.depth_epochs + self.epochs
 
 
 @dataclass(frozen=True)
@@ -236,9 +292,10 @@ PRESETS: dict[str, NoeConfig] = {
         preset="lite",
         camera=CameraConfig(width=64, height=64),
         expert=ExpertConfig(time_budget_s=10.0),
-        data=DataConfig(trajectories=200, expert_time_s=5.0),
+        data=DataConfig(trajectories=300, expert_iterations=2000, expert_time_s=300.0, sample_step_m=5.0),
         policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), mlp_hidden=128),
-        train=TrainConfig(epochs=30, lr=1e-3),
+        train=TrainConfig(epochs=20, lr=1e-3, depth_epochs=15, stop_gradient_xy=True, dz_des_m=4.0,
+                          terrain_samples_per_segment=4),
     ),
 }
 

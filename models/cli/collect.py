@@ -8,7 +8,8 @@
 Running the same command again resumes: complete trajectories are kept, the missing ones are
 collected (see ``models.data.collect``). With ``--workers`` > 1 a local Dask cluster of that many
 processes collects; with ``--cluster`` a running one does, and the files are written here either way.
-``--expert-time-s`` overrides the preset's expert budget per path.
+``--expert-time-s``, ``--expert-iterations`` and ``--sample-step-m`` override the preset's expert
+budget, RRT* iteration count and sample spacing.
 """
 
 from __future__ import annotations
@@ -31,6 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--preset", choices=("lite", "paper"), default="lite", help="configuration preset (default lite)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the start/goal pairs and the expert (default 0)")
     parser.add_argument("--expert-time-s", type=float, default=None, help="expert budget per path (default: the preset's)")
+    parser.add_argument("--expert-iterations", type=int, default=None,
+                        help="RRT* iterations per path, for a dataset independent of the machine's load "
+                             "(default: the preset's)")
+    parser.add_argument("--sample-step-m", type=float, default=None,
+                        help="arc length between sample start positions; labels stay d apart (default: the preset's)")
     parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")
     parser.add_argument("--sheet", type=Path, default=None, help="contact sheet path (default DATASET/contact_sheet.png)")
     parser.set_defaults(func=run_collect)
@@ -56,7 +62,8 @@ def run_collect(args: argparse.Namespace) -> int:
     from models.data.collect import collect, preset_with
     from terrains.io import load_terrain
 
-    config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s)
+    config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s,
+                         expert_iterations=args.expert_iterations, sample_step_m=args.sample_step_m)
     wanted = config.data.trajectories if args.trajectories is None else args.trajectories
     if wanted < 1 or args.workers < 1:
         raise NoeError(f"--trajectories and --workers must be at least 1, got {wanted} and {args.workers}")

@@ -8,6 +8,7 @@
     noe evaluate ... --policy-backend torch      # the checkpoints on torch (default: onnxruntime, as served)
     noe evaluate ... --workers 2                 # the expert's pairs on 2 local processes
     noe evaluate ... --cluster tcp://HEAD:8786   # or on a running Dask cluster (docs/scaling.md)
+    noe evaluate ... --expert-cache runs/expert.json   # plan the expert once for many evaluations
     noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
 """
 
@@ -32,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_common(ev)
     ev.add_argument("--workers", type=int, default=1,
                     help="local processes planning the expert's pairs (default 1: this process)")
+    ev.add_argument("--expert-cache", type=Path, default=None, metavar="FILE",
+                    help="reuse the expert's answers from FILE when it holds these pairs, configuration, budget "
+                         "and seed, else plan and store them there (for studies of many policies)")
     ev.add_argument("--receding-horizon", action="store_true",
                     help="also fly each policy closed loop to the goal, re-planning (not the paper's protocol), "
                          "once per guard")
@@ -51,11 +55,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--preset", default="lite", choices=("lite", "paper"))
     rp.add_argument("--out", required=True, type=Path, help="run directory")
     rp.add_argument("--trajectories", type=int, default=None, help="expert trajectories (default: the preset's)")
-    rp.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
+    rp.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
+    rp.add_argument("--depth-epochs", type=int, default=None,
+                    help="epochs of the depth stage before them, 0 for none (default: the preset's)")
     rp.add_argument("--workers", type=int, default=2,
                     help="local processes collecting and planning the expert's evaluation pairs (default 2)")
     rp.add_argument("--terrain-seed", type=int, default=None,
                     help="generate a terrain with this seed (default: the embedded default terrain)")
+    rp.add_argument("--run-seed", type=int, default=0,
+                    help="seed of the collection and the training (default 0): another seed is an "
+                         "independent reproduction")
+    rp.add_argument("--expert-cache", type=Path, default=None, metavar="FILE",
+                    help="reuse the evaluation expert's answers from FILE (see noe evaluate)")
     _add_common(rp)
     rp.set_defaults(func=run_reproduce)
 
@@ -120,7 +131,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
                           expert_time_s=args.expert_time_s, workers=args.workers, cluster=args.cluster,
                           guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
-                          policy_backend=args.policy_backend)
+                          policy_backend=args.policy_backend, expert_cache=args.expert_cache)
     print_summary(doc, args.out)
     return 0
 
@@ -154,9 +165,10 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
     settings = ReproduceSettings(preset=args.preset, out=args.out, trajectories=args.trajectories,
-                                 epochs=args.epochs, workers=args.workers, cluster=args.cluster,
-                                 terrain_seed=args.terrain_seed,
-                                 pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s)
+                                 epochs=args.epochs, depth_epochs=args.depth_epochs, workers=args.workers,
+                                 cluster=args.cluster, terrain_seed=args.terrain_seed,
+                                 pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
+                                 run_seed=args.run_seed, expert_cache=args.expert_cache)
     doc = reproduce(settings)
     print_summary(doc, args.out / "eval")
     return 0

@@ -1,9 +1,12 @@
-"""``noe train`` and ``noe export-onnx``: train a student policy, export it for onnxruntime.
+"""``noe train``, ``noe export-onnx`` and ``noe ship-checkpoint``: train a student policy, export it for
+onnxruntime, copy it without its training state for shipping.
 
     noe train --data DATASET --method ours --out ours.pt [--preset lite|paper] [--epochs E] [--resume]
     noe train --data DATASET --method bc --out bc.pt
     noe export-onnx                                  # re-export the shipped bc.pt and ours.pt beside them
     noe export-onnx --checkpoint ours.pt [--out ours.onnx]
+    noe train --data DATASET --method ours --out ours.pt --depth-from bc.pt   # share bc's depth stage
+    noe ship-checkpoint --checkpoint runs/lite/ours.pt --out models/checkpoints/ours.pt   # no Adam state
 
 ``train`` writes the checkpoint after every epoch, and beside it ``ours.losses.csv`` and
 ``ours.losses.png``; ``--resume`` continues the checkpoint at ``--out``. The preset defaults to
@@ -28,13 +31,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
     train.add_argument("--preset", choices=("lite", "paper"), default=None,
                        help="network and optimiser preset (default: the dataset's)")
-    train.add_argument("--epochs", type=int, default=None, help="epochs in total (default: the preset's)")
+    train.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
+    train.add_argument("--depth-epochs", type=int, default=None,
+                       help="epochs of the depth stage before them, 0 for none (default: the preset's)")
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
+    train.add_argument("--depth-from", default=None, metavar="CKPT",
+                       help="take the depth stage (TrainConfig.depth_epochs) from this checkpoint of the same "
+                            "data, e.g. the other method's, instead of training it again")
     train.add_argument("--threads", type=int, default=None,
                        help="torch intra-op threads (default torch's; on a machine shared with other jobs "
                             "1 is often many times faster)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=run_train)
+
+    ship = subparsers.add_parser("ship-checkpoint", help="copy a checkpoint without the optimizer's state",
+                                 description="Write a copy of a checkpoint without Adam's state and the "
+                                             "scheduler (what --resume needs and a user does not): about a "
+                                             "third of the size.")
+    ship.add_argument("--checkpoint", required=True, help="checkpoint written by `noe train`")
+    ship.add_argument("--out", required=True, help="checkpoint file to write")
+    ship.set_defaults(func=run_ship)
 
     export = subparsers.add_parser("export-onnx", help="export a trained policy to ONNX")
     export.add_argument("--checkpoint", action="append",
@@ -53,6 +69,8 @@ def run_train(args: argparse.Namespace) -> int:
 
     if args.epochs is not None and args.epochs < 1:
         raise NoeError(f"--epochs must be at least 1, got {args.epochs}")
+    if args.depth_epochs is not None and args.depth_epochs < 0:
+        raise NoeError(f"--depth-epochs must be at least 0, got {args.depth_epochs}")
     if args.threads is not None and args.threads < 1:
         raise NoeError(f"--threads must be at least 1, got {args.threads}")
     if args.resume and not Path(args.out).is_file():
@@ -62,18 +80,30 @@ def run_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     dataset = NoeDataset(args.data)
-    config = training_config(dataset.config, args.preset, args.epochs)
+    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs)
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
         print(f"noe train: {args.method} on {len(dataset)} samples from {args.data}, preset {config.preset}, "
-              f"{config.train.epochs} epochs", file=sys.stderr)
-    ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet)
+              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs", file=sys.stderr)
+    ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet,
+               depth_from=args.depth_from)
     if not main_process:
         return 0
     last = ckpt["history"][-1] if ckpt["history"] else {}
     csv_path, png_path = loss_files(args.out)
     print(f"noe train: wrote {args.out} (epoch {ckpt['epoch']}, val loss {last.get('val_total', float('nan')):.4g}), "
           f"{csv_path}, {png_path}", file=sys.stderr)
+    return 0
+
+
+def run_ship(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.policy.checkpoint import ship_checkpoint
+
+    out = ship_checkpoint(args.checkpoint, args.out)
+    print(f"noe ship-checkpoint: wrote {out} ({Path(out).stat().st_size / 1e6:.1f} MB, "
+          f"from {Path(args.checkpoint).stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
     return 0
 
 

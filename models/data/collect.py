@@ -3,8 +3,10 @@
 For pair ``k`` (drawn from ``seed`` and ``k`` alone, so a restart redraws the same pairs): a start
 and a goal ``min_pair_distance_m``..``max_pair_distance_m`` apart inside
 ``TerrainSplit.of(emap).train`` (``edge_margin_m`` from the map's edge), both at the middle of
-the elevation layers; the expert plans
-with ``DataConfig.expert_time_s``; a feasible path becomes samples every ``spacing_m``
+the elevation layers; the expert plans with ``DataConfig.expert_iterations`` RRT* iterations
+(seeded by ``seed + k``, so the path does not depend on the machine's load; ``expert_time_s``
+only caps it) or, without a count, for ``expert_time_s``; a feasible path becomes samples every
+``sample_every_m``
 (:mod:`models.data.samples`), each rendered into its three images, with the ground truth the losses
 need (terrain elevation and collision cost under the labels); the trajectory is written as one
 atomic HDF5 file (:mod:`models.data.storage`). An infeasible pair leaves a ``.skip`` marker and the next
@@ -107,7 +109,8 @@ class TrajectoryCollector:
     def collect(self, pair: int) -> TrajectoryResult:
         data = self.config.data
         start, goal = draw_pair(self.region, pair, self.seed, data.min_pair_distance_m, data.max_pair_distance_m)
-        path = self.expert.plan(Waypoint(*start), Waypoint(*goal), time_s=data.expert_time_s, seed=self.seed + pair)
+        path = self.expert.plan(Waypoint(*start), Waypoint(*goal), time_s=data.expert_time_s, seed=self.seed + pair,
+                                iterations=data.expert_iterations)
         if not path.feasible:
             mark_skipped(trajectory_file(self.root, pair, ".skip"), path.reason)
             return TrajectoryResult(pair, False, 0, path.planning_time_s, 0.0)
@@ -115,7 +118,8 @@ class TrajectoryCollector:
         arrays = self.sample_arrays(path.positions, path.quaternions_wxyz)
         rendering_s = time.perf_counter() - t0
         attrs: dict[str, Any] = {"pair": pair, "start": start, "goal": goal, "planning_time_s": path.planning_time_s,
-                 "n_samples": len(arrays["position"])}
+                                 "expert_iterations": int(path.extras["iterations"] or 0),
+                                 "n_samples": len(arrays["position"])}
         write_trajectory(trajectory_file(self.root, pair), arrays, attrs)
         return TrajectoryResult(pair, True, attrs["n_samples"], path.planning_time_s, rendering_s)
 
@@ -236,8 +240,8 @@ def _collect_on_cluster(emap: ElevationMap, config: NoeConfig, root: Path, seed:
             account(result)
 
 
-def preset_with(config: NoeConfig, *, expert_time_s: float | None = None) -> NoeConfig:
-    """``config`` with the collection overrides of the command line applied."""
-    if expert_time_s is None:
-        return config
-    return replace(config, data=replace(config.data, expert_time_s=expert_time_s))
+def preset_with(config: NoeConfig, **data_overrides: Any) -> NoeConfig:
+    """``config`` with the collection overrides of the command line (``DataConfig`` fields) applied;
+    a ``None`` override keeps the preset's value."""
+    given = {k: v for k, v in data_overrides.items() if v is not None}
+    return replace(config, data=replace(config.data, **given)) if given else config

@@ -1,7 +1,8 @@
 """From an expert path to training samples: where samples sit, their heading vectors and labels.
 
-Paper Section 3.1 and 4.3 with the choices of ``models.config``: samples every ``spacing_m``
-(d = 10 m) of arc length along the expert path; the heading vector of a sample is the position
+Paper Section 3.1 and 4.3 with the choices of ``models.config``: samples every
+``sample_every_m`` of arc length along the expert path (d = 10 m by default, the paper's; denser
+start positions give more samples of the same path while the labels stay d apart); the heading vector of a sample is the position
 ``horizon_steps`` (H = 750) raw steps ahead minus the current one, clamped to the path's end,
 divided by ``heading_scale``; the label is the N_T positions *after* the current one at arc
 lengths s + k d (k = 1..N_T), linearly interpolated along the path and padded with the last point.
@@ -96,11 +97,11 @@ def sample_from_path(positions: np.ndarray, quaternions_wxyz: np.ndarray, index:
 
 
 def samples_of_path(positions: np.ndarray, quaternions_wxyz: np.ndarray, config: DataConfig) -> list[PathSample]:
-    """Every sample of one expert path, at spacing ``config.spacing_m``."""
+    """Every sample of one expert path, one every ``config.sample_every_m``."""
     if len(quaternions_wxyz) != len(positions):
         raise NoeError(f"path has {len(positions)} positions but {len(quaternions_wxyz)} quaternions")
     return [sample_from_path(positions, quaternions_wxyz, int(i), config)
-            for i in sample_indices(positions, config.spacing_m)]
+            for i in sample_indices(positions, config.sample_every_m)]
 
 
 def _check_path(positions: np.ndarray) -> np.ndarray:

@@ -47,6 +47,8 @@ META = "meta.json"
 TERRAIN = "terrain.npy"
 IMAGE_KEYS = ("rgb_forward", "rgb_tilted", "depth_m")
 """Per-sample image datasets; the rest of the per-sample datasets are small vectors."""
+COLLECTION_SECTIONS = ("preset", "camera", "expert", "data")
+"""The parts of the configuration a collection depends on; the network and training may change."""
 VECTOR_KEYS = ("position", "quaternion_wxyz", "yaw", "attitude", "heading", "label", "label_world",
                "label_terrain_z", "label_collision_cost")
 
@@ -66,7 +68,8 @@ def write_meta(root: Path, config: NoeConfig, emap: ElevationMap) -> None:
         if old["terrain"]["id"] != meta["terrain"]["id"]:
             raise NoeError(f"{root} holds data of terrain {old['terrain']['id']}, not {meta['terrain']['id']}: "
                            "use another --out")
-        if old["config"] != json.loads(json.dumps(meta["config"])):
+        new = json.loads(json.dumps(meta["config"]))
+        if any(old["config"].get(k) != new[k] for k in COLLECTION_SECTIONS):
             raise NoeError(f"{root} was collected with another configuration: use the same preset or another --out")
         return
     with atomic_path(root / TERRAIN) as tmp, open(tmp, "wb") as f:

@@ -10,9 +10,15 @@ Choices the paper leaves open (also in README):
 - *Dynamic feasibility* (the paper's stated limitation): the share of segments that climb or descend
   steeper than the Dubins airplane's max flight-path angle, or start a turn tighter than its minimum
   radius (the circle through a vertex and its two neighbours, in the horizontal plane).
-- *Depth error* is the mean absolute error in metres, ``exp(log_depth_scale * predicted) - depth``, over the
-  pixels that see terrain (ground truth nearer than the far clip): sky pixels at the 1000 m clip would
-  turn a 1 % log error into 10 m and swamp the terrain.
+- *Depth* over the pixels that see terrain (ground truth nearer than the far clip; sky pixels at the
+  1000 m clip would turn a 1 % log error into 10 m and swamp the terrain), prediction
+  ``exp(log_depth_scale * predicted)`` clipped to the far plane: the mean absolute error in metres (the paper's
+  figure) and the standard monocular-depth metrics, AbsRel = mean(|pred - true| / true) and
+  delta < 1.25 = share of pixels with max(pred / true, true / pred) < 1.25.
+- *End to goal* is the horizontal distance from the path's last point to the goal: a plan is one
+  shot of N_T waypoints, so this says whether it gets there (z is left out: the goal sits mid-band,
+  and how low a planner arrives is what the elevation columns measure). *Length over straight* is
+  the path length over the horizontal start-goal distance: a path that stops short is below 1.
 """
 
 from __future__ import annotations
@@ -67,12 +73,35 @@ class PairResult:
     """Share of segments beyond the Dubins airplane's limits (NaN without a path)."""
     inference_ms: float
     """Policy forward pass, or the expert's planning time."""
-    depth_error_m: float | None = None
-    """Mean absolute depth error over terrain pixels at the start (policies only)."""
+    depth: DepthMetrics | None = None
+    """Depth predicted at the start against the rendered one, terrain pixels (policies only)."""
     depth_images: tuple[np.ndarray, np.ndarray] | None = None
     """(true depth in metres, predicted scaled log depth), each (H, W), at the start (policies only)."""
     extras: dict = field(default_factory=dict)
     """Mode-specific details (closed loop: the guard, plans made, goal reached, what the guard changed)."""
+
+    @property
+    def end_to_goal_m(self) -> float:
+        """Horizontal distance from the path's last point to the goal (NaN without a path)."""
+        p = self.path.positions
+        return float(np.hypot(*(p[-1, :2] - self.pair.goal[:2]))) if len(p) else float("nan")
+
+    @property
+    def length_over_straight(self) -> float:
+        """Path length over the horizontal start-goal distance (NaN without a path)."""
+        return self.metrics.length_m / self.pair.distance_m if len(self.path.positions) >= 2 else float("nan")
+
+
+@dataclass(frozen=True)
+class DepthMetrics:
+    """Predicted against true depth over the pixels that see terrain."""
+
+    error_m: float
+    """Mean absolute error in metres (the paper's "average depth prediction error")."""
+    abs_rel: float
+    """Mean absolute relative error, |pred - true| / true."""
+    delta_1_25: float
+    """Share of pixels whose ratio max(pred / true, true / pred) is under 1.25."""
 
 
 def is_collision_free(positions: np.ndarray, emap: ElevationMap) -> bool:
@@ -116,11 +145,12 @@ def turn_radius(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.where(reversal, 0.0, np.where(cross > 0, r, np.inf))
 
 
-def depth_error_m(predicted_log_depth: np.ndarray, depth_m: np.ndarray, *, log_depth_scale: float,
-                  max_depth_m: float) -> float:
-    """Mean absolute depth error in metres over the pixels whose true depth is nearer than the far clip.
+def depth_metrics(predicted_log_depth: np.ndarray, depth_m: np.ndarray, *, log_depth_scale: float,
+                  max_depth_m: float) -> DepthMetrics:
+    """Depth metrics over the pixels whose true depth is nearer than the far clip (NaN if none is).
 
-    ``predicted_log_depth`` is the network's output, ``log(depth) / log_depth_scale`` (H, W).
+    ``predicted_log_depth`` is the network's output, ``log(depth) / log_depth_scale`` (H, W); the
+    prediction is clipped to the far plane, as the renderer clips the truth.
     """
     pred = depth_from_log(np.asarray(predicted_log_depth, dtype=np.float64), log_depth_scale)
     truth = np.asarray(depth_m, dtype=np.float64)
@@ -128,12 +158,16 @@ def depth_error_m(predicted_log_depth: np.ndarray, depth_m: np.ndarray, *, log_d
         raise NoeError(f"predicted depth {pred.shape} and ground truth {truth.shape} differ in shape")
     terrain = truth < max_depth_m * (1 - 1e-6)
     if not terrain.any():
-        return float("nan")
-    return float(np.abs(np.minimum(pred, max_depth_m) - truth)[terrain].mean())
+        nan = float("nan")
+        return DepthMetrics(nan, nan, nan)
+    p, t = np.minimum(pred, max_depth_m)[terrain], truth[terrain]
+    error = np.abs(p - t)
+    return DepthMetrics(float(error.mean()), float((error / t).mean()),
+                        float((np.maximum(p / t, t / p) < 1.25).mean()))
 
 
 def result_for(planner: str, pair: EvaluationPair, path: PlannedPath, emap: ElevationMap,
-               expert: ExpertConfig, inference_ms: float, depth_error: float | None = None,
+               expert: ExpertConfig, inference_ms: float, depth: DepthMetrics | None = None,
                depth_images: tuple[np.ndarray, np.ndarray] | None = None, **extras: object) -> PairResult:
     """Measure one answer; a path that was flown is measured even when it stopped short of the goal."""
     has_path = len(path.positions) >= 2
@@ -147,7 +181,7 @@ def result_for(planner: str, pair: EvaluationPair, path: PlannedPath, emap: Elev
                                                            expert.max_climb_rad)
                                   if has_path else float("nan")),
         inference_ms=inference_ms,
-        depth_error_m=depth_error,
+        depth=depth,
         depth_images=depth_images,
         extras=dict(extras),
     )

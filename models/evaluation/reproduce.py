@@ -2,6 +2,7 @@
 
     noe reproduce --preset lite --out runs/lite
     noe reproduce --preset lite --out runs/lite --trajectories 80 --epochs 12 --pairs 20 --expert-time-s 10
+    noe reproduce --preset lite --out runs/lite-seed1 --run-seed 1    # an independent reproduction
 
 The run directory holds one output per stage — ``terrain.tif``, ``dataset/``, ``bc.pt``,
 ``ours.pt``, ``eval/results.json`` — and a stage whose output is complete is skipped, so an
@@ -21,6 +22,8 @@ from __future__ import annotations
 
 import functools
 import json
+import os
+import resource
 import sys
 import time
 from collections.abc import Callable
@@ -46,7 +49,9 @@ class ReproduceSettings:
     trajectories: int | None = None
     """Expert trajectories to collect."""
     epochs: int | None = None
-    """Training epochs of each policy."""
+    """Joint training epochs of each policy."""
+    depth_epochs: int | None = None
+    """Epochs of the depth stage before them (0: none)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -56,28 +61,47 @@ class ReproduceSettings:
     pairs: int = 20
     """Evaluation start/goal pairs."""
     seed: int = 0
-    """Seed of the evaluation pairs (collection uses seed 0)."""
+    """Seed of the evaluation pairs."""
     expert_time_s: float = 45.0
     """Expert budget per evaluation pair."""
+    run_seed: int = 0
+    """Seed of the reproduction itself: the collection's pairs and expert, and the training's
+    split, initialisation and shuffling. Different seeds are independent reproductions."""
+    expert_cache: Path | None = None
+    """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts."""
+        """The preset with this run's trajectory and epoch counts and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
-        return replace(cfg, data=data, train=train)
+        train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
+        return replace(cfg, data=data, train=replace(train, seed=self.run_seed))
 
 
-def _stage(name: str, done: bool, run: Callable[[], Any], timings: dict[str, float]) -> None:
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (collection workers), user and system."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _stage(name: str, done: bool, run: Callable[[], Any], timings: dict[str, float],
+           cpu: dict[str, float] | None = None) -> None:
+    """Run one stage unless ``done``; its wall time goes to ``timings``, its CPU time to ``cpu``.
+
+    On a shared machine the wall time depends on the others' load; the CPU time (about the wall
+    time the stage would take on idle cores, divided by how many it keeps busy) does not.
+    """
+    cpu = {} if cpu is None else cpu
     if done:
         print(f"noe reproduce: {name}: output exists, skipped", file=sys.stderr)
-        timings[name] = 0.0
+        timings[name] = cpu[name] = 0.0
         return
     print(f"noe reproduce: {name} ...", file=sys.stderr)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     run()
-    timings[name] = time.perf_counter() - t0
-    print(f"noe reproduce: {name} done in {timings[name]:.0f} s", file=sys.stderr)
+    timings[name], cpu[name] = time.perf_counter() - t0, cpu_seconds() - c0
+    print(f"noe reproduce: {name} done in {timings[name]:.0f} s ({cpu[name]:.0f} s CPU)", file=sys.stderr)
 
 
 def stage_terrain(settings: ReproduceSettings, path: Path) -> ElevationMap:
@@ -88,7 +112,8 @@ def stage_terrain(settings: ReproduceSettings, path: Path) -> ElevationMap:
     return emap
 
 
-def stage_collect(emap: ElevationMap, config: NoeConfig, root: Path, workers: int, cluster: str | None) -> None:
+def stage_collect(emap: ElevationMap, config: NoeConfig, root: Path, workers: int, cluster: str | None,
+                  seed: int = 0) -> None:
     from tqdm import tqdm
 
     from ..data.collect import collect, done_pairs
@@ -96,7 +121,8 @@ def stage_collect(emap: ElevationMap, config: NoeConfig, root: Path, workers: in
     have = len(done_pairs(root)[0]) if root.is_dir() else 0
     with tqdm(total=config.data.trajectories, initial=have, desc="collect", unit="path") as bar:
         summary = collect(emap, config, root, trajectories=config.data.trajectories, workers=workers,
-                          cluster=cluster, progress=lambda r: bar.update(int(r.feasible)))
+                          cluster=cluster, seed=seed,
+                          progress=lambda r: bar.update(int(r.feasible)))
     if summary.feasible < config.data.trajectories:
         raise NoeError(f"collection ended with {summary.feasible} of {config.data.trajectories} feasible paths")
 
@@ -114,13 +140,49 @@ def trained_epochs(path: Path) -> int:
     return int(load_checkpoint(path)["epoch"]) if path.is_file() else 0
 
 
-def stage_train(root: Path, config: NoeConfig, method: str, out: Path) -> None:
+def stage_train(root: Path, config: NoeConfig, method: str, out: Path, depth_from: Path | None = None,
+                threads: int | None = None) -> None:
+    """Train ``method`` with the run's training configuration; ``depth_from`` supplies the depth stage,
+    ``threads`` caps torch's threads (two trainings side by side: one each)."""
+    import torch
+
     from ..data.dataset import NoeDataset
-    from ..policy.training import fit, training_config
+    from ..policy.training import fit
+
+    if threads is not None:
+        torch.set_num_threads(threads)
 
     dataset = NoeDataset(root)
-    run_config = training_config(dataset.config, config.preset, config.train.epochs)
-    fit(dataset, run_config, method=method, out=out, resume=out.is_file())  # type: ignore[arg-type]  # method is bc or ours: the caller's loop
+    run_config = replace(dataset.config, preset=config.preset, policy=config.policy, train=config.train)
+    resume = out.is_file()
+    fit(dataset, run_config, method=method, out=out, resume=resume,  # type: ignore[arg-type]
+        depth_from=None if resume else depth_from)
+
+
+def stage_train_both(root: Path, config: NoeConfig, checkpoints: dict[str, Path], poll_s: float = 5.0) -> None:
+    """bc (depth stage, then joint) and ours (bc's depth stage, then joint) in two processes.
+
+    Ours starts as soon as bc's checkpoint holds the finished depth stage, so the two joint
+    trainings (one torch thread each) run side by side on two cores. Taking the depth stage from a
+    later bc checkpoint changes nothing: the depth branch is frozen after it.
+    """
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    bc = context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, 1))
+    bc.start()
+    while bc.is_alive() and trained_epochs(checkpoints["bc"]) < config.train.depth_epochs:
+        time.sleep(poll_s)
+    if trained_epochs(checkpoints["bc"]) < config.train.depth_epochs:
+        bc.join()
+        raise NoeError("training bc stopped before its depth stage was done; run the same command again to resume")
+    ours = context.Process(target=stage_train, args=(root, config, "ours", checkpoints["ours"], checkpoints["bc"], 1))
+    ours.start()
+    for process in (bc, ours):
+        process.join()
+    if bc.exitcode or ours.exitcode:
+        raise NoeError(f"training stopped (bc exit {bc.exitcode}, ours exit {ours.exitcode}); run the same "
+                       "command again to resume")
 
 
 def evaluated(eval_dir: Path, settings: ReproduceSettings) -> bool:
@@ -148,24 +210,33 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     config = settings.config()
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    cpu: dict[str, float] = {}
+    t0, load0 = time.perf_counter(), os.getloadavg()
     terrain_path, data_root = out / "terrain.tif", out / "dataset"
-    _stage("terrain", terrain_path.is_file(), lambda: stage_terrain(settings, terrain_path), timings)
+    _stage("terrain", terrain_path.is_file(), lambda: stage_terrain(settings, terrain_path), timings, cpu)
     emap = load_terrain(terrain_path)
     _stage("collect", collected(data_root, config.data.trajectories),
-           lambda: stage_collect(emap, config, data_root, settings.workers, settings.cluster), timings)
+           lambda: stage_collect(emap, config, data_root, settings.workers, settings.cluster,
+                                 settings.run_seed), timings, cpu)
     checkpoints = {m: out / f"{m}.pt" for m in ("bc", "ours")}
+    if config.train.depth_epochs:
+        _stage("train bc and ours", all(trained_epochs(c) >= config.train.total_epochs for c in checkpoints.values()),
+               lambda: stage_train_both(data_root, config, checkpoints), timings, cpu)
     for method, ckpt in checkpoints.items():
-        _stage(f"train {method}", trained_epochs(ckpt) >= config.train.epochs,
-               functools.partial(stage_train, data_root, config, method, ckpt), timings)
+        _stage(f"train {method}", trained_epochs(ckpt) >= config.train.total_epochs,
+               functools.partial(stage_train, data_root, config, method, ckpt), timings, cpu)
     eval_dir = out / "eval"
     _stage("evaluate", evaluated(eval_dir, settings),
            lambda: evaluate_to_dir(emap, checkpoints, eval_dir, pairs=settings.pairs, seed=settings.seed,
-                                   expert_time_s=settings.expert_time_s, workers=settings.workers,
-                                   cluster=settings.cluster), timings)
+                                   expert_time_s=settings.expert_time_s, expert_cache=settings.expert_cache,
+                                   workers=settings.workers, cluster=settings.cluster),
+           timings, cpu)
     total = time.perf_counter() - t0
-    log = {"settings": {**settings.__dict__, "out": str(out)}, "stage_seconds": timings, "total_seconds": total}
+    log = {"settings": {**settings.__dict__, "out": str(out), "expert_cache": str(settings.expert_cache)},
+           "stage_seconds": timings, "total_seconds": total, "stage_cpu_seconds": cpu,
+           "total_cpu_seconds": sum(cpu.values()), "load_average_start": load0, "load_average_end": os.getloadavg()}
     atomic_write_bytes(out / "reproduce.json", (json.dumps(log, indent=2) + "\n").encode())
-    print(f"noe reproduce: total wall time {total / 60:.1f} min "
+    print(f"noe reproduce: total wall time {total / 60:.1f} min, CPU {sum(cpu.values()) / 60:.1f} min, "
+          f"load average {load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
           f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())})", file=sys.stderr)
     return json.loads((eval_dir / "results.json").read_text())

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +36,7 @@ from ..path import json_safe
 from .exposure import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
 from .metrics import EvaluationPair, PairResult
 from .runs import run_closed_loop, run_expert, run_policy, sample_pairs
+from .statistics import paired_bootstrap
 
 if TYPE_CHECKING:
     from ..policy.inference import PolicyBackend
@@ -59,18 +61,22 @@ def summarise(results: list[PairResult]) -> dict[str, Any]:
     """One planner's row of Table 1 (the documented fields first, extras after)."""
     planned = [r for r in results if len(r.path.positions) >= 2]
     times = [r.inference_ms for r in results]
-    depth = [r.depth_error_m for r in results if r.depth_error_m is not None]
+    depth = [r.depth for r in results if r.depth is not None]
     row: dict[str, Any] = {
         "avg_path_length_m": _mean([r.metrics.length_m for r in planned]),
         "avg_path_elevation_m": _mean([r.metrics.mean_z_m for r in planned]),
         "collision_free": sum(r.collision_free for r in results),
         "inference_ms_mean": float(np.mean(times)) if times else float("nan"),
         "inference_ms_std": float(np.std(times)) if times else float("nan"),
-        "depth_error_m": _mean(depth) if depth else None,
+        "depth_error_m": _mean([d.error_m for d in depth]) if depth else None,
         "planned": len(planned),
         "avg_height_above_terrain_m": _mean([r.metrics.mean_agl_m for r in planned]),
         "min_clearance_m": min((r.metrics.min_clearance_m for r in planned), default=float("nan")),
         "dynamic_infeasible_share": _mean([r.dynamic_infeasible_share for r in planned]),
+        "avg_end_to_goal_m": _mean([r.end_to_goal_m for r in planned]),
+        "avg_length_over_straight": _mean([r.length_over_straight for r in planned]),
+        "depth_abs_rel": _mean([d.abs_rel for d in depth]) if depth else None,
+        "depth_delta_1_25": _mean([d.delta_1_25 for d in depth]) if depth else None,
     }
     row.update(exposure_summary(planned))
     return row
@@ -88,21 +94,42 @@ def pair_row(r: PairResult) -> dict[str, Any]:
         "collision_free": r.collision_free,
         "dynamic_infeasible_share": r.dynamic_infeasible_share,
         "inference_ms": r.inference_ms,
-        "depth_error_m": r.depth_error_m,
         "exposure_share": r.metrics.exposure_share,
         "mean_observers": r.metrics.mean_observers,
+        "end_to_goal_m": r.end_to_goal_m,
+        "length_over_straight": r.length_over_straight,
+        **({f"depth_{k}": v for k, v in asdict(r.depth).items()} if r.depth is not None else {}),
         **({"reason": r.path.reason} if r.path.reason else {}),
         **{k: v for k, v in r.extras.items() if isinstance(v, (bool, int, float, str))},
     }
 
 
+COMPARED = (("planned_z", lambda r: r.metrics.mean_z_m), ("height_above_terrain", lambda r: r.metrics.mean_agl_m),
+            ("length", lambda r: r.metrics.length_m))
+"""Per-pair values ours is compared to BC on (``ours_vs_bc`` in ``results.json``)."""
+
+
+def ours_vs_bc(by_planner: dict[str, list[PairResult]]) -> dict[str, Any] | None:
+    """Paired bootstrap (95 %) of ours against BC on each of :data:`COMPARED`; None without both."""
+    if "bc" not in by_planner or "ours" not in by_planner:
+        return None
+    out: dict[str, Any] = {}
+    for name, value in COMPARED:
+        per_pair = [np.array([value(r) if len(r.path.positions) >= 2 else np.nan for r in by_planner[p]]) for p in ("bc", "ours")]
+        out[name] = asdict(paired_bootstrap(*per_pair))
+    out["length_ratio"] = out["length"]["mean_b"] / out["length"]["mean_a"]
+    return out
+
+
 def results_document(by_planner: dict[str, list[PairResult]], pairs: list[EvaluationPair],
                      meta: dict[str, Any]) -> dict[str, Any]:
     """The whole ``results.json``, strict-JSON safe (NaN as null)."""
+    comparison = ours_vs_bc(by_planner)
     return json_safe({
         "pairs": len(pairs),
         "planners": {name: summarise(rs) for name, rs in by_planner.items()},
         **meta,
+        **({"ours_vs_bc": comparison} if comparison else {}),
         "pair_list": [{"start": p.start.tolist(), "goal": p.goal.tolist(), "distance_m": p.distance_m,
                        "observers": [[o.x, o.y, o.height_m] for o in p.observers]} for p in pairs],
         "per_pair": {name: [pair_row(r) for r in rs] for name, rs in by_planner.items()},
@@ -173,7 +200,11 @@ ROWS = (
     ("Average path elevation, planned z (m)", "avg_path_elevation_m", 3),
     ("Mean height above terrain (m)", "avg_height_above_terrain_m", 3),
     ("Collision-free pairs", "collision_free", 0),
+    ("End of path to goal, horizontal (m)", "avg_end_to_goal_m", 2),
+    ("Path length / straight distance", "avg_length_over_straight", 3),
     ("Depth error (m)", "depth_error_m", 2),
+    ("Depth AbsRel", "depth_abs_rel", 3),
+    ("Depth δ < 1.25", "depth_delta_1_25", 3),
     ("Inference / planning time (ms)", "inference_ms_mean", 1),
     ("Dynamically infeasible segments (share)", "dynamic_infeasible_share", 3),
     (f"Exposure: share of length seen ({OBSERVERS_PER_PAIR} observers within {OBSERVER_RADIUS_M:g} m)",
@@ -228,8 +259,17 @@ def _comparison(doc: dict[str, Any]) -> str:
         return "bc or ours planned no path: no comparison."
     lower = 100.0 * (z_bc - z_ours) / z_bc
     verdict = f"{lower:.1f} % lower" if lower >= 0 else f"{-lower:.1f} % higher"
-    return (f"Ours vs BC: mean planned z {verdict} (paper: 24.7 % lower); "
+    text = (f"Ours vs BC: mean planned z {verdict} (paper: 24.7 % lower); "
             f"height above terrain {agl_ours:.2f} m vs {agl_bc:.2f} m.")
+    paired = doc.get("ours_vs_bc")
+    if paired:
+        z, agl = paired["planned_z"], paired["height_above_terrain"]
+        text += (f" Paired 95 % bootstrap intervals over {z['n']} pairs: planned z "
+                 f"{_fmt(z['lower_pct_ci'][0], 1)} to {_fmt(z['lower_pct_ci'][1], 1)} % lower "
+                 f"({_fmt(z['difference_ci'][0], 2)} to {_fmt(z['difference_ci'][1], 2)} m), height above terrain "
+                 f"{_fmt(agl['lower_pct_ci'][0], 1)} to {_fmt(agl['lower_pct_ci'][1], 1)} % lower; "
+                 f"length ours / BC {_fmt(paired['length_ratio'], 2)}.")
+    return text
 
 
 def _exposure_sentence(doc: dict[str, Any]) -> str:
@@ -265,7 +305,7 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     rollout: RolloutConfig | None = None, expert_config: ExpertConfig | None = None,
                     distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
-                    cluster: str | None = None) -> dict[str, Any]:
+                    cluster: str | None = None, expert_cache: Path | None = None) -> dict[str, Any]:
     """``noe evaluate``: the expert and every policy on the same pairs; results and figures into ``out_dir``.
 
     The expert's configuration (layers, Dubins limits) comes from the first checkpoint, so the pairs
@@ -273,7 +313,9 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     runs the checkpoints on onnxruntime (as ``noe serve`` does) or torch. The expert's pairs run
     on ``workers`` local processes or the Dask cluster at ``cluster`` (:func:`.runs.run_expert`);
     the policies run here, one after the other. ``guards`` (``none``, ``onboard``, ``map``) adds
-    the closed-loop table, each policy flown once per guard.
+    the closed-loop table, each policy flown once per guard. With ``expert_cache`` (a file,
+    :mod:`models.evaluation.expert_cache`) the expert's answers are read from it when it holds these
+    pairs with this configuration, budget and seed, and written to it otherwise.
     """
     from tqdm import tqdm
 
@@ -292,9 +334,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     closed: dict[str, dict[str, list[PairResult]]] = {}
     with tqdm(total=pairs * (1 + len(loaded) * (1 + len(guards))), desc="evaluate", unit="pair") as bar:
         bar.set_postfix_str("expert")  # first: an unreachable cluster is reported before any other work
-        runs["expert"] = run_expert(emap, pair_list, expert, time_s=expert_time_s, seed=seed,
-                                    iterations=expert_iterations, workers=workers, cluster=cluster,
-                                    progress=bar.update)
+        runs["expert"] = _expert_results(emap, pair_list, expert, expert_time_s, seed, expert_cache, bar.update,
+                                         iterations=expert_iterations, workers=workers, cluster=cluster)
         for name, policy in loaded.items():
             bar.set_postfix_str(name)
             renderer = TerrainRenderer(emap, policy.config.camera)
@@ -332,3 +373,21 @@ def closed_loop_document(closed: dict[str, dict[str, list[PairResult]]], rollout
         "per_pair": {f"{name}/{guard}": [pair_row(r) for r in rs]
                      for name, by_guard in closed.items() for guard, rs in by_guard.items()},
     })
+
+
+def _expert_results(emap: ElevationMap, pairs: list[EvaluationPair], expert: ExpertConfig, time_s: float, seed: int,
+                    cache: Path | None, progress: Callable[..., object], **where: Any) -> list[PairResult]:
+    """The expert on ``pairs`` (``where``: :func:`.runs.run_expert`'s iterations, workers and cluster):
+    from ``cache`` when it holds them, else planned (and then cached)."""
+    from .expert_cache import cache_key, load_expert, store_expert
+
+    if cache is None:
+        return run_expert(emap, pairs, expert, time_s=time_s, seed=seed, progress=progress, **where)
+    key = cache_key(emap, pairs, expert, time_s, seed)
+    results = load_expert(cache, key, emap, pairs, expert)
+    if results is not None:
+        progress(len(results))
+        return results
+    results = run_expert(emap, pairs, expert, time_s=time_s, seed=seed, progress=progress, **where)
+    store_expert(cache, key, results)
+    return results

@@ -27,7 +27,7 @@ from terrains.errors import NoeError
 
 from ..config import ExpertConfig
 from ..path import PlannedPath, Waypoint
-from .metrics import EvaluationPair, PairResult, depth_error_m, result_for
+from .metrics import EvaluationPair, PairResult, depth_metrics, result_for
 
 if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
@@ -145,7 +145,7 @@ def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap
     results = []
     for pair in pairs:
         path, plan, images = policy.plan_to_goal(renderer, pair.start, pair.goal)
-        depth = depth_error_m(plan.log_depth, images.depth_m, log_depth_scale=cfg.data.log_depth_scale,
+        depth = depth_metrics(plan.log_depth, images.depth_m, log_depth_scale=cfg.data.log_depth_scale,
                               max_depth_m=cfg.camera.max_depth_m)
         images_pair = (np.asarray(images.depth_m), np.asarray(plan.log_depth))
         results.append(result_for(name, pair, path, emap, expert, plan.inference_ms, depth, images_pair,

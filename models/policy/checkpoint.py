@@ -8,6 +8,10 @@ file cannot run code):
 - ``model``: the policy's state dict; ``optimizer`` and ``scheduler``: their state dicts, for
   ``--resume``; ``epoch``: epochs completed; ``history``: one dict of losses per epoch.
 
+A *shipped* checkpoint (:func:`ship_checkpoint`, ``noe ship-checkpoint``) leaves the optimizer
+and scheduler out: Adam's two moments are twice the model's size, and only ``--resume`` needs
+them; it plans, evaluates and exports like any other, and a resume from it is refused.
+
 Writes are atomic (a temporary file renamed over the target), so an interrupted run never
 leaves a half-written checkpoint behind. Anything else — a truncated or foreign file, missing
 keys, another preset or method than the caller expects — is refused with a one-line NoeError.
@@ -30,21 +34,27 @@ from ..config import NoeConfig
 FORMAT = "noe-policy-1"
 """Version tag of the checkpoint layout."""
 
-REQUIRED = ("format", "config", "method", "terrain_id", "dataset_id", "model", "optimizer", "scheduler",
-            "epoch", "history")
+REQUIRED = ("format", "config", "method", "terrain_id", "dataset_id", "model", "epoch", "history")
 """Keys every checkpoint has."""
+TRAINING_STATE = ("optimizer", "scheduler")
+"""Keys a training run writes for ``--resume`` and a shipped checkpoint leaves out."""
 
 
-def save_checkpoint(path: str | Path, checkpoint: dict[str, Any]) -> Path:
-    """Write ``checkpoint`` (the dict above; ``config`` a NoeConfig) atomically; returns the path."""
-    missing = [k for k in REQUIRED if k != "format" and k not in checkpoint]
+def save_checkpoint(path: str | Path, checkpoint: dict[str, Any], *, training_state: bool = True) -> Path:
+    """Write ``checkpoint`` (the dict above; ``config`` a NoeConfig) atomically; returns the path.
+
+    ``training_state=False`` writes it without the optimizer and scheduler (a shipped checkpoint).
+    """
+    wanted = REQUIRED + TRAINING_STATE if training_state else REQUIRED
+    missing = [k for k in wanted if k != "format" and k not in checkpoint]
     if missing:
         raise NoeError(f"checkpoint for {path} lacks {', '.join(missing)}")
     path = Path(path)
     config = checkpoint["config"]
     raw = config.to_dict() if isinstance(config, NoeConfig) else config
+    kept = {k: v for k, v in checkpoint.items() if training_state or k not in TRAINING_STATE}
     with atomic_path(path) as tmp:
-        torch.save({"format": FORMAT, **checkpoint, "config": raw}, tmp)
+        torch.save({"format": FORMAT, **kept, "config": raw}, tmp)
     return path
 
 
@@ -59,6 +69,9 @@ def save_untrained_checkpoint(path: str | Path, config: NoeConfig, method: str, 
         "model": build_policy(config).state_dict(), "optimizer": {}, "scheduler": {}, "epoch": 0,
         "history": [],
     })
+def ship_checkpoint(source: str | Path, out: str | Path) -> Path:
+    """Copy a checkpoint without its optimizer and scheduler state (about a third of the size)."""
+    return save_checkpoint(out, load_checkpoint(source), training_state=False)
 
 
 def load_checkpoint(path: str | Path, *, preset: str | None = None, method: str | None = None,

@@ -10,11 +10,14 @@
   waypoints, ``Elevation(x, y) - z_vehicle`` (the head's reference, see ``models.policy.network``); the
   target is detached, so this term trains the head and not the path.
 - ``l_depth`` (L_depth): MSE of the scaled log depth image.
-- ``l_terrain`` (L_terrain): ``ReLU(Elevation(x, y) - z)``, mean over every waypoint of every mode.
+- ``l_terrain`` (L_terrain): ``ReLU(Elevation(x, y) - z)``, mean over every waypoint of every mode
+  (and, with ``TrainConfig.terrain_samples_per_segment``, over points inside the path's segments).
 - ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean.
 
 The last two look the terrain up differentiably in x and y (``terrains.elevation_torch``,
-bilinear), so they move the waypoints' x, y as well as z. BC drops them and imitates z instead.
+bilinear), so they move the waypoints' x, y as well as z, unless ``TrainConfig.stop_gradient_xy``
+detaches the lookup: then they refine z only and x, y follow L_bc alone (the paper: "BC identifies
+the modes, self-supervision refines within them"). BC drops them and imitates z instead.
 Means are over every element (batch, modes, waypoints, pixels), so the paper's weights keep
 their meaning whatever the batch size.
 """
@@ -77,6 +80,12 @@ def l_depth(pred_log_depth: Tensor, true_log_depth: Tensor) -> Tensor:
     return (pred_log_depth - true_log_depth).square().mean()
 
 
+def depth_objective(pred_log_depth: Tensor, batch: dict[str, Tensor], config: TrainConfig) -> dict[str, Tensor]:
+    """The depth stage's objective: L_depth alone (weighted under ``"total"``)."""
+    depth = l_depth(pred_log_depth, batch["log_depth"])
+    return {"depth": depth, "total": config.loss_weights.depth * depth}
+
+
 def l_terrain(z: Tensor, ground: Tensor) -> Tensor:
     """Mean penetration ``ReLU(Elevation(x, y) - z)``: zero unless a waypoint is underground."""
     return torch.relu(ground - z).mean()
@@ -85,6 +94,18 @@ def l_terrain(z: Tensor, ground: Tensor) -> Tensor:
 def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float) -> Tensor:
     """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground."""
     return (z - (dz_des_m + ground)).square().mean()
+
+
+def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
+    """(B, M, N k, 3) points at fractions j / (k + 1), j = 1..k, inside each straight segment of the
+    paths ``world`` (B, M, N, 3) flown from ``position`` (B, 3): vehicle to first waypoint, then
+    waypoint to waypoint."""
+    B, M, N, _ = world.shape
+    start = position.view(B, 1, 1, 3).expand(B, M, 1, 3)
+    a = torch.cat([start, world[:, :, :-1]], dim=2)  # (B, M, N, 3) segment starts
+    t = torch.arange(1, k + 1, dtype=world.dtype, device=world.device) / (k + 1)  # (k,)
+    points = a.unsqueeze(3) + t.view(1, 1, 1, k, 1) * (world - a).unsqueeze(3)  # (B, M, N, k, 3)
+    return points.reshape(B, M, N * k, 3)
 
 
 @dataclass
@@ -129,8 +150,14 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
         "depth": l_depth(out.log_depth, batch["log_depth"]),
     }
     if method == "ours":
-        terms["terrain"] = l_terrain(world[..., 2], ground)
-        terms["elevation"] = l_elevation(world[..., 2], ground, config.dz_des_m)
+        stop_elevation = config.stop_gradient_xy
+        stop_terrain = config.stop_gradient_xy and not config.terrain_moves_xy
+        terms["elevation"] = l_elevation(world[..., 2], ground.detach() if stop_elevation else ground, config.dz_des_m)
+        z, under = world[..., 2], ground
+        if config.terrain_samples_per_segment:
+            inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)
+            z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([ground, terrain.ground(inside)], dim=-1)
+        terms["terrain"] = l_terrain(z, under.detach() if stop_terrain else under)
     weights = config.loss_weights
     terms["total"] = sum(getattr(weights, name) * value for name, value in terms.items())
     return terms

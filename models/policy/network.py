@@ -170,10 +170,14 @@ class StudentPolicy(nn.Module):
         prior[:, 0] = steps
         self.register_buffer("prior", prior, persistent=False)  # (N_T, 3) straight and level
 
-    def forward(self, rgb_forward: Tensor, rgb_tilted: Tensor, attitude: Tensor, heading: Tensor) -> PolicyOutput:
-        """Images (B, 3, H, W) in [0, 1], attitude (B, 2) radians, heading (B, 3) yaw frame / 100."""
+    def forward(self, rgb_forward: Tensor, rgb_tilted: Tensor, attitude: Tensor, heading: Tensor,
+                log_depth: Tensor | None = None) -> PolicyOutput:
+        """Images (B, 3, H, W) in [0, 1], attitude (B, 2) radians, heading (B, 3) yaw frame / 100;
+        ``log_depth`` (B, 1, H, W), when given, stands in for the depth branch's output (a frozen
+        branch's prediction, which the training loop computes once per sample)."""
         B, M, N = rgb_forward.shape[0], self.config.n_modes, self.n_waypoints
-        log_depth = self.depth(rgb_forward, rgb_tilted)  # (B, 1, H, W)
+        if log_depth is None:
+            log_depth = self.depth(rgb_forward, rgb_tilted)  # (B, 1, H, W)
         x = torch.cat([rgb_forward, rgb_tilted, log_depth], dim=1)  # (B, 7, H, W)
         visual = self.planner_encoder(x)[-1].mean(dim=(2, 3))  # (B, C4) global average pool
         pose = self.pose_mlp(torch.cat([attitude, heading], dim=1))  # (B, h)

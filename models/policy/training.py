@@ -25,11 +25,12 @@ epoch the checkpoint is rewritten (atomically), and the per-epoch losses go to `
 from __future__ import annotations
 
 import csv
+import math
 import os
 from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -41,7 +42,7 @@ from terrains.errors import NoeError
 
 from ..config import Method, NoeConfig, TrainConfig, preset
 from .checkpoint import load_checkpoint, save_checkpoint
-from .losses import LOSS_TERMS, LossTerrain, objective
+from .losses import LOSS_TERMS, LossTerrain, depth_objective, objective
 from .network import build_policy
 
 METHODS: tuple[Method, ...] = ("ours", "bc")
@@ -61,12 +62,21 @@ def split_indices(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[l
     return np.flatnonzero(~is_val).tolist(), np.flatnonzero(is_val).tolist()
 
 
-def make_optimizer(model: nn.Module, config: TrainConfig, total_steps: int
+def lr_factor(step: int, stage_steps: tuple[int, int], schedule: str) -> float:
+    """Learning-rate multiplier at optimizer step ``step``: decayed to zero over the depth stage's
+    steps, then again from 1 over the joint training's (``stage_steps`` = (depth, joint))."""
+    depth, joint = stage_steps
+    t = step / max(depth, 1) if step < depth else (step - depth) / max(joint, 1)
+    t = min(max(t, 0.0), 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * t)) if schedule == "cosine" else 1.0 - t
+
+
+def make_optimizer(model: nn.Module, config: TrainConfig, stage_steps: tuple[int, int]
                    ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
-    """Adam with weight decay, and a linear decay of the learning rate to zero over ``total_steps``."""
+    """Adam with weight decay, and the learning rate decayed to zero over each stage (:func:`lr_factor`)."""
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    total = max(total_steps, 1)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: max(0.0, 1.0 - step / total))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: lr_factor(step, stage_steps, config.lr_schedule))
     return optimizer, scheduler
 
 
@@ -75,17 +85,111 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
 
 
 def _forward(model: nn.Module, batch: dict[str, torch.Tensor]):
-    return model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"])
+    return model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"],
+                 log_depth=batch.get("pred_log_depth"))
+
+
+class WithDepth(Dataset):
+    """The items of ``dataset`` with a frozen depth branch's prediction attached (``pred_log_depth``)."""
+
+    def __init__(self, dataset: Dataset, predicted: torch.Tensor) -> None:
+        self.dataset, self.predicted = dataset, predicted
+
+    def __len__(self) -> int:
+        return len(self.predicted)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {**self.dataset[i], "pred_log_depth": self.predicted[i]}
+
+
+@torch.no_grad()
+def predict_depth(model: nn.Module, dataset: Dataset, batch_size: int, device: torch.device) -> torch.Tensor:
+    """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode.
+
+    A frozen branch without colour jitter gives every sample the same depth in every epoch, so
+    the joint training computes it once: an epoch then runs the planning branch alone (about a
+    third of the network's work).
+    """
+    depth = _depth_branch(model)
+    depth.eval()
+    out = []
+    for batch in DataLoader(dataset, batch_size=2 * batch_size):
+        out.append(depth(batch["rgb_forward"].to(device), batch["rgb_tilted"].to(device)).cpu())
+    return torch.cat(out)
+
+
+def augment(batch: dict[str, torch.Tensor], config: TrainConfig, generator: torch.Generator
+            ) -> dict[str, torch.Tensor]:
+    """Colour jitter of both images and noise on the pose inputs (``TrainConfig``); labels untouched."""
+    if config.colour_jitter == 0 and config.pose_noise_rad == 0:
+        return batch
+    out = dict(batch)
+    B = batch["rgb_forward"].shape[0]
+    if config.colour_jitter > 0:
+        a = config.colour_jitter
+        gain = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
+        contrast = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
+        for key in ("rgb_forward", "rgb_tilted"):
+            image = batch[key]
+            mean = image.mean(dim=(1, 2, 3), keepdim=True)
+            out[key] = (((image - mean) * contrast.to(image) + mean) * gain.to(image)).clamp(0.0, 1.0)
+    if config.pose_noise_rad > 0:
+        sigma = config.pose_noise_rad
+        out["attitude"] = batch["attitude"] + sigma * torch.randn(batch["attitude"].shape, generator=generator).to(
+            batch["attitude"])
+        turn = sigma * torch.randn(B, generator=generator).to(batch["heading"])
+        c, s = torch.cos(turn), torch.sin(turn)
+        h = batch["heading"]
+        out["heading"] = torch.stack([c * h[:, 0] - s * h[:, 1], s * h[:, 0] + c * h[:, 1], h[:, 2]], dim=1)
+    return out
+
+
+def set_depth_frozen(model: nn.Module, frozen: bool) -> None:
+    """Freeze (or thaw) the depth branch: no gradients, and its batch-norm statistics fixed."""
+    depth = _depth_branch(model)
+    for p in depth.parameters():
+        p.requires_grad_(not frozen)
+    if frozen:
+        depth.eval()
+
+
+def _average_gradients(module: nn.Module) -> None:
+    import torch.distributed as dist
+
+    for p in module.parameters():
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad /= dist.get_world_size()
+
+
+def _unwrap(model: nn.Module) -> nn.Module:
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def _depth_branch(model: nn.Module) -> nn.Module:
+    return cast(nn.Module, _unwrap(model).depth)
+
+
+def _terms(model: nn.Module, batch: dict[str, torch.Tensor], terrain: LossTerrain, method: Method,
+           config: TrainConfig, depth_stage: bool) -> dict[str, torch.Tensor]:
+    """The loss terms of one batch: the depth stage runs the depth branch only."""
+    if depth_stage:
+        return depth_objective(_depth_branch(model)(batch["rgb_forward"], batch["rgb_tilted"]), batch, config)
+    return objective(_forward(model, batch), batch, terrain, method, config)
 
 
 def train_step(model: nn.Module, batch: dict[str, torch.Tensor], optimizer: torch.optim.Optimizer,
                scheduler: torch.optim.lr_scheduler.LRScheduler, terrain: LossTerrain, method: Method,
-               config: TrainConfig) -> dict[str, float]:
+               config: TrainConfig, *, depth_stage: bool = False, depth_frozen: bool = False) -> dict[str, float]:
     """One optimisation step on one batch; returns the loss terms as floats."""
     model.train()
-    terms = objective(_forward(model, batch), batch, terrain, method, config)
+    if depth_frozen:
+        set_depth_frozen(model, True)
+    terms = _terms(model, batch, terrain, method, config, depth_stage)
     optimizer.zero_grad(set_to_none=True)
     terms["total"].backward()
+    if depth_stage and isinstance(model, nn.parallel.DistributedDataParallel):
+        _average_gradients(model.module.depth)  # the depth stage bypasses DDP's forward and its all-reduce
     optimizer.step()
     scheduler.step()
     return {k: float(v.detach()) for k, v in terms.items()}
@@ -93,23 +197,31 @@ def train_step(model: nn.Module, batch: dict[str, torch.Tensor], optimizer: torc
 
 def train_epoch(model: nn.Module, batches: Any, optimizer: torch.optim.Optimizer,
                 scheduler: torch.optim.lr_scheduler.LRScheduler, terrain: LossTerrain, method: Method,
-                config: TrainConfig, device: torch.device) -> dict[str, float]:
+                config: TrainConfig, device: torch.device, *, depth_stage: bool = False,
+                depth_frozen: bool = False, generator: torch.Generator | None = None) -> dict[str, float]:
     """One pass of :func:`train_step` over ``batches`` (a tqdm bar over a DataLoader, which shows
-    the running losses); returns the mean of each term over the batches."""
+    the running losses), augmented with ``generator`` outside the depth stage; returns the mean of
+    each term over the batches."""
     sums: dict[str, float] = {}
     count = 0
+    generator = generator or torch.Generator().manual_seed(config.seed)
     for batch in batches:
-        terms = train_step(model, _to(batch, device), optimizer, scheduler, terrain, method, config)
+        batch = _to(batch, device)
+        if not depth_stage:  # the depth stage learns depth from the images as rendered
+            batch = augment(batch, config, generator)
+        terms = train_step(model, batch, optimizer, scheduler, terrain, method, config,
+                           depth_stage=depth_stage, depth_frozen=depth_frozen)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v
         count += 1
-        batches.set_postfix(loss=f"{terms['total']:.4g}", bc=f"{terms['bc']:.3g}", depth=f"{terms['depth']:.2e}")
+        batches.set_postfix(loss=f"{terms['total']:.4g}", depth=f"{terms['depth']:.2e}")
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
 @torch.no_grad()
 def validate(model: nn.Module, loader: Iterable[dict[str, torch.Tensor]], terrain: LossTerrain,
-             method: Method, config: TrainConfig, device: torch.device | str = "cpu") -> dict[str, float]:
+             method: Method, config: TrainConfig, device: torch.device | str = "cpu", *,
+             depth_stage: bool = False) -> dict[str, float]:
     """Sample-weighted mean of each loss term over ``loader``, in eval mode."""
     model.eval()
     sums: dict[str, float] = {}
@@ -117,16 +229,19 @@ def validate(model: nn.Module, loader: Iterable[dict[str, torch.Tensor]], terrai
     for batch in loader:
         batch = _to(batch, torch.device(device))
         n = batch["label"].shape[0]
-        for k, v in objective(_forward(model, batch), batch, terrain, method, config).items():
+        for k, v in _terms(model, batch, terrain, method, config, depth_stage).items():
             sums[k] = sums.get(k, 0.0) + float(v) * n
         count += n
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def training_config(data_config: NoeConfig, preset_name: str | None, epochs: int | None) -> NoeConfig:
-    """The run's configuration: the dataset's camera and data, the preset's policy and training."""
+def training_config(data_config: NoeConfig, preset_name: str | None, epochs: int | None,
+                    depth_epochs: int | None = None) -> NoeConfig:
+    """The run's configuration: the dataset's camera and data, the preset's policy and training
+    (its joint and depth-stage epochs replaced when given)."""
     chosen = preset(preset_name or data_config.preset)
     train = chosen.train if epochs is None else replace(chosen.train, epochs=epochs)
+    train = train if depth_epochs is None else replace(train, depth_epochs=depth_epochs)
     return replace(data_config, preset=chosen.preset, policy=chosen.policy, train=train)
 
 
@@ -145,9 +260,9 @@ def write_history(history: list[dict[str, float]], out: str | Path) -> None:
     import matplotlib.pyplot as plt
 
     csv_path, png_path = loss_files(out)
-    columns = list(history[0])
+    columns = list(dict.fromkeys(k for row in history for k in row))  # a depth stage logs fewer terms
     with open(csv_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
+        writer = csv.DictWriter(f, fieldnames=columns, restval="")
         writer.writeheader()
         writer.writerows(history)
     epochs = [row["epoch"] for row in history]
@@ -155,8 +270,11 @@ def write_history(history: list[dict[str, float]], out: str | Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for k, name in enumerate(names):
         for split, style in (("train", "-"), ("val", "--")):
-            ax.plot(epochs, [max(row[f"{split}_{name}"], 1e-12) for row in history], style, color=f"C{k}",
-                    label=f"{split} {name}", linewidth=2.0 if name == "total" else 1.0)
+            ax.plot(epochs, [max(row.get(f"{split}_{name}", math.nan), 1e-12) for row in history], style,
+                    color=f"C{k}", label=f"{split} {name}", linewidth=2.0 if name == "total" else 1.0)
+    depth_epochs = sum(1 for row in history if row.get("depth_stage"))
+    if depth_epochs:
+        ax.axvline(depth_epochs + 0.5, color="0.5", lw=0.8, ls=":", label="depth stage ends")
     ax.set(yscale="log", xlabel="epoch", ylabel="loss (terms unweighted, total weighted)", title=f"training {Path(out).name}")
     ax.legend(fontsize=7, ncol=2)
     fig.savefig(png_path, dpi=80)
@@ -182,6 +300,8 @@ def _distributed() -> tuple[int, int, torch.device]:
 def _resume_state(out: Path, config: NoeConfig, method: Method, terrain_id: str, dataset_id: str
                   ) -> dict[str, Any]:
     ckpt = load_checkpoint(out, preset=config.preset, method=method)
+    if "optimizer" not in ckpt:
+        raise NoeError(f"cannot resume {out}: it is a shipped checkpoint without the optimizer's state")
     if (ckpt["config"].policy, ckpt["config"].camera) != (config.policy, config.camera):
         raise NoeError(f"cannot resume {out}: it holds another network or camera than this run's configuration")
     for key, expected in (("terrain_id", terrain_id), ("dataset_id", dataset_id)):
@@ -190,9 +310,30 @@ def _resume_state(out: Path, config: NoeConfig, method: Method, terrain_id: str,
     return ckpt
 
 
+def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_id: str) -> dict[str, Any]:
+    """A checkpoint whose depth stage can stand in for this run's: same data, network and stage."""
+    ckpt = load_checkpoint(source, preset=config.preset)
+    tc, other = config.train, ckpt["config"].train
+    same = ((ckpt["config"].policy, ckpt["config"].camera) == (config.policy, config.camera)
+            and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.lr_schedule, other.val_fraction)
+            == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.lr_schedule, tc.val_fraction))
+    if not same or (ckpt["terrain_id"], ckpt["dataset_id"]) != (terrain_id, dataset_id):
+        raise NoeError(f"cannot take the depth stage of {source}: it was trained on other data or with another "
+                       "network or depth stage")
+    if ckpt["epoch"] < tc.depth_epochs:
+        raise NoeError(f"cannot take the depth stage of {source}: it has finished {ckpt['epoch']} of its "
+                       f"{tc.depth_epochs} depth epochs")
+    return ckpt
+
+
 def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path, resume: bool = False,
-        progress: bool = True) -> dict[str, Any]:
-    """Train (or resume) a policy to ``config.train.epochs`` epochs; returns the final checkpoint.
+        progress: bool = True, depth_from: str | Path | None = None) -> dict[str, Any]:
+    """Train (or resume) a policy to ``config.train.total_epochs`` epochs; returns the final checkpoint.
+
+    With ``TrainConfig.depth_epochs`` the first epochs train the depth branch alone and the joint
+    training then keeps it frozen. ``depth_from`` (a checkpoint of the same data, network and depth
+    stage, e.g. the other method's) supplies that stage instead of training it again: its depth
+    branch and depth-stage history are taken over, which gives the same result as training it here.
 
     ``dataset`` is a ``models.data.dataset.NoeDataset`` or anything with its items and its
     ``terrain``, ``terrain_id``, ``dataset_id`` and ``sample_trajectories`` attributes.
@@ -212,7 +353,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
     val_loader = DataLoader(val_set, batch_size=tc.batch_size)
     steps_per_epoch = -(-len(train_set) // (tc.batch_size * world))
     model = build_policy(config).to(device)
-    optimizer, scheduler = make_optimizer(model, tc, tc.epochs * steps_per_epoch)
+    optimizer, scheduler = make_optimizer(model, tc, (tc.depth_epochs * steps_per_epoch, tc.epochs * steps_per_epoch))
     history: list[dict[str, float]] = []
     if resume:
         ckpt = _resume_state(out, config, method, terrain_id, dataset_id)
@@ -220,23 +361,41 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         history = list(ckpt["history"])
-    net = nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    elif depth_from is not None and tc.depth_epochs > 0:
+        source = _depth_stage_from(Path(depth_from), config, terrain_id, dataset_id)
+        model.depth.load_state_dict({k[len("depth."):]: v for k, v in source["model"].items() if k.startswith("depth.")})
+        history = [dict(row) for row in source["history"][: tc.depth_epochs]]
+        scheduler.last_epoch = tc.depth_epochs * steps_per_epoch  # the joint stage starts at factor 1, as the lr is
+    # A frozen depth branch leaves parameters without gradients, which DDP must be told to expect.
+    net = nn.parallel.DistributedDataParallel(model, find_unused_parameters=tc.depth_epochs > 0) if world > 1 else model
     terrain = LossTerrain.of(dataset.terrain, device)  # type: ignore[attr-defined]  # likewise
     ckpt = {"config": config, "method": method, "terrain_id": terrain_id, "dataset_id": dataset_id,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(), "epoch": len(history), "history": history}
-    for epoch in range(len(history), tc.epochs):
+    for epoch in range(len(history), tc.total_epochs):
+        depth_stage = epoch < tc.depth_epochs
+        frozen = tc.depth_epochs > 0 and not depth_stage
+        set_depth_frozen(model, frozen)
+        if frozen and tc.colour_jitter == 0 and not isinstance(train_set.dataset, WithDepth):
+            with_depth = WithDepth(dataset, predict_depth(model, dataset, tc.batch_size, device))
+            train_set, val_set = Subset(with_depth, train_idx), Subset(with_depth, val_idx)
+            val_loader = DataLoader(val_set, batch_size=tc.batch_size)
+            if sampler is not None:
+                sampler = DistributedSampler(train_set, world, rank, seed=tc.seed)
         if sampler is not None:
             sampler.set_epoch(epoch)
         shuffle = torch.Generator().manual_seed(tc.seed + epoch)
         loader = DataLoader(train_set, batch_size=tc.batch_size, sampler=sampler,
                             shuffle=sampler is None, generator=None if sampler else shuffle)
-        bar = tqdm(loader, desc=f"{method} epoch {epoch + 1}/{tc.epochs}", disable=not progress or rank != 0,
+        stage = "depth" if depth_stage else method
+        bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tc.total_epochs}", disable=not progress or rank != 0,
                    leave=False, unit="batch")
-        train = train_epoch(net, bar, optimizer, scheduler, terrain, method, tc, device)
+        train = train_epoch(net, bar, optimizer, scheduler, terrain, method, tc, device, depth_stage=depth_stage,
+                            depth_frozen=frozen, generator=torch.Generator().manual_seed(1_000_003 * tc.seed + epoch))
         if rank == 0:
-            val = validate(model, val_loader, terrain, method, tc, device)
-            row: dict[str, float] = {"epoch": epoch + 1, "lr": float(scheduler.get_last_lr()[0])}
+            val = validate(model, val_loader, terrain, method, tc, device, depth_stage=depth_stage)
+            row: dict[str, float] = {"epoch": epoch + 1, "lr": float(scheduler.get_last_lr()[0]),
+                                     "depth_stage": float(depth_stage)}
             row |= {f"train_{k}": v for k, v in train.items()}
             row |= {f"val_{k}": v for k, v in val.items()}
             history.append(row)
@@ -245,7 +404,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
             save_checkpoint(out, ckpt)
             write_history(history, out)
             if progress:
-                tqdm.write(f"{method} epoch {epoch + 1}/{tc.epochs}: train {row['train_total']:.4g} "
+                tqdm.write(f"{stage} epoch {epoch + 1}/{tc.total_epochs}: train {row['train_total']:.4g} "
                            f"val {row['val_total']:.4g}")
         if world > 1:
             torch.distributed.barrier()

@@ -68,7 +68,7 @@ def bench_training(config: NoeConfig, emap, steps: int, batch_size: int, workdir
     checkpoint of the trained policy (with Adam's state, as ``noe train`` writes it)."""
     batch = synthetic_batch(config, emap, batch_size)
     model = build_policy(config)
-    optimizer, scheduler = make_optimizer(model, config.train, total_steps=10 * steps)
+    optimizer, scheduler = make_optimizer(model, config.train, (0, 10 * steps))
     terrain = LossTerrain.of(emap)
     policy = time_calls(lambda: train_step(model, batch, optimizer, scheduler, terrain, "ours", config.train), steps, 2)
     resnet = torchvision.models.resnet18(weights=None, num_classes=8)

@@ -46,6 +46,18 @@ def test_samples_sit_every_d_metres():
     assert np.all(s[indices] >= np.arange(0.0, 99.9, 10.0) - 1e-9)
 
 
+def test_dense_samples_keep_the_labels_d_apart_and_contain_the_sparse_ones():
+    positions, quats = straight_path(200.0, 0.3)
+    sparse = samples_of_path(positions, quats, DATA)
+    dense = samples_of_path(positions, quats, replace(DATA, sample_step_m=2.5))
+    assert len(dense) == 80 and len(sparse) == 20  # starts at 0, 2.5, ..., 197.5 m of 199.95 m
+    assert [s.index for s in dense[::4]] == [s.index for s in sparse]  # every fourth is a paper sample
+    for s in dense[:40]:  # 100 m or more from the end, the labels are 10 m apart straight ahead
+        np.testing.assert_allclose(np.diff(s.label[:, 0]), 10.0, atol=1e-6)
+    with pytest.raises(NoeError, match="sample_step_m"):
+        DataConfig(sample_step_m=0.0)
+
+
 def test_heading_and_labels_follow_the_paper_on_a_hand_made_path():
     yaw = np.pi / 2  # flying north: the yaw frame's x is world +y
     positions, quats = straight_path(150.0, yaw, climb=0.05)
@@ -127,6 +139,25 @@ def collected(small_terrain: ElevationMap, tmp_path_factory: pytest.TempPathFact
     return root
 
 
+def test_a_fixed_iteration_count_makes_collection_independent_of_the_time_budget(
+        small_terrain: ElevationMap, tmp_path: Path):
+    """With ``expert_iterations`` the expert stops after that many iterations, whatever time it had:
+    a machine twice as busy (here: a budget twice as long) writes the same trajectories."""
+    import h5py
+
+    config = tiny_config()
+    paths = []
+    for budget in (20.0, 40.0):
+        fixed = replace(config, data=replace(config.data, expert_iterations=300, expert_time_s=budget))
+        root = tmp_path / f"budget{budget:g}"
+        assert collect(small_terrain, fixed, root, trajectories=2, seed=0).feasible == 2
+        paths.append([h5py.File(f, "r")["path"][()] for f in sorted(root.glob("traj_*.h5"))])
+        for f in sorted(root.glob("traj_*.h5")):
+            assert h5py.File(f, "r").attrs["expert_iterations"] == 300
+    for a, b in zip(*paths, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_collected_samples_are_consistent(collected: Path, small_terrain: ElevationMap):
     dataset = NoeDataset(collected)
     config = tiny_config()
@@ -191,6 +222,8 @@ def test_resume_keeps_finished_trajectories(collected: Path, small_terrain: Elev
     assert len(NoeDataset(collected).files) == 3
     with pytest.raises(NoeError, match="configuration"):
         collect(small_terrain, preset("lite"), collected, trajectories=3)
+    other_training = replace(tiny_config(), train=replace(tiny_config().train, dz_des_m=2.0))
+    assert collect(small_terrain, other_training, collected, trajectories=3).resumed == 3  # training is not data
 
 
 @pytest.mark.slow

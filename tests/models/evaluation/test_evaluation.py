@@ -10,7 +10,7 @@ import pytest
 from models.config import ExpertConfig
 from models.evaluation.metrics import (
     EvaluationPair,
-    depth_error_m,
+    depth_metrics,
     dynamic_infeasible_share,
     is_collision_free,
     result_for,
@@ -85,15 +85,38 @@ def test_dynamic_feasibility_limits() -> None:
     assert dynamic_infeasible_share(gentle, 3.0, 0.6) == 0.0
 
 
-def test_depth_error_in_metres_over_terrain_pixels() -> None:
+def test_depth_metrics_over_terrain_pixels_by_hand() -> None:
     depth = np.full((4, 4), 40.0, np.float32)
-    depth[0] = 1000.0  # sky at the far clip
+    depth[0] = 1000.0  # sky at the far clip: left out
     exact = np.log(depth) / 10.0
-    assert depth_error_m(exact, depth, log_depth_scale=10.0, max_depth_m=1000.0) == pytest.approx(0.0, abs=1e-4)
+    m = depth_metrics(exact, depth, log_depth_scale=10.0, max_depth_m=1000.0)
+    assert (m.error_m, m.abs_rel, m.delta_1_25) == pytest.approx((0.0, 0.0, 1.0), abs=1e-4)
     off = exact + np.log(1.1) / 10.0  # 10 % too far everywhere, sky included
-    assert depth_error_m(off, depth, log_depth_scale=10.0, max_depth_m=1000.0) == pytest.approx(4.0, rel=1e-4)
+    m = depth_metrics(off, depth, log_depth_scale=10.0, max_depth_m=1000.0)
+    assert (m.error_m, m.abs_rel, m.delta_1_25) == pytest.approx((4.0, 0.1, 1.0), rel=1e-4)
+    # 12 terrain pixels: 6 exact, 3 at half the depth, 3 at 1.3 times it
+    mixed = np.log(depth.astype(np.float64)) / 10.0
+    mixed[1] += np.log(0.5) / 10.0
+    mixed[2, :2] += np.log(1.3) / 10.0
+    mixed[3, :1] += np.log(1.3) / 10.0
+    m = depth_metrics(mixed, depth, log_depth_scale=10.0, max_depth_m=1000.0)
+    # |error|: 4 x 20 m, 3 x 12 m, 5 x 0 -> 116 / 12; relative 4 x 0.5, 3 x 0.3 -> 2.9 / 12
+    assert m.error_m == pytest.approx(116 / 12, rel=1e-5) and m.abs_rel == pytest.approx(2.9 / 12, rel=1e-5)
+    assert m.delta_1_25 == pytest.approx(5 / 12)  # ratio 2 and 1.3 both fail the 1.25 test
     with pytest.raises(NoeError):
-        depth_error_m(exact[:2], depth, log_depth_scale=10.0, max_depth_m=1000.0)
+        depth_metrics(exact[:2], depth, log_depth_scale=10.0, max_depth_m=1000.0)
+    assert np.isnan(depth_metrics(exact[:1], depth[:1], log_depth_scale=10.0, max_depth_m=1000.0).abs_rel)
+
+
+def test_end_to_goal_and_length_over_straight_by_hand(flat_terrain: ElevationMap) -> None:
+    pair = EvaluationPair(0, np.array([10.0, 50, 20]), np.array([70.0, 50, 20]))  # 60 m apart
+    short = line([10, 50, 20], [50, 80, 12], 5)  # ends 20 m short and 30 m to the side: 50 m long
+    r = result_for("ours", pair, PlannedPath("ours", True, short, np.tile([1.0, 0, 0, 0], (5, 1)), 0.0),
+                   flat_terrain, ExpertConfig(), 1.0)
+    assert r.end_to_goal_m == pytest.approx(np.hypot(20, 30))  # horizontal: the 8 m of z are left out
+    assert r.length_over_straight == pytest.approx(np.sqrt(40**2 + 30**2 + 8**2) / 60.0)
+    none = result_for("expert", pair, PlannedPath.infeasible("expert", "no"), flat_terrain, ExpertConfig(), 1.0)
+    assert np.isnan(none.end_to_goal_m) and np.isnan(none.length_over_straight)
 
 
 def test_result_for_infeasible_answer(flat_terrain: ElevationMap) -> None:
@@ -284,6 +307,39 @@ def _replan_and_compare(run, doc) -> None:
                 assert row["collision_free"] == is_collision_free(path.positions, emap), name
 
 
+def test_cached_expert_gives_the_full_runs_rows_without_planning(tiny_run, monkeypatch) -> None:
+    import json
+
+    import noe
+    from models.evaluation import runs
+
+    common = ["evaluate", "--terrain", str(tiny_run / "t.tif"), "--pairs", "2", "--seed", "4", "--expert-time-s", "1"]
+    policies = ["--policy", f"bc={tiny_run / 'bc.pt'}", "--policy", f"ours={tiny_run / 'ours.pt'}"]
+    cache = tiny_run / "expert_cache.json"
+    assert noe.main([*common, *policies, "--out", str(tiny_run / "full"), "--expert-cache", str(cache)]) == 0
+    full = json.loads((tiny_run / "full" / "results.json").read_text())
+
+    def no_planning(*args, **kwargs):
+        raise AssertionError("the expert planned although its answers were cached")
+
+    monkeypatch.setattr(runs, "run_expert", no_planning)
+    monkeypatch.setattr("models.evaluation.results.run_expert", no_planning)
+    assert noe.main([*common, "--policy", f"ours={tiny_run / 'ours.pt'}", "--out", str(tiny_run / "cached"),
+                     "--expert-cache", str(cache)]) == 0
+    cached = json.loads((tiny_run / "cached" / "results.json").read_text())
+    def untimed(row: dict) -> dict:  # a policy's inference time is measured anew on every run
+        return {k: v for k, v in row.items() if not k.startswith("inference_ms")}
+
+    assert cached["planners"]["expert"] == full["planners"]["expert"]
+    assert cached["per_pair"]["expert"] == full["per_pair"]["expert"]
+    assert untimed(cached["planners"]["ours"]) == untimed(full["planners"]["ours"])  # the policies-only run
+    assert [untimed(r) for r in cached["per_pair"]["ours"]] == [untimed(r) for r in full["per_pair"]["ours"]]
+    assert cached["pair_list"] == full["pair_list"]
+    other_seed = [*common[:-4], "--seed", "5", "--expert-time-s", "1"]
+    with pytest.raises(AssertionError, match="planned although"):  # other pairs: a miss, so it would plan
+        noe.main([*other_seed, *policies, "--out", str(tiny_run / "miss"), "--expert-cache", str(cache)])
+
+
 def test_closed_loop_replans_to_the_goal_with_every_guard(tiny_run, wide_terrain: ElevationMap) -> None:
     from models.evaluation.results import summarise, summarise_closed_loop
     from models.evaluation.runs import run_closed_loop, run_policy
@@ -394,14 +450,21 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
     from terrains import save_terrain
 
     save_terrain(wide_terrain, tmp_path / "terrain.tif")
-    settings = ReproduceSettings(out=tmp_path, trajectories=2, epochs=1, workers=1, pairs=2, expert_time_s=1.0)
+    settings = ReproduceSettings(out=tmp_path, trajectories=2, epochs=1, depth_epochs=1, workers=1, pairs=2,
+                                 expert_time_s=1.0)
     doc = reproduce(settings)
     assert list(doc["planners"]) == ["expert", "bc", "ours"]
+    log = json.loads((tmp_path / "reproduce.json").read_text())
+    assert log["stage_cpu_seconds"]["train bc and ours"] > 0  # bc and ours side by side, ours on bc's depth stage
+    from models.policy.checkpoint import load_checkpoint
+
+    bc, ours = (load_checkpoint(tmp_path / f"{m}.pt") for m in ("bc", "ours"))
+    assert bc["epoch"] == ours["epoch"] == 2 and bc["history"][0] == ours["history"][0]
     for name in ("bc.pt", "ours.pt", "eval/results.json", "eval/paths_map.png", "reproduce.json"):
         assert (tmp_path / name).is_file(), name
     capsys.readouterr()
     reproduce(settings)
     err = capsys.readouterr().err
-    for stage in ("terrain", "collect", "train bc", "train ours", "evaluate"):
+    for stage in ("terrain", "collect", "train bc and ours", "evaluate"):
         assert f"{stage}: output exists, skipped" in err
     assert json.loads((tmp_path / "reproduce.json").read_text())["stage_seconds"]["evaluate"] == 0.0

@@ -16,6 +16,7 @@ from models.policy.losses import (
     l_terrain,
     objective,
     relaxed_wta,
+    segment_points,
     yaw_frame_to_world,
 )
 from models.policy.network import PolicyOutput
@@ -113,6 +114,49 @@ def test_each_term_reaches_exactly_its_outputs(small_terrain, method):
         if name == "bc":
             z_grad = grads[1][..., 2].abs().sum().item()
             assert (z_grad > 0) == (method == "bc")  # ours imitates x, y only; bc also z
+
+
+@pytest.mark.parametrize("stop_gradient", [False, True])
+def test_stop_gradient_lets_the_terrain_terms_move_z_and_not_x_y(small_terrain, stop_gradient):
+    terrain, cfg = LossTerrain.of(small_terrain), TrainConfig(stop_gradient_xy=stop_gradient)
+    out = _output()
+    with torch.no_grad():
+        out.waypoints[0, 0, 0, 2] = -40.0  # buried: the terrain term is active
+    terms = objective(out, _batch(), terrain, "ours", cfg)
+    for name in ("terrain", "elevation"):
+        (grad,) = torch.autograd.grad(terms[name], [out.waypoints], retain_graph=True)
+        assert grad[..., 2].abs().sum() > 0, name  # z is always refined
+        planar = grad[..., :2].abs().sum().item()
+        assert (planar == 0.0) == stop_gradient, name  # x, y only through the terrain's slope
+    base = objective(out, _batch(), terrain, "ours", TrainConfig())
+    assert all(torch.equal(terms[k], base[k]) for k in terms)  # the values are the same either way
+    mixed = objective(out, _batch(), terrain, "ours", TrainConfig(stop_gradient_xy=True, terrain_moves_xy=True))
+    (g_terrain,) = torch.autograd.grad(mixed["terrain"], [out.waypoints], retain_graph=True)
+    (g_elevation,) = torch.autograd.grad(mixed["elevation"], [out.waypoints], retain_graph=True)
+    assert g_terrain[..., :2].abs().sum() > 0 and g_elevation[..., :2].abs().sum() == 0
+
+
+def test_segment_points_lie_on_the_flown_segments():
+    world = torch.tensor([[[[10.0, 0, 4], [20.0, 0, 8]]]])  # B = M = 1, two waypoints
+    points = segment_points(world, torch.tensor([[0.0, 0, 0]]), 3)
+    expected = [[2.5, 0, 1], [5, 0, 2], [7.5, 0, 3], [12.5, 0, 5], [15, 0, 6], [17.5, 0, 7]]
+    assert points.shape == (1, 1, 6, 3) and torch.allclose(points[0, 0], torch.tensor(expected))
+
+
+def test_terrain_term_sees_a_ridge_between_waypoints(small_terrain):
+    """Waypoints above ground on both sides of the 30 m hill but a segment through it: only the
+    segment samples see the collision, and they push the two waypoints' z up."""
+    terrain = LossTerrain.of(small_terrain)
+    out = _output(B=1, M=1, N=2)
+    position = torch.tensor([[62.0, 84.0, 14.0]])
+    with torch.no_grad():
+        out.waypoints.copy_(torch.tensor([[[[4.0, 0, 0], [40.0, 0, 0]]]]))  # yaw 0: (66, 84, 14), (102, 84, 14)
+    batch = {**_batch(B=1, N=2), "position": position, "yaw": torch.zeros(1)}
+    plain = objective(out, batch, terrain, "ours", TrainConfig(stop_gradient_xy=True))
+    dense = objective(out, batch, terrain, "ours", TrainConfig(stop_gradient_xy=True, terrain_samples_per_segment=8))
+    assert plain["terrain"].item() == 0.0 and dense["terrain"].item() > 0.0
+    (grad,) = torch.autograd.grad(dense["terrain"], [out.waypoints])
+    assert (grad[0, 0, :, 2] < 0).all() and grad[..., :2].abs().sum() == 0  # up, and not sideways
 
 
 def test_total_is_the_weighted_sum(small_terrain):

@@ -14,8 +14,10 @@ from models.policy.checkpoint import load_checkpoint, save_checkpoint, save_untr
 from models.policy.losses import LossTerrain
 from models.policy.network import build_policy
 from models.policy.training import (
+    augment,
     fit,
     loss_files,
+    lr_factor,
     make_optimizer,
     split_indices,
     train_step,
@@ -29,11 +31,11 @@ from terrains.errors import NoeError
 
 def tiny_config(epochs: int = 2) -> NoeConfig:
     """lite at 32x32 pixels and half its widths, 3 m label spacing (paths stay on the 120 m test
-    map), batches of 4: an epoch of the tiny data takes a second."""
+    map), batches of 4, no depth stage (tested on its own): an epoch of the tiny data takes a second."""
     config = preset("lite", camera=CameraConfig(width=32, height=32))
     return replace(config, data=replace(config.data, spacing_m=3.0),
                    policy=replace(config.policy, widths=(8, 16, 32, 64), mlp_hidden=64),
-                   train=replace(config.train, epochs=epochs, batch_size=4))
+                   train=replace(config.train, epochs=epochs, batch_size=4, depth_epochs=0))
 
 
 class TinyDataset(torch.utils.data.Dataset):
@@ -91,7 +93,7 @@ def test_a_few_steps_lower_the_loss(tiny_data, method):
     config = tiny_config()
     torch.manual_seed(0)
     model = build_policy(config)
-    optimizer, scheduler = make_optimizer(model, replace(config.train, lr=3e-3), total_steps=1000)
+    optimizer, scheduler = make_optimizer(model, replace(config.train, lr=3e-3), (0, 1000))
     terrain = LossTerrain.of(tiny_data.terrain)
     batch = torch.utils.data.default_collate([tiny_data[i] for i in range(8)])
     before = validate(model, [batch], terrain, method, config.train)["total"]
@@ -136,6 +138,64 @@ def test_fit_writes_checkpoint_csv_and_plot_and_resumes_exactly(tiny_data, tmp_p
     assert [int(r["epoch"]) for r in rows] == [1, 2]
     assert {"train_total", "val_total", "train_elevation", "val_depth", "lr"} <= set(rows[0])
     assert png_path.stat().st_size > 1000
+
+
+def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_data, tmp_path):
+    config = tiny_config(epochs=1)
+    config = replace(config, train=replace(config.train, depth_epochs=1))
+    bc = fit(tiny_data, config, method="bc", out=tmp_path / "bc.pt", progress=False)
+    torch.manual_seed(config.train.seed)
+    init = build_policy(config).state_dict()
+    first = bc["history"][0]
+    assert first["depth_stage"] == 1.0 and "train_bc" not in first and bc["history"][1]["depth_stage"] == 0.0
+    depth_keys = [k for k in init if k.startswith("depth.")]
+    assert any(not torch.equal(init[k], bc["model"][k]) for k in depth_keys)  # the depth stage trained it
+    ours = fit(tiny_data, config, method="ours", out=tmp_path / "ours.pt", progress=False)
+    shared = fit(tiny_data, config, method="ours", out=tmp_path / "shared.pt", progress=False,
+                 depth_from=tmp_path / "bc.pt")
+    for key, value in ours["model"].items():  # frozen in the joint stage: same depth branch; same result shared
+        assert torch.equal(value, shared["model"][key]), key
+        if key.startswith("depth."):
+            assert torch.equal(value, bc["model"][key]), key
+    assert [row["epoch"] for row in shared["history"]] == [1, 2]
+    other = replace(config, train=replace(config.train, depth_epochs=2))
+    with pytest.raises(NoeError, match="another network or depth stage"):
+        fit(tiny_data, other, method="ours", out=tmp_path / "x.pt", progress=False, depth_from=tmp_path / "bc.pt")
+
+
+def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
+    from models.policy.training import WithDepth, predict_depth
+
+    model = build_policy(tiny_config())
+    predicted = predict_depth(model, tiny_data, batch_size=4, device=torch.device("cpu"))
+    batch = torch.utils.data.default_collate([WithDepth(tiny_data, predicted)[i] for i in range(3)])
+    model.eval()
+    with torch.no_grad():
+        live = model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"])
+        cached = model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"],
+                       log_depth=batch["pred_log_depth"])
+    for a, b in zip(live, cached, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_learning_rate_decays_over_each_stage():
+    assert [lr_factor(s, (4, 8), "linear") for s in (0, 2, 4, 8, 12)] == [1.0, 0.5, 1.0, 0.5, 0.0]
+    assert lr_factor(2, (0, 4), "cosine") == pytest.approx(0.5)
+    assert lr_factor(0, (0, 4), "cosine") == 1.0 and lr_factor(4, (0, 4), "cosine") == pytest.approx(0.0)
+
+
+def test_augmentation_jitters_images_and_pose_inputs_only(tiny_data):
+    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(4)])
+    cfg = replace(tiny_config().train, colour_jitter=0.3, pose_noise_rad=0.05)
+    out = augment(batch, cfg, torch.Generator().manual_seed(0))
+    again = augment(batch, cfg, torch.Generator().manual_seed(0))
+    for key in ("rgb_forward", "rgb_tilted", "attitude", "heading"):
+        assert not torch.equal(out[key], batch[key]) and torch.equal(out[key], again[key]), key
+    for key in ("label", "log_depth", "position", "yaw"):
+        assert out[key] is batch[key], key
+    assert torch.allclose(out["heading"].norm(dim=1), batch["heading"].norm(dim=1))  # turned, not stretched
+    assert 0.0 <= out["rgb_forward"].min() and out["rgb_forward"].max() <= 1.0
+    assert augment(batch, tiny_config().train, torch.Generator()) is batch  # off by default
 
 
 def test_resume_refuses_other_data_method_or_preset(tiny_data, small_terrain, flat_terrain, tmp_path):
@@ -187,6 +247,23 @@ def test_corrupt_or_foreign_checkpoints_are_refused(tiny_data, tmp_path):
         save_checkpoint(tmp_path / "incomplete.pt", incomplete)
 
 
+def test_a_shipped_checkpoint_drops_adams_state_and_refuses_resume(tiny_data, tmp_path, capsys):
+    import noe
+
+    out = tmp_path / "ours.pt"
+    trained = fit(tiny_data, tiny_config(epochs=1), method="ours", out=out, progress=False)
+    shipped = tmp_path / "shipped.pt"
+    assert noe.main(["ship-checkpoint", "--checkpoint", str(out), "--out", str(shipped)]) == 0
+    assert "wrote" in capsys.readouterr().err
+    loaded = load_checkpoint(shipped, preset="lite", method="ours")
+    assert "optimizer" not in loaded and "scheduler" not in loaded
+    assert shipped.stat().st_size < 0.5 * out.stat().st_size  # Adam keeps two moments per parameter
+    for key, value in trained["model"].items():
+        assert torch.equal(value, loaded["model"][key]), key
+    with pytest.raises(NoeError, match="shipped checkpoint"):
+        fit(tiny_data, tiny_config(epochs=2), method="ours", out=shipped, resume=True, progress=False)
+
+
 def test_training_config_takes_the_presets_network_and_the_datasets_camera():
     data_config = tiny_config()
     config = training_config(data_config, None, epochs=7)
@@ -214,7 +291,8 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
 
     out = tmp_path / "ours.pt"
     assert noe.main(["train", "--data", str(real_data), "--method", "ours", "--out", str(out), "--epochs", "1",
-                     "--quiet"]) == 0
+                     "--depth-epochs", "1", "--quiet"]) == 0
+    assert load_checkpoint(out)["epoch"] == 2  # the depth stage, then one joint epoch
     assert "wrote" in capsys.readouterr().err
     planner = PolicyPlanner.load(out)
     assert planner.method == "ours" and planner.config.camera == CameraConfig(width=32, height=32)
@@ -271,8 +349,8 @@ def test_torchrun_trains_with_distributed_data_parallel(real_data, tmp_path):
     out = tmp_path / "ddp.pt"
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
     result = subprocess.run([*torchrun, "-m", "noe", "train", "--data", str(real_data), "--method", "bc",
-                             "--out", str(out), "--epochs", "1", "--quiet"], capture_output=True, text=True,
+                             "--out", str(out), "--epochs", "1", "--depth-epochs", "1", "--quiet"], capture_output=True, text=True,
                             timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stderr.count("noe train: wrote") == 1  # only rank 0 reports and writes
-    assert load_checkpoint(out)["epoch"] == 1
+    assert load_checkpoint(out)["epoch"] == 2  # a depth stage (its gradients averaged by hand) and a joint epoch

@@ -1,0 +1,272 @@
+"""The lite training study (issue 18): which lever makes ``ours`` fly lower than BC, measured alike.
+
+    .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...]     # train a row's policies
+    .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem]
+    .venv/bin/python tests/bench/study_lite.py table                  # the ablation table (markdown) and figure
+
+Every row trains on one deterministic dataset (``noe collect ... --expert-iterations 2000
+--sample-step-m 2.5``, collected once: ``--data``), seen through a view that keeps its first
+``trajectories`` paths and every ``thin``-th sample of each (thin 4 = the paper's one sample every
+10 m), and is evaluated by ``noe evaluate``'s library function on the same pairs with the
+expert's answers cached (``--expert-cache``), so a row costs only its training and the policies'
+plans. A row whose only change is in ``ours``' loss reuses its parent's BC (``bc_from``), and a row
+with a depth stage takes it from the row that trained it (``depth_from``): those parts are
+identical by construction (tested in ``tests/models/policy/test_training.py``).
+
+Outputs under ``--root`` (default ``runs/study``): ``ROW/bc.pt``, ``ROW/ours.pt`` and
+``ROW/eval-SET/results.json``; ``table`` writes ``table.md`` and ``ablation.png`` there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from models.config import NoeConfig, TrainConfig, preset  # noqa: E402
+from models.policy import network  # noqa: E402,F401  torchvision before any GL context
+
+
+@dataclass(frozen=True)
+class Row:
+    """One variant of the study."""
+
+    label: str
+    """What changes against its parent, as the table shows it."""
+    trajectories: int = 200
+    """Expert paths of the dataset used (its first ones)."""
+    thin: int = 2
+    """Keep every thin-th sample of a path (the dataset has one every 2.5 m: 2 = every 5 m)."""
+    train: dict[str, Any] = field(default_factory=dict)
+    """TrainConfig fields changed from the lite preset."""
+    bc_from: str | None = None
+    """Row whose BC this row shares (its change concerns ours only)."""
+    depth_from: str | None = None
+    """Row whose BC checkpoint supplies the depth stage (default: this row's own BC)."""
+    checkpoints: str | None = None
+    """A directory with ready ``bc.pt`` and ``ours.pt`` to evaluate instead of training."""
+
+
+JOINT = {"epochs": 10}
+STAGED = {"depth_epochs": 15, "epochs": 10, "stop_gradient_xy": True}
+ROWS: dict[str, Row] = {
+    "shipped": Row("shipped before this study (200 paths on a time budget, 10 m samples, 30 epochs joint)",
+                   checkpoints="models/checkpoints"),
+    "probe_depth": Row("probe: depth stage alone on 120 paths", trajectories=120, train={"depth_epochs": 6, "epochs": 1}),
+    "joint": Row("paper's lite recipe: joint training, terrain lookup moves x, y, dz_des 6 m", train=JOINT),
+    "sg": Row("+ stop-gradient on x, y in L_elevation, L_terrain", train={**JOINT, "stop_gradient_xy": True},
+              bc_from="joint"),
+    "depth": Row("+ depth stage (15 epochs of L_depth), then frozen", train=STAGED),
+    "depth_nosg": Row("depth stage, without the stop-gradient", train={**STAGED, "stop_gradient_xy": False},
+                      bc_from="depth", depth_from="depth"),
+    "dz4": Row("+ dz_des 4 m", train={**STAGED, "dz_des_m": 4.0}, bc_from="depth", depth_from="depth"),
+    "dz3": Row("+ dz_des 3 m", train={**STAGED, "dz_des_m": 3.0}, bc_from="depth", depth_from="depth"),
+    "seg4": Row("+ L_terrain inside the segments (4 points each), dz_des 4 m",
+                train={**STAGED, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}, bc_from="depth",
+                depth_from="depth"),
+    "seg3": Row("+ L_terrain inside the segments (4 points each), dz_des 3 m",
+                train={**STAGED, "dz_des_m": 3.0, "terrain_samples_per_segment": 4}, bc_from="depth",
+                depth_from="depth"),
+    "seg4_txy": Row("seg4, but L_terrain may move x, y (L_elevation still z only)",
+                    train={**STAGED, "dz_des_m": 4.0, "terrain_samples_per_segment": 4, "terrain_moves_xy": True},
+                    bc_from="depth", depth_from="depth"),
+    "ep20": Row("seg4 + 20 joint epochs (bc too)", train={**STAGED, "dz_des_m": 4.0,
+                                                           "terrain_samples_per_segment": 4, "epochs": 20},
+                depth_from="depth"),
+    "aug": Row("+ colour jitter 0.2, pose noise 0.02 rad", train={**STAGED, "colour_jitter": 0.2,
+                                                                   "pose_noise_rad": 0.02}, depth_from="depth"),
+}
+
+
+def data_view(root: Path, trajectories: int, thin: int):
+    """The study dataset's first ``trajectories`` paths, every ``thin``-th sample of each."""
+    import torch
+
+    from models.data.dataset import NoeDataset
+
+    class View(torch.utils.data.Dataset):
+        def __init__(self) -> None:
+            base = NoeDataset(root)
+            keep = np.flatnonzero((base.sample_trajectories < trajectories) & (base._rows % thin == 0))
+            if base.sample_trajectories.max() + 1 < trajectories:
+                raise SystemExit(f"{root} holds {base.sample_trajectories.max() + 1} paths, not {trajectories}")
+            self.base, self.keep = base, keep
+            self.terrain, self.terrain_id = base.terrain, base.terrain_id
+            used = hashlib.sha256((root / "meta.json").read_bytes())  # this view's files only: the base grows
+            for file, n in zip(base.files, np.bincount(base.sample_trajectories[keep]), strict=False):
+                used.update(f"{file.name}:{n};".encode())
+            self.dataset_id = f"{used.hexdigest()[:12]}:{trajectories}:{thin}"
+            self.sample_trajectories = base.sample_trajectories[keep]
+            step = base.config.data.sample_every_m * thin
+            self.config = replace(base.config, data=replace(base.config.data, sample_step_m=step,
+                                                            trajectories=trajectories))
+
+        def __len__(self) -> int:
+            return len(self.keep)
+
+        def __getitem__(self, i: int):
+            return self.base[int(self.keep[i])]
+
+    return View()
+
+
+BASE_TRAIN = TrainConfig(epochs=30, lr=1e-3)
+"""The lite training configuration before this study; every row changes it explicitly."""
+
+
+def row_config(view, row: Row) -> NoeConfig:
+    return replace(view.config, preset="lite", policy=preset("lite").policy, train=replace(BASE_TRAIN, **row.train))
+
+
+def train_row(name: str, args: argparse.Namespace) -> None:
+    from models.policy.training import fit
+
+    row = ROWS[name]
+    view = data_view(args.data, row.trajectories, row.thin)
+    config = row_config(view, row)
+    out = args.root / name
+    out.mkdir(parents=True, exist_ok=True)
+    log = {"row": name, "samples": len(view), "config": config.to_dict(), "seconds": {}}
+    for method in ("bc", "ours"):
+        ckpt = out / f"{method}.pt"
+        if method == "bc" and row.bc_from:
+            log["seconds"]["bc"] = 0.0
+            continue
+        depth_from = None
+        if config.train.depth_epochs and (method == "ours" or row.depth_from):
+            depth_from = args.root / (row.depth_from or name) / "bc.pt"
+        t0 = time.perf_counter()
+        fit(view, config, method=method, out=ckpt, resume=ckpt.is_file(), depth_from=depth_from)
+        log["seconds"][method] = time.perf_counter() - t0
+        print(f"study: {name} {method} trained in {log['seconds'][method]:.0f} s on {len(view)} samples",
+              file=sys.stderr)
+    (out / "train.json").write_text(json.dumps(log, indent=1))
+
+
+EVAL_SETS = {
+    "table1": {"terrain": None, "pairs": 20, "seed": 0},
+    "seeds100": {"terrain": None, "pairs": 100, "seed": 1},
+    "terrain7": {"terrain": "runs/terrain7.tif", "pairs": 20, "seed": 0},
+    "dem": {"terrain": "runs/jacksboro.tif", "pairs": 20, "seed": 0},
+}
+"""Where a row is evaluated: (a) the Table-1 pairs, (b) 100 pairs of another seed, (c) unseen terrains."""
+
+
+def evaluate_row(name: str, args: argparse.Namespace) -> None:
+    from models.evaluation.results import evaluate_to_dir
+    from terrains import default_terrain, load_terrain
+
+    row = ROWS[name]
+    spec = EVAL_SETS[args.set]
+    emap = default_terrain() if spec["terrain"] is None else load_terrain(spec["terrain"])
+    if row.checkpoints:
+        policies = {m: Path(row.checkpoints) / f"{m}.pt" for m in ("bc", "ours")}
+    else:
+        policies = {"bc": args.root / (row.bc_from or name) / "bc.pt", "ours": args.root / name / "ours.pt"}
+    t0 = time.perf_counter()
+    doc = evaluate_to_dir(emap, policies, args.root / name / f"eval-{args.set}", pairs=spec["pairs"],
+                          seed=spec["seed"], expert_time_s=10.0, expert_cache=args.root / "expert_cache.json")
+    c = doc["ours_vs_bc"]
+    print(f"study: {name} on {args.set} in {time.perf_counter() - t0:.0f} s: planned z "
+          f"{c['planned_z']['lower_pct']:.1f} % lower, AGL {c['height_above_terrain']['lower_pct']:.1f} % lower, "
+          f"length ratio {c['length_ratio']:.2f}", file=sys.stderr)
+
+
+def row_summary(doc: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one evaluation the ablation table shows."""
+    bc, ours, c = doc["planners"]["bc"], doc["planners"]["ours"], doc["ours_vs_bc"]
+    return {
+        "pairs": doc["pairs"], "z_bc": bc["avg_path_elevation_m"], "z_ours": ours["avg_path_elevation_m"],
+        "z_lower_pct": c["planned_z"]["lower_pct"], "z_lower_ci": c["planned_z"]["lower_pct_ci"],
+        "agl_bc": bc["avg_height_above_terrain_m"], "agl_ours": ours["avg_height_above_terrain_m"],
+        "agl_lower_pct": c["height_above_terrain"]["lower_pct"], "agl_lower_ci": c["height_above_terrain"]["lower_pct_ci"],
+        "length_ratio": c["length_ratio"], "end_bc": bc["avg_end_to_goal_m"], "end_ours": ours["avg_end_to_goal_m"],
+        "free_bc": bc["collision_free"], "free_ours": ours["collision_free"],
+        "abs_rel": ours["depth_abs_rel"], "delta": ours["depth_delta_1_25"], "depth_m": ours["depth_error_m"],
+    }
+
+
+def table(args: argparse.Namespace) -> None:
+    """Every evaluated row on ``--set`` as a markdown table (stdout and ``table-SET.md``) and a bar chart."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["| row | change | planned z bc / ours (m) | ours lower, 95 % CI | above terrain bc / ours (m) | "
+             "ours lower, 95 % CI | length ours / bc | end to goal bc / ours (m) | collision-free bc / ours | "
+             "depth AbsRel / δ<1.25 / error (m) |", "|" + " --- |" * 10]
+    names, values = [], []
+    for name, row in ROWS.items():
+        path = args.root / name / f"eval-{args.set}" / "results.json"
+        if not path.is_file():
+            continue
+        r = row_summary(json.loads(path.read_text()))
+        names.append(name)
+        values.append(r)
+        lines.append(
+            f"| {name} | {row.label} | {r['z_bc']:.2f} / {r['z_ours']:.2f} | {r['z_lower_pct']:.1f} % "
+            f"[{r['z_lower_ci'][0]:.1f}, {r['z_lower_ci'][1]:.1f}] | {r['agl_bc']:.2f} / {r['agl_ours']:.2f} | "
+            f"{r['agl_lower_pct']:.1f} % [{r['agl_lower_ci'][0]:.1f}, {r['agl_lower_ci'][1]:.1f}] | "
+            f"{r['length_ratio']:.2f} | {r['end_bc']:.1f} / {r['end_ours']:.1f} | {r['free_bc']} / {r['free_ours']} "
+            f"of {r['pairs']} | {r['abs_rel']:.3f} / {r['delta']:.3f} / {r['depth_m']:.1f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    (args.root / f"table-{args.set}.md").write_text(text)
+    if not values:
+        return
+    fig, axes = plt.subplots(1, 3, figsize=(13, 0.5 * len(names) + 1.8), sharey=True)
+    y = np.arange(len(names))[::-1]
+    for ax, key, ci, title, target in ((axes[0], "z_lower_pct", "z_lower_ci", "planned z: ours lower than BC (%)", 20),
+                                       (axes[1], "agl_lower_pct", "agl_lower_ci",
+                                        "height above terrain: ours lower (%)", 30),
+                                       (axes[2], "length_ratio", None, "length ours / BC", None)):
+        v = np.array([r[key] for r in values])
+        err = None if ci is None else np.abs(np.array([r[ci] for r in values]).T - v)
+        ax.barh(y, v, xerr=err, color="#d62728", alpha=0.8, capsize=3)
+        if target is not None:
+            ax.axvline(target, color="k", ls="--", lw=1, label=f"target {target} %")
+            ax.legend(fontsize=8)
+        else:
+            ax.axvspan(0.9, 1.1, color="0.85", label="target 0.9-1.1")
+            ax.legend(fontsize=8)
+        ax.set_title(title, fontsize=9)
+    axes[0].set_yticks(y, names)
+    fig.suptitle(f"lite study, {values[0]['pairs']} pairs ({args.set}); bars: paired 95 % bootstrap intervals",
+                 fontsize=10, y=1.04)
+    fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", choices=("train", "evaluate", "table"))
+    parser.add_argument("rows", nargs="*", help=f"rows: {', '.join(ROWS)}")
+    parser.add_argument("--data", type=Path, default=Path("runs/data600"))
+    parser.add_argument("--root", type=Path, default=Path("runs/study"))
+    parser.add_argument("--set", default="table1", choices=sorted(EVAL_SETS))
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    unknown = set(args.rows) - set(ROWS)
+    if unknown:
+        parser.error(f"unknown rows {', '.join(sorted(unknown))}: choose from {', '.join(ROWS)}")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if args.command == "table":
+        table(args)
+        return
+    for name in args.rows:
+        (train_row if args.command == "train" else evaluate_row)(name, args)
+
+
+if __name__ == "__main__":
+    main()
