@@ -398,12 +398,18 @@ class PlanningService:
             pool = self._expert_pool
             if pool is None:
                 raise RequestError(SHUTTING_DOWN, 503)
+            wait_s = job.timeout_s + EXPERT_GRACE_S
+            deadline = time.monotonic() + wait_s
             future = pool.submit(_run_expert, start, goal, job.timeout_s, job.seed, job.observers)
+        finished: list[float] = []  # when the worker answered: this thread may look only later
+        future.add_done_callback(lambda _: finished.append(time.monotonic()))
         try:
-            path = future.result(timeout=job.timeout_s + EXPERT_GRACE_S)
+            path = future.result(timeout=wait_s)
+            if finished and finished[0] > deadline:
+                raise cf.TimeoutError
         except cf.TimeoutError:
             future.cancel()
-            raise RequestError(f"expert timed out after {job.timeout_s + EXPERT_GRACE_S:g} s "
+            raise RequestError(f"expert timed out after {wait_s:g} s "
                                "(other expert requests may be ahead of it)", 504) from None
         except (cf.process.BrokenProcessPool, cf.CancelledError):
             if self.closed:  # close() ended the workers under this request

@@ -3,6 +3,7 @@
     .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...]     # train a row's policies
     .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem]
     .venv/bin/python tests/bench/study_lite.py table                  # the ablation table (markdown) and figure
+    .venv/bin/python tests/bench/study_lite.py reproductions          # the three lite reproductions: mean, range
 
 Every row trains on one deterministic dataset (``noe collect ... --expert-iterations 2000
 --sample-step-m 2.5``, collected once: ``--data``), seen through a view that keeps its first
@@ -85,6 +86,11 @@ ROWS: dict[str, Row] = {
     "aug": Row("+ colour jitter 0.2, pose noise 0.02 rad", train={**STAGED, "colour_jitter": 0.2,
                                                                    "pose_noise_rad": 0.02}, depth_from="depth"),
 }
+REPRODUCTIONS = ("lite0", "lite1", "lite2")
+"""``noe reproduce --preset lite --run-seed N --out runs/repro/seedN`` for N = 0, 1, 2: the final recipe,
+three independent runs (collection and training seeded by N)."""
+for _n, _name in enumerate(REPRODUCTIONS):
+    ROWS[_name] = Row(f"noe reproduce --preset lite --run-seed {_n}", checkpoints=f"runs/repro/seed{_n}")
 
 
 def data_view(root: Path, trajectories: int, thin: int):
@@ -246,9 +252,36 @@ def table(args: argparse.Namespace) -> None:
     fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
 
 
+def reproductions(args: argparse.Namespace) -> None:
+    """Per evaluation set, the mean and the range over the reproductions (markdown, stdout and
+    ``reproductions.md``): what the lite recipe gives, run to run."""
+    keys = (("planned z: ours lower than BC (%)", "z_lower_pct", 1), ("above terrain: ours lower (%)", "agl_lower_pct", 1),
+            ("length ours / BC", "length_ratio", 2), ("end to goal, ours (m)", "end_ours", 1),
+            ("end to goal, BC (m)", "end_bc", 1), ("collision-free ours", "free_ours", 1),
+            ("collision-free BC", "free_bc", 1), ("depth AbsRel", "abs_rel", 3), ("depth δ<1.25", "delta", 3),
+            ("depth error (m)", "depth_m", 1))
+    lines = []
+    for set_name, spec in EVAL_SETS.items():
+        found = [(name, row_summary(json.loads(p.read_text()))) for name in REPRODUCTIONS
+                 if (p := args.root / name / f"eval-{set_name}" / "results.json").is_file()]
+        if not found:
+            continue
+        lines += [f"\n{set_name} ({spec['pairs']} pairs, seed {spec['seed']}, "
+                  f"terrain {spec['terrain'] or 'default'}), {len(found)} reproductions:\n",
+                  "| metric | " + " | ".join(n for n, _ in found) + " | mean | range |",
+                  "|" + " --- |" * (len(found) + 3)]
+        for label, key, digits in keys:
+            v = np.array([r[key] for _, r in found], dtype=float)
+            cells = " | ".join(f"{x:.{digits}f}" for x in v)
+            lines.append(f"| {label} | {cells} | {v.mean():.{digits}f} | {v.min():.{digits}f} to {v.max():.{digits}f} |")
+    text = "\n".join(lines).lstrip() + "\n"
+    print(text)
+    (args.root / "reproductions.md").write_text(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("train", "evaluate", "table"))
+    parser.add_argument("command", choices=("train", "evaluate", "table", "reproductions"))
     parser.add_argument("rows", nargs="*", help=f"rows: {', '.join(ROWS)}")
     parser.add_argument("--data", type=Path, default=Path("runs/data600"))
     parser.add_argument("--root", type=Path, default=Path("runs/study"))
@@ -261,8 +294,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
-    if args.command == "table":
-        table(args)
+    if args.command in ("table", "reproductions"):
+        (table if args.command == "table" else reproductions)(args)
         return
     for name in args.rows:
         (train_row if args.command == "train" else evaluate_row)(name, args)

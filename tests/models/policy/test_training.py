@@ -314,7 +314,8 @@ def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
 
     import noe
 
-    args = ["train", "--data", str(real_data), "--method", "ours", "--epochs", "3", "--threads", "1", "--quiet"]
+    args = ["train", "--data", str(real_data), "--method", "ours", "--depth-epochs", "1", "--epochs", "2", "--threads", "1",
+            "--quiet"]  # killed after the depth stage: the joint stage resumes from it
     straight = tmp_path / "straight.pt"
     assert noe.main([*args, "--out", str(straight)]) == 0
     out = tmp_path / "killed.pt"
