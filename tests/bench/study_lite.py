@@ -180,7 +180,8 @@ def evaluate_row(name: str, args: argparse.Namespace) -> None:
         policies = {"bc": args.root / (row.bc_from or name) / "bc.pt", "ours": args.root / name / "ours.pt"}
     t0 = time.perf_counter()
     doc = evaluate_to_dir(emap, policies, args.root / name / f"eval-{args.set}", pairs=spec["pairs"],
-                          seed=spec["seed"], expert_time_s=10.0, expert_cache=args.root / "expert_cache.json")
+                          seed=spec["seed"], expert_time_s=10.0, expert_cache=args.root / "expert_cache.json",
+                          workers=args.workers)
     c = doc["ours_vs_bc"]
     print(f"study: {name} on {args.set} in {time.perf_counter() - t0:.0f} s: planned z "
           f"{c['planned_z']['lower_pct']:.1f} % lower, AGL {c['height_above_terrain']['lower_pct']:.1f} % lower, "
@@ -287,6 +288,7 @@ def main() -> None:
     parser.add_argument("--root", type=Path, default=Path("runs/study"))
     parser.add_argument("--set", default="table1", choices=sorted(EVAL_SETS))
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2, help="processes planning the expert's pairs on a cache miss")
     args = parser.parse_args()
     unknown = set(args.rows) - set(ROWS)
     if unknown:

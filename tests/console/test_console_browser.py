@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from waiting import wait_for
 
 from console.app import NoeConsole
 from console.paths import PLANNER_COLORS, PLANNER_LABELS
@@ -42,14 +43,6 @@ VIEWPORT = {"width": 1280, "height": 800}
 EXPERT_TIME_S = 1.5
 
 
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    """Poll ``predicate`` (a liveness wait, not a timed assertion)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.25)
-    raise AssertionError(f"gave up waiting for {what}")
 
 
 def ridge_terrain() -> ElevationMap:

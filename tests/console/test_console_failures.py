@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 import noe
 from console.app import NoeConsole
@@ -28,13 +29,6 @@ REPO = Path(__file__).resolve().parents[2]
 EXPERT_TIME_S = 1.0
 
 
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.25)
-    raise AssertionError(f"gave up waiting for {what}")
 
 
 def healthy(port: int) -> bool:

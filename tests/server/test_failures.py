@@ -14,6 +14,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from server.client import NoeClient, ServerError
 from server.flight import MAX_FLIGHTS, FlightManager
@@ -51,13 +52,6 @@ def expert_workers() -> set[int]:
     return pids
 
 
-def wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"gave up waiting for {what}")
 
 
 def post_plan(url: str, request: PlanRequest) -> tuple[int, bytes]:
@@ -91,7 +85,7 @@ LONG_EXPERT = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 90.0
 def expert_service(small_terrain: ElevationMap):
     """A service with the expert only, of its own: these tests end its workers."""
     with PlanningService(small_terrain) as svc:
-        wait_for(lambda: len(expert_workers()) == 1, 60.0, "the expert worker to start")
+        wait_for(lambda: len(expert_workers()) == 1, 60.0, "the expert worker to start", interval_s=0.05)
         yield svc
 
 
@@ -105,7 +99,8 @@ def test_a_crashed_expert_worker_is_an_error_reply_and_the_pool_restarts(expert_
         thread.join(30)
         status, body = out["value"]
         assert status == 500 and "the expert worker crashed; it has been restarted" in ErrorReply.from_json(body).error
-        wait_for(lambda: len(expert_workers()) == 1 and worker not in expert_workers(), 60.0, "a new worker")
+        wait_for(lambda: len(expert_workers()) == 1 and worker not in expert_workers(), 60.0, "a new worker",
+                 interval_s=0.05)
         status, body = post_plan(http.url, PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0),
                                                        timeout_s=1.0))
         assert status == 200 and PlanReply.from_json(body).feasible
@@ -169,7 +164,8 @@ def test_too_many_flights_are_refused_and_shutdown_ends_every_flight_mid_air(ser
         with pytest.raises(RequestError, match=f"{MAX_FLIGHTS} vehicles are flying already") as refused:
             manager.start(slow)
         assert refused.value.status == 503
-        wait_for(lambda: all(len(recorder.poses.get(v, [])) > 2 for v in vehicles), 60.0, "every flight to move")
+        wait_for(lambda: all(len(recorder.poses.get(v, [])) > 2 for v in vehicles), 60.0, "every flight to move",
+                 interval_s=0.05)
         assert not recorder.ends()
     finally:
         manager.close()
@@ -193,7 +189,7 @@ def test_a_flight_whose_plan_fails_ends_saying_why(service, request_: FlightRequ
     manager = FlightManager(service, recorder)
     try:
         vehicle = manager.start(request_)
-        wait_for(lambda: vehicle in recorder.ends(), 60.0, "the flight to end")
+        wait_for(lambda: vehicle in recorder.ends(), 60.0, "the flight to end", interval_s=0.05)
     finally:
         manager.close()
     assert recorder.ends()[vehicle].startswith(reason), recorder.ends()[vehicle]
