@@ -8,6 +8,7 @@ if there is one, alone: they use a project name of their own and free ports).
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import subprocess
 import tempfile
@@ -48,9 +49,16 @@ def free_port_env(project: str) -> dict[str, str]:
 
 
 def run_up(env: dict[str, str], *, as_nobody: bool = False) -> subprocess.CompletedProcess[str]:
-    prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"] if as_nobody and os.getuid() == 0 else []
-    return subprocess.run([*prefix, "bash", str(STACK), "up"], env={**os.environ, **env}, capture_output=True,
-                          text=True, timeout=120)
+    """``stack.sh up``; ``as_nobody`` (when root) as user 65534, from a copy of ``docker/`` that user
+    can reach (a checkout under a private directory, such as a fresh ``mktemp -d``, is not)."""
+    if not (as_nobody and os.getuid() == 0):
+        return subprocess.run(["bash", str(STACK), "up"], env={**os.environ, **env}, capture_output=True,
+                              text=True, timeout=120)
+    with tempfile.TemporaryDirectory() as tmp:
+        os.chmod(tmp, 0o755)
+        stack = Path(shutil.copytree(DOCKER, Path(tmp) / "docker")) / "stack.sh"
+        return subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "bash", str(stack), "up"],
+                              env={**os.environ, **env}, capture_output=True, text=True, timeout=120)
 
 
 def project_containers(project: str) -> str:
