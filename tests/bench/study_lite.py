@@ -242,9 +242,10 @@ def table(args: argparse.Namespace) -> None:
         ax.barh(y, v, xerr=err, color="#d62728", alpha=0.8, capsize=3)
         if target is not None:
             ax.axvline(target, color="k", ls="--", lw=1, label=f"target {target} %")
+            ax.set_xlim(right=max(target * 1.15, ax.get_xlim()[1]))
             ax.legend(fontsize=8)
         else:
-            ax.axvspan(0.9, 1.1, color="0.85", label="target 0.9-1.1")
+            ax.axvspan(0.9, 1.1, color="0.85", label="target 0.9-1.1", zorder=0)
             ax.legend(fontsize=8)
         ax.set_title(title, fontsize=9)
     axes[0].set_yticks(y, names)
