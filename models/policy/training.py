@@ -366,8 +366,8 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         model.depth.load_state_dict({k[len("depth."):]: v for k, v in source["model"].items() if k.startswith("depth.")})
         history = [dict(row) for row in source["history"][: tc.depth_epochs]]
         scheduler.last_epoch = tc.depth_epochs * steps_per_epoch  # the joint stage starts at factor 1, as the lr is
-    # A frozen depth branch leaves parameters without gradients, which DDP must be told to expect.
-    net = nn.parallel.DistributedDataParallel(model, find_unused_parameters=tc.depth_epochs > 0) if world > 1 else model
+    net: nn.Module = model
+    wrapped_frozen: bool | None = None
     terrain = LossTerrain.of(dataset.terrain, device)  # type: ignore[attr-defined]  # likewise
     ckpt = {"config": config, "method": method, "terrain_id": terrain_id, "dataset_id": dataset_id,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(),
@@ -376,6 +376,10 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         depth_stage = epoch < tc.depth_epochs
         frozen = tc.depth_epochs > 0 and not depth_stage
         set_depth_frozen(model, frozen)
+        if world > 1 and wrapped_frozen != frozen:
+            # DDP registers the parameters that require gradients when it is built: built again once
+            # the depth branch is frozen, so that its parameters are left out of the all-reduce.
+            net, wrapped_frozen = nn.parallel.DistributedDataParallel(model), frozen
         if frozen and tc.colour_jitter == 0 and not isinstance(train_set.dataset, WithDepth):
             with_depth = WithDepth(dataset, predict_depth(model, dataset, tc.batch_size, device))
             train_set, val_set = Subset(with_depth, train_idx), Subset(with_depth, val_idx)

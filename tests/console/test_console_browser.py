@@ -17,13 +17,12 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
-from waiting import wait_for
+from waiting import healthy, wait_for
 
 from console.app import NoeConsole
 from console.paths import PLANNER_COLORS, PLANNER_LABELS
@@ -53,14 +52,6 @@ def ridge_terrain() -> ElevationMap:
     z += 20 * np.exp(-((X - 140) ** 2 + (Y - 60) ** 2) / (2 * 18**2))
     z += 12 * np.exp(-((X - 100) ** 2) / (2 * 8**2) - ((Y - 100) / 55) ** 4)
     return ElevationMap(z.astype(np.float32), 2.0)
-
-
-def healthy(port: int) -> bool:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1.0) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 @pytest.fixture(scope="module")

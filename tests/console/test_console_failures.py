@@ -12,12 +12,11 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-from waiting import wait_for
+from waiting import healthy, wait_for
 
 import noe
 from console.app import NoeConsole
@@ -29,14 +28,6 @@ REPO = Path(__file__).resolve().parents[2]
 EXPERT_TIME_S = 1.0
 
 
-
-
-def healthy(port: int) -> bool:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1.0) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 def start_server(root: Path, free_port, env: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
