@@ -131,9 +131,11 @@ class PlannedPath:
     def metrics(self, emap: ElevationMap, observers: tuple[Observer, ...] = ()) -> PathMetrics:
         return path_metrics(self.positions, emap, observers)
 
-    def to_json(self, emap: ElevationMap, observers: tuple[Observer, ...] = ()) -> dict[str, Any]:
-        """The ``path.json`` form of docs/CONVENTIONS.md (``reason`` added when infeasible, ``exposure`` with observers)."""
-        m = self.metrics(emap, observers)
+    def to_json(self, emap: ElevationMap, observers: tuple[Observer, ...] = (),
+                metrics: PathMetrics | None = None) -> dict[str, Any]:
+        """The ``path.json`` form of docs/CONVENTIONS.md (``reason`` added when infeasible, ``exposure`` with
+        observers); ``metrics``: this path's :meth:`metrics` on ``emap`` with ``observers``, if already measured."""
+        m = metrics or self.metrics(emap, observers)
         out: dict[str, Any] = {
             "planner": self.planner,
             "feasible": bool(self.feasible),

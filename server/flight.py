@@ -150,8 +150,8 @@ class _Flight:
         run = rollout.start(self.position, self.job.goal)
         for step in run:
             result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
-                                   step.raw, [step], step.final)
-            self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path,
+                                   step.raw, [step], step.final, check=step.check)
+            self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path, check=result.check,
                                              **service.rollout_extras(result, "rollout", guard)))
             if step.crashed or not step.safe and guard != "none":
                 return self._hold(f"no safe plan: step {step.index + 1} {step.check.unsafe_reason()}")

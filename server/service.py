@@ -44,7 +44,7 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from models.config import PRESETS, ExpertConfig
-from models.expert.verification import verify_path
+from models.expert.verification import PathVerification, verify_path
 from models.flight import PlanAt, Repairs, Rollout, RolloutConfig, RolloutResult, RolloutStep
 from models.path import PlannedPath, Waypoint
 from models.policy.inference import BACKENDS, PolicyBackend, PolicyPlanner
@@ -472,7 +472,7 @@ class PlanningService:
         if first_done and first_done[0] > deadline:
             raise RequestError(f"{job.planner} plan timed out after {job.timeout_s:g} s", 504)
         result.path.planning_time_s = time.perf_counter() - t0
-        return self.reply_for(request_id, result.path, observers=job.observers,
+        return self.reply_for(request_id, result.path, observers=job.observers, check=result.check,
                               **self.rollout_extras(result, job.mode, job.guard, images=job.include_images))
 
     def rollout_extras(self, result: RolloutResult, mode: Mode, guard: GuardName, *,
@@ -502,20 +502,21 @@ class PlanningService:
                           encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)
 
     def reply_for(self, request_id: str, path: PlannedPath, observers: tuple[Observer, ...] = (),
-                  **extra: Any) -> PlanReply:
+                  check: PathVerification | None = None, **extra: Any) -> PlanReply:
         """The wire form of a planner's answer, with its metrics (exposure to ``observers``) on this terrain.
 
         ``feasible`` is the independent dense check's verdict on the path (inside the map, above the
         terrain, within the vehicle's limits) and the planner's own (the expert's band, a rollout
-        reaching its goal); ``reason`` names the planner's failure, or the check's first one and where."""
-        doc = path.to_json(self.emap, observers)
-        metrics = path.metrics(self.emap)
+        reaching its goal); ``reason`` names the planner's failure, or the check's first one and where.
+        ``check``: that verification of ``path``, where its planner already made it (a rollout's)."""
+        metrics = path.metrics(self.emap, observers)
+        doc = path.to_json(self.emap, observers, metrics)
         mean_agl = metrics.mean_agl_m if np.isfinite(metrics.mean_agl_m) else None
         if observers:
             extra["exposure"] = ExposureReply(**doc["exposure"])
         feasible, reason, between = path.feasible and len(path.positions) >= 2, path.reason, None
         if len(path.positions) >= 2:
-            check = verify_path(path.positions, self.emap, self.expert_config, self.layers)
+            check = check or verify_path(path.positions, self.emap, self.expert_config, self.layers)
             between = check.between_layers
             if not check.safe:
                 feasible = False

@@ -86,13 +86,12 @@ def cpu_seconds() -> float:
 
 
 def _stage(name: str, done: bool, run: Callable[[], Any], timings: dict[str, float],
-           cpu: dict[str, float] | None = None) -> None:
+           cpu: dict[str, float]) -> None:
     """Run one stage unless ``done``; its wall time goes to ``timings``, its CPU time to ``cpu``.
 
     On a shared machine the wall time depends on the others' load; the CPU time (about the wall
     time the stage would take on idle cores, divided by how many it keeps busy) does not.
     """
-    cpu = {} if cpu is None else cpu
     if done:
         print(f"noe reproduce: {name}: output exists, skipped", file=sys.stderr)
         timings[name] = cpu[name] = 0.0

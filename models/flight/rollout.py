@@ -168,6 +168,9 @@ class RolloutResult:
     """It ended at the goal."""
     repairs: Repairs = field(default_factory=Repairs)
     """What the guard changed, over all steps."""
+    check: PathVerification | None = None
+    """The independent check of ``path`` (None for a path of one point): a single step's own check,
+    else the joined path's, so that whoever answers with the path need not verify it again."""
 
     @property
     def plans(self) -> int:
@@ -224,9 +227,18 @@ class Rollout:
         raw = np.vstack([start[None]] + [s.raw[1:] for s in steps])
         repairs = sum((s.repairs for s in steps), Repairs())
         feasible = run.reached_goal or (bool(steps) and steps[-1].index == 0 and not run.reason)
-        path = PlannedPath(self.name, feasible and all(s.safe for s in steps), np.vstack(positions), np.vstack(quaternions),
+        joined = np.vstack(positions)
+        path = PlannedPath(self.name, feasible and all(s.safe for s in steps), joined, np.vstack(quaternions),
                            elapsed_s, "" if feasible else run.reason)
-        return RolloutResult(path, raw, steps, run.reached_goal, repairs)
+        return RolloutResult(path, raw, steps, run.reached_goal, repairs, self._verified(joined, steps))
+
+    def _verified(self, joined: np.ndarray, steps: list[RolloutStep]) -> PathVerification | None:
+        """The check of the joined path: the one step's own when it is that path (a single plan)."""
+        if len(joined) < 2:
+            return None
+        if len(steps) == 1 and np.array_equal(steps[0].positions, joined):
+            return steps[0].check
+        return verify_path(joined, self.emap, self.expert, self.layers)
 
     # -- steps ------------------------------------------------------------------------------
 

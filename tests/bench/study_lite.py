@@ -89,8 +89,8 @@ ROWS: dict[str, Row] = {
 REPRODUCTIONS = ("lite0", "lite1", "lite2")
 """``noe reproduce --preset lite --run-seed N --out runs/repro/seedN`` for N = 0, 1, 2: the final recipe,
 three independent runs (collection and training seeded by N)."""
-for _n, _name in enumerate(REPRODUCTIONS):
-    ROWS[_name] = Row(f"noe reproduce --preset lite --run-seed {_n}", checkpoints=f"runs/repro/seed{_n}")
+ROWS |= {name: Row(f"noe reproduce --preset lite --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
+         for n, name in enumerate(REPRODUCTIONS)}
 
 
 def data_view(root: Path, trajectories: int, thin: int):
