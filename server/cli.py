@@ -38,6 +38,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--render-workers", type=int,
                    help="renderer processes, one GL context each (default: one per core; 0 renders in the "
                         "server process, one at a time, as before the render pool)")
+    p.add_argument("--render-threads", type=_render_threads,
+                   help="llvmpipe threads per renderer process (default 0: each draws in its own thread, "
+                        "the pool already runs one per core; auto: llvmpipe's own, for a machine shared with heavy jobs)")
     p.add_argument("--policy-workers", type=int, help="policy threads (default: two per renderer process)")
     p.add_argument("--render", choices=("subpixel", "training", "full"),
                    help="policy cameras' mesh detail: subpixel (default: within a pixel of the map), "
@@ -46,6 +49,18 @@ def register(subparsers: Any) -> None:
                    help="what runs the policies: onnx (default: onnxruntime on the checkpoints' ONNX exports, "
                         "no torch needed) or torch")
     p.set_defaults(func=run_serve)
+
+
+def _render_threads(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer or 'auto', got {text!r}")
+    return value
 
 
 def build_service(settings: Any) -> Any:
@@ -58,6 +73,7 @@ def build_service(settings: Any) -> Any:
     policies: dict[str, str | Path] = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
     return PlanningService(emap, policies=policies, expert_workers=settings.expert_workers,
                            policy_workers=settings.policy_workers, render_workers=settings.render_workers,
+                           render_threads=None if settings.render_threads == "auto" else settings.render_threads,
                            prefix=settings.zenoh.prefix, render_mode=settings.render,
                            policy_backend=settings.policy_backend)
 
@@ -87,7 +103,8 @@ def run_serve(args: argparse.Namespace) -> int:
         args.config, mode=args.mode, prefix=args.prefix, http_host=args.http_host, http_port=args.http_port,
         listen=tuple(args.listen) if args.listen else None, connect=tuple(args.connect) if args.connect else None,
         terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
-        policy_workers=args.policy_workers, render_workers=args.render_workers, render=args.render,
+        policy_workers=args.policy_workers, render_workers=args.render_workers,
+        render_threads=args.render_threads, render=args.render,
         policy_backend=args.policy_backend)
     from .http_transport import HttpServer
     from .zenoh_transport import ZenohServer

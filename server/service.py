@@ -145,10 +145,12 @@ class PlanningService:
 
     def __init__(self, emap: ElevationMap, *, expert: ExpertConfig | None = None,
                  policies: dict[str, str | Path] | None = None, expert_workers: int = 1,
-                 policy_workers: int | None = None, render_workers: int | None = None, prefix: str = "noe",
+                 policy_workers: int | None = None, render_workers: int | None = None,
+                 render_threads: int | None = 0, prefix: str = "noe",
                  render_mode: RenderMode = "subpixel", policy_backend: PolicyBackend = "onnx") -> None:
         """``render_workers``: renderer processes per camera (``None``: one per core; 0: render in
-        this process, one at a time). ``policy_workers``: policy threads (``None``: two per renderer
+        this process, one at a time); ``render_threads``: llvmpipe's threads in each (0: none beside
+        the renderer's own; ``None``: llvmpipe's default). ``policy_workers``: policy threads (``None``: two per renderer
         process, at least 2, so that every renderer has the next job waiting)."""
         if policy_backend not in BACKENDS:
             raise NoeError(f"policy backend must be onnx or torch, got {policy_backend!r}")
@@ -181,6 +183,8 @@ class PlanningService:
         self._start_expert_pool()
         self.render_workers = default_workers() if render_workers is None else render_workers
         """Renderer processes per camera (0: policies render in this process, one at a time)."""
+        self.render_threads = render_threads
+        """llvmpipe threads per renderer process (``terrains.render_pool.RenderPool``)."""
         self._renderers = self._start_renderers(self.render_workers)
         """One renderer (pool) per camera configuration of the loaded policies."""
         self._policy_workers = policy_workers or max(2, 2 * self.render_workers)
@@ -224,7 +228,8 @@ class PlanningService:
             for policy in self.policies.values():
                 camera = policy.config.camera
                 if camera not in renderers:
-                    renderers[camera] = make_renderer(self.emap, camera, lod_pixels=self.lod_pixels, workers=workers)
+                    renderers[camera] = make_renderer(self.emap, camera, lod_pixels=self.lod_pixels, workers=workers,
+                                                      render_threads=self.render_threads)
         except BaseException:
             for renderer in renderers.values():
                 renderer.close()

@@ -22,6 +22,7 @@ A ``noe.toml`` for ``noe serve --config``::
     ours = "models/checkpoints/ours.pt"
     expert_workers = 1
     render_workers = 2                   # renderer processes; default one per core; 0 renders in the server process
+    render_threads = 0                   # llvmpipe threads per renderer process; 0 draws in its own thread; "auto": llvmpipe's
     policy_workers = 4                   # policy threads; default two per renderer process
     render = "subpixel"                  # subpixel | training | full
     policy_backend = "onnx"              # onnx (onnxruntime, no torch) | torch
@@ -110,6 +111,10 @@ class ServerSettings:
     render_workers: int | None = None
     """Renderer processes (``terrains.render_pool``); ``None``: one per core; 0: render in the server
     process, one at a time (the configuration before the pool, kept for comparison)."""
+    render_threads: int | Literal["auto"] = 0
+    """llvmpipe's rasteriser threads per renderer process: 0 draws in the renderer's own thread (the
+    pool already runs one process per core); ``"auto"``: llvmpipe's default, one per core, for a
+    machine shared with heavy jobs (``terrains.render_pool``)."""
     policy_workers: int | None = None
     """Threads that run the policies (rendering through the renderers); ``None``: two per renderer process."""
     render: Literal["subpixel", "training", "full"] = "subpixel"
@@ -124,6 +129,8 @@ class ServerSettings:
             raise NoeError(f"render must be subpixel, training or full, got {self.render!r}")
         if self.policy_backend not in ("onnx", "torch"):
             raise NoeError(f"policy_backend must be onnx or torch, got {self.policy_backend!r}")
+        if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
+            raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
         for name, least in (("expert_workers", 1), ("policy_workers", 1), ("render_workers", 0)):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value < least):

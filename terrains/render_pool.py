@@ -12,10 +12,14 @@ waits in line at most its ``timeout_s``; one that a renderer does not answer in
 ``RENDER_TIMEOUT_S`` takes the renderer for hung (killed, replaced).
 
 The images are those of a :class:`TerrainRenderer` in the calling process, pixel for pixel
-(tested): the same scene, the same code, the same rasteriser. llvmpipe keeps its own rasteriser
-threads in each process (``LP_NUM_THREADS`` is inherited, not set): on a quiet machine one
-thread per process renders 15 % faster, but on a shared one a process of one thread gets a
-third of the CPU share of one with three, and renders 3-4x slower (measured at a load of 18).
+(tested): the same scene, the same code, the same rasteriser. llvmpipe would start its own
+rasteriser threads in each process, one per core; the pool already runs one process per core,
+so by default (``render_threads=0``, llvmpipe's ``LP_NUM_THREADS``) each renderer draws in
+its own thread instead: on a quiet 2-core machine a render takes 10 % less CPU (the same
+pixels), and the threads of two processes no longer contend for the same two cores. On a
+machine shared with heavy jobs a process of one thread gets a smaller share of the CPU than one
+of three (renders were 3-4x slower at a load of 18); ``render_threads=None`` keeps
+llvmpipe's own choice for such a machine.
 
 Failure and shutdown:
 
@@ -88,14 +92,14 @@ def default_workers() -> int:
 
 
 def make_renderer(emap: ElevationMap, camera: CameraConfig, *, lod_pixels: float = LOD_PIXELS,
-                  workers: int | None = None) -> Renderer:
+                  workers: int | None = None, render_threads: int | None = 0) -> Renderer:
     """A :class:`RenderPool` of ``workers`` processes (``None``: one per core), or with 0 a
-    :class:`SerialRenderer` in this process."""
+    :class:`SerialRenderer` in this process (which keeps the process's llvmpipe threads)."""
     if workers is not None and workers < 0:
         raise NoeError(f"render workers must be 0 (render in this process) or more, got {workers}")
     if workers == 0:
         return SerialRenderer(emap, camera, lod_pixels=lod_pixels)
-    return RenderPool(emap, camera, lod_pixels=lod_pixels, workers=workers)
+    return RenderPool(emap, camera, lod_pixels=lod_pixels, workers=workers, render_threads=render_threads)
 
 
 @dataclass
@@ -112,10 +116,16 @@ class RenderPool:
     """``workers`` renderer processes over one terrain and camera; :meth:`render` from any thread."""
 
     def __init__(self, emap: ElevationMap, camera: CameraConfig, *, lod_pixels: float = LOD_PIXELS,
-                 workers: int | None = None) -> None:
+                 workers: int | None = None, render_threads: int | None = 0) -> None:
+        """``render_threads``: llvmpipe's threads per renderer process (0: it draws in the
+        renderer's own thread; ``None``: llvmpipe's default, one per core, or ``LP_NUM_THREADS``)."""
         count = default_workers() if workers is None else int(workers)
         if count < 1:
             raise NoeError(f"a render pool needs at least one worker, got {count}")
+        if render_threads is not None and not (isinstance(render_threads, int) and render_threads >= 0):
+            raise NoeError(f"render_threads must be None or a non-negative integer, got {render_threads!r}")
+        self.render_threads = render_threads
+        """llvmpipe threads in each renderer process (``None``: llvmpipe's choice)."""
         if not lod_pixels >= 0:
             raise NoeError(f"lod_pixels must be non-negative, got {lod_pixels!r}")
         self.emap = emap
@@ -207,7 +217,7 @@ class RenderPool:
         parent, child = self._ctx.Pipe(duplex=True)
         process = self._ctx.Process(target=_serve, name="noe-render", daemon=True,
                                     args=(child, self._elevations, self.emap.resolution_m, self.camera,
-                                          self.lod_pixels))
+                                          self.lod_pixels, self.render_threads))
         process.start()
         child.close()
         worker = _Worker(process, parent)
@@ -329,9 +339,11 @@ def _exit_reason(process: Any) -> str:
 
 
 def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, camera: CameraConfig,
-           lod_pixels: float) -> None:
+           lod_pixels: float, render_threads: int | None) -> None:
     """A renderer process: build one renderer, then answer poses until told to stop or orphaned."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the parent decides
+    if render_threads is not None:  # llvmpipe reads it when the first GL context is made, below
+        os.environ["LP_NUM_THREADS"] = str(render_threads)
     try:
         renderer = TerrainRenderer(ElevationMap(elevations, resolution_m), camera, lod_pixels=lod_pixels)
     except Exception as exc:  # noqa: BLE001 (reported to the parent, which raises it)

@@ -2,7 +2,8 @@
 
     .venv/bin/python tests/bench/bench_server.py                       # about 12 minutes on 2 cores
     .venv/bin/python tests/bench/bench_server.py --seconds 5 --rounds 2 --long-seconds 20   # quicker
-    .venv/bin/python tests/bench/bench_server.py --ablations           # also torch + pool, ONNX + one renderer
+    .venv/bin/python tests/bench/bench_server.py --ablations           # also torch + pool, ONNX + one renderer,
+                                                                       # the pool with llvmpipe's own threads
 
 Measured in one run, on the embedded default terrain (820 m at 1 m) with the shipped ``ours``
 checkpoint (and its shipped ONNX export), every server a real ``noe serve`` subprocess and
@@ -266,6 +267,7 @@ def configurations(pt: Path, ablations: bool) -> dict[str, list[str]]:
     if ablations:
         configs["torch, render pool"] = policy("torch")
         configs["ONNX, 1 renderer"] = policy("onnx") + today
+        configs["ONNX, pool, llvmpipe threads"] = policy("onnx") + ["--render-threads", "auto"]
     return configs
 
 
@@ -307,7 +309,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the rows")
     parser.add_argument("--long-seconds", type=float, default=60.0, help="seconds of the 16-client rows")
     parser.add_argument("--renders", type=int, default=20, help="poses for the render comparisons")
-    parser.add_argument("--ablations", action="store_true", help="also torch + pool and ONNX + one renderer")
+    parser.add_argument("--ablations", action="store_true", help="also torch + pool, ONNX + one renderer, and the pool with llvmpipe's threads")
     args = parser.parse_args()
     from models.config import PRESETS
     from server.service import SHIPPED_CHECKPOINTS

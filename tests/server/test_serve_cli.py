@@ -52,7 +52,7 @@ def test_noe_serve_subprocess(tmp_path: Path, small_terrain: ElevationMap, check
     env = {**os.environ, "MUJOCO_GL": "egl"}
     process = subprocess.Popen(
         [*NOE, "serve", "--terrain", str(terrain), "--config", str(config), "--bc", str(checkpoints["bc"]),
-         "--ours", str(checkpoints["ours"]), "--policy-workers", "1"],
+         "--ours", str(checkpoints["ours"]), "--policy-workers", "1", "--render-threads", "auto"],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
         preexec_fn=ignore_sigint if stop_signal == signal.SIGINT else None)
     lines: list[str] = []
@@ -154,3 +154,7 @@ def test_bad_serve_arguments_are_one_line_errors() -> None:
     assert result.returncode == 2
     assert result.stderr.startswith("noe: error:") and "http port must be in 0..65535" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+    result = subprocess.run([*NOE, "serve", "--render-threads", "many"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1] == ("noe serve: error: argument --render-threads: expected a "
+                                                      "non-negative integer or 'auto', got 'many'")

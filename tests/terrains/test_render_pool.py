@@ -76,6 +76,22 @@ def test_images_equal_the_single_renderer_pixel_for_pixel(pool: RenderPool, smal
         assert same(pool.render(p, q), expected)
 
 
+def test_llvmpipe_threads_change_the_processes_not_the_pixels(pool: RenderPool, small_terrain: ElevationMap,
+                                                              reference: list[CameraImages]) -> None:
+    """By default a renderer draws in its own thread (``LP_NUM_THREADS=0``); with llvmpipe's own
+    rasteriser threads the process has more threads and the images stay the same."""
+    assert pool.render_threads == 0
+    (p, q), expected = poses(small_terrain, 12)[0], reference[0]
+    with RenderPool(small_terrain, CAMERA, lod_pixels=LOD_PIXELS, workers=1, render_threads=3) as threaded:
+        assert same(threaded.render(p, q), expected)
+        (pid,) = threaded.pids
+        threads_of = len(os.listdir(f"/proc/{pid}/task"))
+    own = len(os.listdir(f"/proc/{pool.pids[0]}/task"))
+    assert threads_of >= own + 3, (threads_of, own)
+    with pytest.raises(NoeError, match="render_threads must be None or a non-negative integer"):
+        RenderPool(small_terrain, CAMERA, workers=1, render_threads=-1)
+
+
 def test_many_threads_at_once_get_their_own_images(pool: RenderPool, small_terrain: ElevationMap,
                                                   reference: list[CameraImages]) -> None:
     jobs = poses(small_terrain, 12) * 4
