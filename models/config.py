@@ -193,6 +193,11 @@ class TrainConfig:
     """L_terrain also at this many points evenly inside each straight segment of the path (vehicle
     to first waypoint, and between waypoints), so that the path as flown clears the terrain and
     not only its vertices 10 m apart. 0: the waypoints alone (the paper's)."""
+    elevation_below_weight: float = 1.0
+    """L_elevation's weight on waypoints below ``dz_des`` relative to those above it (an expectile
+    loss): 1 is the paper's squared error, which aims each waypoint at the *mean* of where the
+    terrain may be; w > 1 aims at the w / (1 + w) expectile, so a waypoint the network is unsure of
+    keeps more clearance and one it is sure of may still fly at ``dz_des``."""
     lr_schedule: Literal["linear", "cosine"] = "linear"
     """Decay of the learning rate to zero over each stage: linear (the paper's) or cosine."""
     colour_jitter: float = 0.0
@@ -204,7 +209,7 @@ class TrainConfig:
     and pitch inputs and on the heading's bearing. 0: none."""
 
     def __post_init__(self) -> None:
-        _positive(self, "epochs", "batch_size", "lr")
+        _positive(self, "epochs", "batch_size", "lr", "elevation_below_weight")
         if not 0 < self.val_fraction < 1:
             raise NoeError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.terrain_samples_per_segment < 0:

@@ -12,7 +12,9 @@
 - ``l_depth`` (L_depth): MSE of the scaled log depth image.
 - ``l_terrain`` (L_terrain): ``ReLU(Elevation(x, y) - z)``, mean over every waypoint of every mode
   (and, with ``TrainConfig.terrain_samples_per_segment``, over points inside the path's segments).
-- ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean.
+- ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean; with
+  ``TrainConfig.elevation_below_weight`` w the waypoints below ``dz_des`` count w times (an expectile
+  loss: under uncertainty a waypoint aims above ``dz_des`` by as much as it is unsure).
 
 The last two look the terrain up differentiably in x and y (``terrains.elevation_torch``,
 bilinear), so they move the waypoints' x, y as well as z, unless ``TrainConfig.stop_gradient_xy``
@@ -91,9 +93,13 @@ def l_terrain(z: Tensor, ground: Tensor) -> Tensor:
     return torch.relu(ground - z).mean()
 
 
-def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float) -> Tensor:
-    """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground."""
-    return (z - (dz_des_m + ground)).square().mean()
+def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float, below_weight: float = 1.0) -> Tensor:
+    """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground;
+    a waypoint below that height weighs ``below_weight`` times as much as one above it."""
+    error = z - (dz_des_m + ground)
+    if below_weight == 1.0:
+        return error.square().mean()
+    return (torch.where(error < 0, below_weight, 1.0) * error.square()).mean()
 
 
 def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
@@ -152,7 +158,8 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
     if method == "ours":
         stop_elevation = config.stop_gradient_xy
         stop_terrain = config.stop_gradient_xy and not config.terrain_moves_xy
-        terms["elevation"] = l_elevation(world[..., 2], ground.detach() if stop_elevation else ground, config.dz_des_m)
+        terms["elevation"] = l_elevation(world[..., 2], ground.detach() if stop_elevation else ground, config.dz_des_m,
+                                         config.elevation_below_weight)
         z, under = world[..., 2], ground
         if config.terrain_samples_per_segment:
             inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)

@@ -1,6 +1,6 @@
 """The lite training study (issue 18): which lever makes ``ours`` fly lower than BC, measured alike.
 
-    .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...]     # train a row's policies
+    .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...] [--method bc|ours]   # train a row's policies
     .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem]
     .venv/bin/python tests/bench/study_lite.py table                  # the ablation table (markdown) and figure
     .venv/bin/python tests/bench/study_lite.py reproductions          # the three lite reproductions: mean, range
@@ -14,8 +14,8 @@ plans. A row whose only change is in ``ours``' loss reuses its parent's BC (``bc
 with a depth stage takes it from the row that trained it (``depth_from``): those parts are
 identical by construction (tested in ``tests/models/policy/test_training.py``).
 
-Outputs under ``--root`` (default ``runs/study``): ``ROW/bc.pt``, ``ROW/ours.pt`` and
-``ROW/eval-SET/results.json``; ``table`` writes ``table.md`` and ``ablation.png`` there.
+Outputs under ``--root`` (default ``runs/study``): ``ROW/bc.pt``, ``ROW/ours.pt``, ``ROW/train-METHODS.json``
+and ``ROW/eval-SET/results.json``; ``table`` writes ``table.md`` and ``ablation.png`` there.
 """
 
 from __future__ import annotations
@@ -55,6 +55,9 @@ class Row:
     """Row whose BC checkpoint supplies the depth stage (default: this row's own BC)."""
     checkpoints: str | None = None
     """A directory with ready ``bc.pt`` and ``ours.pt`` to evaluate instead of training."""
+    data: str | None = None
+    """A whole dataset to train on as it is (a reproduction's, so that its BC and depth stage can be
+    shared); None: the study dataset's view (``trajectories``, ``thin``)."""
 
 
 JOINT = {"epochs": 10}
@@ -91,6 +94,24 @@ REPRODUCTIONS = ("lite0", "lite1", "lite2")
 three independent runs (collection and training seeded by N)."""
 ROWS |= {name: Row(f"noe reproduce --preset lite --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
          for n, name in enumerate(REPRODUCTIONS)}
+LITE = {"depth_epochs": 15, "epochs": 20, "stop_gradient_xy": True, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}
+"""The lite preset's training, as a row's change from ``BASE_TRAIN``."""
+REPRO_DATA = "runs/repro/seed0/dataset"
+"""Run seed 0's dataset (``noe reproduce --preset lite --run-seed 0``: 300 paths, a sample every 5 m)."""
+ROWS |= {
+    "lite0b": Row("the lite recipe trained again on run seed 0's dataset (the baseline of the rows below)",
+                  train=LITE, data=REPRO_DATA),
+    "below4": Row("lite0b + L_elevation counts waypoints below dz_des 4x (expectile 0.8)",
+                  train={**LITE, "elevation_below_weight": 4.0}, data=REPRO_DATA, bc_from="lite0b",
+                  depth_from="lite0b"),
+    "below4_dz25": Row("lite0b + below 4x, dz_des 2.5 m", train={**LITE, "elevation_below_weight": 4.0, "dz_des_m": 2.5},
+                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
+    "below4_dz15": Row("lite0b + below 4x, dz_des 1.5 m", train={**LITE, "elevation_below_weight": 4.0, "dz_des_m": 1.5},
+                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
+    "below9_dz15": Row("lite0b + below 9x (expectile 0.9), dz_des 1.5 m",
+                       train={**LITE, "elevation_below_weight": 9.0, "dz_des_m": 1.5},
+                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
+}
 
 
 def data_view(root: Path, trajectories: int, thin: int):
@@ -133,29 +154,36 @@ def row_config(view, row: Row) -> NoeConfig:
     return replace(view.config, preset="lite", policy=preset("lite").policy, train=replace(BASE_TRAIN, **row.train))
 
 
+def bc_checkpoint(name: str, args: argparse.Namespace) -> Path:
+    """Row ``name``'s BC: its ready checkpoints' or the one it trained."""
+    ready = ROWS[name].checkpoints
+    return Path(ready) / "bc.pt" if ready else args.root / name / "bc.pt"
+
+
 def train_row(name: str, args: argparse.Namespace) -> None:
+    from models.data.dataset import NoeDataset
     from models.policy.training import fit
 
     row = ROWS[name]
-    view = data_view(args.data, row.trajectories, row.thin)
+    view = NoeDataset(Path(row.data)) if row.data else data_view(args.data, row.trajectories, row.thin)
     config = row_config(view, row)
     out = args.root / name
     out.mkdir(parents=True, exist_ok=True)
     log = {"row": name, "samples": len(view), "config": config.to_dict(), "seconds": {}}
-    for method in ("bc", "ours"):
+    for method in args.methods:
         ckpt = out / f"{method}.pt"
         if method == "bc" and row.bc_from:
             log["seconds"]["bc"] = 0.0
             continue
         depth_from = None
         if config.train.depth_epochs and (method == "ours" or row.depth_from):
-            depth_from = args.root / (row.depth_from or name) / "bc.pt"
+            depth_from = bc_checkpoint(row.depth_from or name, args)
         t0 = time.perf_counter()
         fit(view, config, method=method, out=ckpt, resume=ckpt.is_file(), depth_from=depth_from)
         log["seconds"][method] = time.perf_counter() - t0
         print(f"study: {name} {method} trained in {log['seconds'][method]:.0f} s on {len(view)} samples",
               file=sys.stderr)
-    (out / "train.json").write_text(json.dumps(log, indent=1))
+    (out / f"train-{'-'.join(args.methods)}.json").write_text(json.dumps(log, indent=1))
 
 
 EVAL_SETS = {
@@ -177,7 +205,7 @@ def evaluate_row(name: str, args: argparse.Namespace) -> None:
     if row.checkpoints:
         policies = {m: Path(row.checkpoints) / f"{m}.pt" for m in ("bc", "ours")}
     else:
-        policies = {"bc": args.root / (row.bc_from or name) / "bc.pt", "ours": args.root / name / "ours.pt"}
+        policies = {"bc": bc_checkpoint(row.bc_from or name, args), "ours": args.root / name / "ours.pt"}
     t0 = time.perf_counter()
     doc = evaluate_to_dir(emap, policies, args.root / name / f"eval-{args.set}", pairs=spec["pairs"],
                           seed=spec["seed"], expert_time_s=10.0, expert_cache=args.root / "expert_cache.json",
@@ -289,11 +317,15 @@ def main() -> None:
     parser.add_argument("--root", type=Path, default=Path("runs/study"))
     parser.add_argument("--set", default="table1", choices=sorted(EVAL_SETS))
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--method", dest="methods", action="append", choices=("bc", "ours"),
+                        help="train only this method (repeatable; default both): one process per method, so "
+                             "that ours trains beside bc once bc's depth stage is done")
     parser.add_argument("--workers", type=int, default=2, help="processes planning the expert's pairs on a cache miss")
     args = parser.parse_args()
     unknown = set(args.rows) - set(ROWS)
     if unknown:
         parser.error(f"unknown rows {', '.join(sorted(unknown))}: choose from {', '.join(ROWS)}")
+    args.methods = args.methods or ["bc", "ours"]
     import torch
 
     torch.set_num_threads(args.threads)

@@ -21,6 +21,7 @@ from models.policy.losses import (
 )
 from models.policy.network import PolicyOutput
 from terrains.camera import yaw_frame_to_world as yaw_frame_to_world_np
+from terrains.errors import NoeError
 
 
 def test_relaxed_wta_matches_hand_computation():
@@ -157,6 +158,23 @@ def test_terrain_term_sees_a_ridge_between_waypoints(small_terrain):
     assert plain["terrain"].item() == 0.0 and dense["terrain"].item() > 0.0
     (grad,) = torch.autograd.grad(dense["terrain"], [out.waypoints])
     assert (grad[0, 0, :, 2] < 0).all() and grad[..., :2].abs().sum() == 0  # up, and not sideways
+
+
+def test_elevation_below_weight_counts_the_low_waypoints_more():
+    """Hand computation: errors -2 (below dz_des) and +1 (above); w = 4 gives (4 * 4 + 1) / 2, and
+    the optimum of a constant z over two equally likely grounds moves from their mean to the
+    w / (1 + w) expectile: above the mean, towards the higher ground."""
+    ground = torch.tensor([0.0, 3.0])
+    z = torch.tensor([2.0, 8.0])  # dz_des 4: errors -2 and +1
+    assert l_elevation(z, ground, 4.0).item() == pytest.approx((4 + 1) / 2)
+    assert l_elevation(z, ground, 4.0, below_weight=4.0).item() == pytest.approx((4 * 4 + 1) / 2)
+    heights = torch.linspace(0.0, 10.0, 1001)
+    best = [heights[torch.stack([l_elevation(h.expand(2), ground, 4.0, w) for h in heights]).argmin()].item()
+            for w in (1.0, 4.0)]
+    assert best[0] == pytest.approx(4.0 + 1.5, abs=6e-3)  # the mean of 4 and 7
+    assert best[1] == pytest.approx(4.0 + 3 * 4 / 5, abs=6e-3)  # expectile 0.8 of {4, 7}: 4 + 3 w / (1 + w)
+    with pytest.raises(NoeError, match="elevation_below_weight must be positive"):
+        TrainConfig(elevation_below_weight=0.0)
 
 
 def test_total_is_the_weighted_sum(small_terrain):
