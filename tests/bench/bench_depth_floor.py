@@ -1,0 +1,68 @@
+"""What depth error an image size allows: the true depth blurred by one pixel, scored like a policy.
+
+    .venv/bin/python tests/bench/bench_depth_floor.py                 # 64, 128 and 224 pixels, Table-1 starts
+    .venv/bin/python tests/bench/bench_depth_floor.py --sizes 64 96 --pairs 100 --seed 1
+
+Issue 18 asks for depth within 3 m (the paper's metric, mean |error| on terrain pixels), AbsRel <= 0.10
+and δ<1.25 >= 0.90. A network's depth is at best sharp to about a pixel, and at a ridgeline one pixel
+spans from the near slope to terrain hundreds of metres behind it. So this renders the cameras at
+each evaluation start exactly as ``noe evaluate`` does (at the start, yawed to the goal, level; the
+training renderer), takes the *true* log depth blurred by a 3 x 3 mean (one pixel each way) as the
+"prediction", and scores it with ``models.evaluation.metrics.depth_metrics``: what a network that is
+perfect but for one pixel of blur would score at that image size. Prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 224], help="image sizes (square)")
+    parser.add_argument("--pairs", type=int, default=20, help="evaluation pairs (Table 1: 20)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the pairs (Table 1: 0)")
+    args = parser.parse_args()
+    from scipy.ndimage import uniform_filter
+
+    from models.config import PRESETS
+    from models.evaluation.metrics import depth_metrics
+    from models.evaluation.runs import sample_pairs
+    from models.policy.processing import log_depth
+    from terrains import default_terrain
+    from terrains.camera import quaternion_from_euler
+    from terrains.rendering import TerrainRenderer
+
+    emap, lite = default_terrain(), PRESETS["lite"]
+    scale = lite.data.log_depth_scale
+    pairs = sample_pairs(emap, args.pairs, args.seed, expert=lite.expert)
+    print("| image | terrain pixels | mean depth (m) | one-pixel blur: error (m) | AbsRel | δ<1.25 |\n"
+          "| --- | ---: | ---: | ---: | ---: | ---: |")
+    for size in args.sizes:
+        camera = replace(lite.camera, width=size, height=size)
+        rows, share, mean_depth = [], [], []
+        with TerrainRenderer(emap, camera) as renderer:
+            for pair in pairs:
+                yaw = float(np.arctan2(pair.goal[1] - pair.start[1], pair.goal[0] - pair.start[0]))
+                depth = renderer.render(pair.start, quaternion_from_euler(0.0, 0.0, yaw)).depth_m
+                blurred = uniform_filter(log_depth(depth, scale), size=3, mode="nearest")
+                rows.append(depth_metrics(blurred, depth, log_depth_scale=scale, max_depth_m=camera.max_depth_m))
+                terrain = depth < camera.max_depth_m * (1 - 1e-6)
+                share.append(terrain.mean())
+                mean_depth.append(depth[terrain].mean())
+        error, abs_rel, delta = (np.nanmean([getattr(r, f) for r in rows]) for f in ("error_m", "abs_rel", "delta_1_25"))
+        print(f"| {size} x {size} | {np.mean(share):.0%} | {np.mean(mean_depth):.1f} | {error:.2f} | "
+              f"{abs_rel:.3f} | {delta:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
