@@ -97,8 +97,6 @@ def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float, below_weight: float 
     """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground;
     a waypoint below that height weighs ``below_weight`` times as much as one above it."""
     error = z - (dz_des_m + ground)
-    if below_weight == 1.0:
-        return error.square().mean()
     return (torch.where(error < 0, below_weight, 1.0) * error.square()).mean()
 
 

@@ -25,7 +25,7 @@ import hashlib
 import json
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +60,8 @@ class Row:
     shared); None: the study dataset's view (``trajectories``, ``thin``)."""
 
 
+BASE_TRAIN = TrainConfig(epochs=30, lr=1e-3)
+"""The lite training configuration before this study; every row changes it explicitly."""
 JOINT = {"epochs": 10}
 STAGED = {"depth_epochs": 15, "epochs": 10, "stop_gradient_xy": True}
 ROWS: dict[str, Row] = {
@@ -94,7 +96,8 @@ REPRODUCTIONS = ("lite0", "lite1", "lite2")
 three independent runs (collection and training seeded by N)."""
 ROWS |= {name: Row(f"noe reproduce --preset lite --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
          for n, name in enumerate(REPRODUCTIONS)}
-LITE = {"depth_epochs": 15, "epochs": 20, "stop_gradient_xy": True, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}
+LITE = {f.name: getattr(preset("lite").train, f.name) for f in fields(TrainConfig)
+        if getattr(preset("lite").train, f.name) != getattr(BASE_TRAIN, f.name)}
 """The lite preset's training, as a row's change from ``BASE_TRAIN``."""
 REPRO_DATA = "runs/repro/seed0/dataset"
 """Run seed 0's dataset (``noe reproduce --preset lite --run-seed 0``: 300 paths, a sample every 5 m)."""
@@ -144,10 +147,6 @@ def data_view(root: Path, trajectories: int, thin: int):
             return self.base[int(self.keep[i])]
 
     return View()
-
-
-BASE_TRAIN = TrainConfig(epochs=30, lr=1e-3)
-"""The lite training configuration before this study; every row changes it explicitly."""
 
 
 def row_config(view, row: Row) -> NoeConfig:
