@@ -51,7 +51,7 @@ from models.policy.inference import BACKENDS, PolicyBackend, PolicyPlanner
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
 from terrains import ElevationLayers, ElevationMap, Observer, TerrainSplit, check_observers, terrain_id
 from terrains.errors import NoeError
-from terrains.render_pool import Renderer, RenderError, default_workers, make_renderer
+from terrains.render_pool import Renderer, RenderError, RenderTimeout, default_workers, make_renderer
 
 from .messages import (
     MAX_REQUEST_BYTES,
@@ -318,6 +318,8 @@ class PlanningService:
             future.cancel()
             raise RequestError(f"{job.planner} plan timed out after {job.timeout_s + ROLLOUT_GRACE_S:g} s "
                                "(other plans may be ahead of it)", 504) from None
+        except RenderTimeout:  # its budget ran out waiting for a renderer: a timeout like any other
+            raise RequestError(f"{job.planner} plan timed out after {job.timeout_s:g} s", 504) from None
         except RenderError as exc:
             raise RequestError(SHUTTING_DOWN if self.closed else f"{job.planner}: {exc}", 503) from None
         except (RuntimeError, cf.CancelledError):
@@ -434,7 +436,7 @@ class PlanningService:
     def policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray, *,
                     timeout_s: float | None = None) -> tuple[PlannedPath, Any, Any, float]:
         """(path, policy plan, images, render ms) from ``start`` facing ``goal``. Safe from any number
-        of threads at once; waits at most ``timeout_s`` for a free renderer (:class:`RenderError`)."""
+        of threads at once; waits at most ``timeout_s`` for a free renderer (:class:`RenderTimeout`)."""
         policy = self.policies[name]
         renderer = _TimedRenderer(self._renderers[policy.config.camera], timeout_s)
         path, plan, images = policy.plan_to_goal(renderer, start, goal)

@@ -72,6 +72,10 @@ class RenderError(NoeError):
     """A render job that could not be done: its renderer died, or the pool is shut down."""
 
 
+class RenderTimeout(RenderError):
+    """No renderer became free within the job's ``timeout_s``: the caller's time ran out, nothing failed."""
+
+
 class Renderer(Protocol):
     """What a policy needs to see: the cameras, the map, and images at a pose from any thread."""
 
@@ -159,7 +163,8 @@ class RenderPool:
     def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray, *,
                timeout_s: float | None = None) -> CameraImages:
         """The three images at a body pose, from the first renderer free; waits in line for at most
-        ``timeout_s`` (``None``: as long as it takes). Raises :class:`RenderError` when it fails."""
+        ``timeout_s`` (``None``: as long as it takes; past it :class:`RenderTimeout`). Raises
+        :class:`RenderError` when it fails."""
         pose = (np.asarray(position, dtype=np.float64).reshape(3), np.asarray(quaternion_wxyz, dtype=np.float64)
                 .reshape(4))
         worker = self._checkout(timeout_s)
@@ -190,7 +195,7 @@ class RenderPool:
                 raise RenderError("the render pool is shut down")
             wait_s = 0.25 if deadline is None else min(0.25, deadline - time.monotonic())
             if wait_s <= 0:
-                raise RenderError(f"no renderer was free within the time left ({timeout_s:.3g} s)")
+                raise RenderTimeout(f"no renderer was free within the time left ({timeout_s:.3g} s)")
             try:
                 worker = self._idle.get(timeout=wait_s)
             except queue.Empty:
@@ -382,9 +387,9 @@ class SerialRenderer:
 
     def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray, *,
                timeout_s: float | None = None) -> CameraImages:
-        """The three images at a pose, once the lock is free (within ``timeout_s``, else :class:`RenderError`)."""
+        """The three images at a pose, once the lock is free (within ``timeout_s``, else :class:`RenderTimeout`)."""
         if not _GL_LOCK.acquire(timeout=-1 if timeout_s is None else max(timeout_s, 0.0)):
-            raise RenderError(f"no renderer was free within the time left ({timeout_s:.3g} s)")
+            raise RenderTimeout(f"no renderer was free within the time left ({timeout_s:.3g} s)")
         try:
             renderer = getattr(self._local, "renderer", None)
             if renderer is None:  # a GL context belongs to the thread that made it

@@ -17,7 +17,7 @@ import pytest
 
 from terrains import ElevationMap, NoeError
 from terrains.camera import CameraConfig, quaternion_from_euler
-from terrains.render_pool import RenderError, RenderPool, SerialRenderer, make_renderer
+from terrains.render_pool import RenderError, RenderPool, RenderTimeout, SerialRenderer, make_renderer
 from terrains.rendering import CameraImages, TerrainRenderer
 
 CAMERA = CameraConfig(width=48, height=32, fov_deg=70.0, max_depth_m=400.0)
@@ -195,6 +195,6 @@ def test_a_job_waits_in_line_no_longer_than_its_timeout(small_terrain: Elevation
         threading.Thread(target=lambda: _catch([], pool.render, p, q), daemon=True).start()
         time.sleep(0.5)
         started = time.monotonic()
-        with pytest.raises(RenderError, match="no renderer was free within the time left"):
+        with pytest.raises(RenderTimeout, match="no renderer was free within the time left"):
             pool.render(p, q, timeout_s=0.5)
         assert 0.45 < time.monotonic() - started < 5
