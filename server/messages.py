@@ -575,14 +575,24 @@ def check_bounds(message: Message, path: str = "") -> None:
                     check_bounds(item, f"{where}[{i}]")
 
 
+_HINTS: dict[tuple[type, bool], dict[str, Any]] = {}
+"""``typing.get_type_hints`` per message class, read once: it is slow (0.5 ms for ``PlanReply``, which
+a client would otherwise pay on every reply)."""
 _BOUNDS: dict[type, tuple[tuple[str, Bound], ...]] = {}
-"""Per message class, its bounded fields (read once: ``get_type_hints`` is slow)."""
+"""Per message class, its bounded fields."""
+
+
+def _type_hints(cls: type, include_extras: bool = False) -> dict[str, Any]:
+    key = (cls, include_extras)
+    if key not in _HINTS:
+        _HINTS[key] = typing.get_type_hints(cls, include_extras=include_extras)
+    return _HINTS[key]
 
 
 def _bounds(cls: type) -> tuple[tuple[str, Bound], ...]:
     """(field, bound) of every field of ``cls`` whose annotation declares one."""
     if cls not in _BOUNDS:
-        hints = typing.get_type_hints(cls, include_extras=True)
+        hints = _type_hints(cls, include_extras=True)
         _BOUNDS[cls] = tuple((name, bound) for name, tp in hints.items() if (bound := field_bound(tp)) is not None)
     return _BOUNDS[cls]
 
@@ -601,7 +611,7 @@ def _decode_dataclass(cls: type[M], raw: Any, path: str) -> M:
     where = path or cls.__name__
     if not isinstance(raw, dict):
         raise MessageError(f"{where} must be a JSON object, got {_short(raw)}")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     known = {f.name for f in fields(cls)}  # type: ignore[arg-type]  # cls is a dataclass (see Message)
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -631,6 +641,8 @@ def _decode(tp: Any, value: Any, name: str) -> Any:
     if origin is list:
         if not isinstance(value, list):
             raise MessageError(f"{name} must be a list, got {_short(value)}")
+        if args[0] is float and all(type(v) is float and math.isfinite(v) for v in value):
+            return list(value)  # a path's coordinates, all valid: checked at once
         return [_decode(args[0], v, f"{name}[{i}]") for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):

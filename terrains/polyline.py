@@ -13,6 +13,7 @@ def densify(positions: np.ndarray, max_step_m: float) -> np.ndarray:
         return p
     seg = np.diff(p, axis=0)
     n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / max_step_m).astype(np.intp))
-    t = np.concatenate([np.arange(k) / k for k in n])
     start = np.repeat(np.arange(len(seg)), n)
+    first = np.cumsum(n) - n  # index of each segment's first point
+    t = (np.arange(len(start)) - first[start]) / n[start]  # 0, 1/k, ..., (k-1)/k in each segment
     return np.vstack([p[start] + seg[start] * t[:, None], p[-1:]])

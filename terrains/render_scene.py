@@ -1,13 +1,25 @@
 """The MuJoCo scene of a terrain: textured heightfield tiles at several levels of detail, sun, sky.
 
 The software rasteriser on these machines is bound by triangle count: one heightfield of the
-821 x 821 default map is 1.3 million triangles per pass. So the map is cut into square tiles of
-``TILE_CELLS`` cells, each present at levels of detail 1, 2, 4 and 8 cells per step (separate
-hfield geoms sharing the tile's texture); per render pass :class:`terrains.rendering.TerrainRenderer`
-shows, for each tile inside the camera's frustum, the coarsest level whose cells still look
-smaller than ``lod_pixels`` pixels from the camera, and hides the rest. Level 1 is the map itself,
-so near terrain, which fills most pixels, renders at full resolution. Each level overlaps its
-neighbours by one of its steps, so where levels meet no crack opens onto the tiles' side walls.
+821 x 821 default map is 1.3 million triangles per pass. So the map is cut into square tiles, each
+present at several levels of detail (separate hfield geoms, 1, 2, 4, 8 or 16 cells per step);
+per render pass :class:`terrains.rendering.TerrainRenderer` shows, for each part of the map inside
+the camera's frustum, the coarsest level whose cells still look smaller than ``lod_pixels``
+pixels from the camera, and hides the rest. Level 1 is the map itself, so near terrain, which
+fills most pixels, renders at full resolution.
+
+The tiles form a three-tier quadtree (``TIERS``): the fine levels come in small tiles, the coarse
+ones in large tiles. Small fine tiles keep full resolution to the few metres around the camera
+that need it (with one tile size for all levels, four fifths of a pass's triangles were
+full-resolution cells the camera saw from too far or not at all); large coarse tiles keep the
+number of geoms down, and each geom costs the rasteriser about as much as 300 triangles. A tile
+is drawn when its own tier's finest level is fine enough, else its four children are considered.
+
+Every level of a tile covers the same square, the tile grown by its tier's widest step (clipped
+at the map's edge), so its levels share one texture and one material: MuJoCo allows at most 999
+materials with a skybox, and one per level would not fit the small tiles. The overlap also covers
+the crack that would otherwise open, where a fine tile meets a coarse one, onto the heightfields'
+dark side walls.
 
 The texture (colour by elevation and slope, baked hill shade, value noise) is one image over
 the whole map, cut into the tiles' pieces; its noise has a fixed seed, so the same terrain
@@ -28,10 +40,16 @@ NEAR_M = 0.2
 SKY_DISTANCE_FACTOR = 4.0
 """Far plane over ``max_depth_m``: MuJoCo draws its skybox at a fixed fraction of the far plane,
 so it must lie well beyond ``max_depth_m`` at every pixel for sky to clip to exactly that value."""
-TILE_CELLS = 64
-"""Cells along a tile's side (the last tile of a row or column may be shorter)."""
-LOD_STEPS = (1, 2, 4, 8, 16)
-"""Grid steps of the levels of detail of each tile."""
+TIERS = ((1, 2), (4, 8), (16,))
+"""Grid steps of the levels of detail drawn at each tile size, finest tier first; tier k's tiles are
+2^k base tiles across."""
+LOD_STEPS = tuple(step for tier in TIERS for step in tier)
+"""Grid steps of all levels of detail."""
+BASE_TILE_CELLS = 32
+"""Cells along a finest-tier tile's side, doubled until a large map's materials fit (the last tile
+of a row or column may be shorter)."""
+MAX_MATERIALS = 999
+"""MuJoCo's limit with a skybox: one material per tile."""
 MAX_TEXTURE_PX = 1024
 """Texels along the texture's longer side at most (1 per cell on the 820 m map, 2 on small maps)."""
 SUN_DIRECTION = (-0.45, -0.35, -0.82)
@@ -44,14 +62,21 @@ HIDDEN_GROUP = 5
 
 @dataclass(frozen=True)
 class TerrainTile:
-    """One square of the map and the geoms of its levels of detail."""
+    """One square of the map and the geoms of its tier's levels of detail."""
 
+    tier: int
+    """Index into ``TIERS``."""
+    index: tuple[int, int]
+    """(row, column) of the tile in its tier's grid."""
+    cells: tuple[int, int, int, int]
+    """(first row, last row, first column, last column) of the map's nodes it stands for, before
+    the overlap."""
     box: np.ndarray
-    """(2, 3) the tile's lower and upper corner in world metres (z over its heights)."""
+    """(2, 3) lower and upper corner of what its levels cover, world metres (z over its heights)."""
     cell_m: np.ndarray
-    """(len(LOD_STEPS),) largest cell size of each level, metres."""
+    """(len(TIERS[tier]),) largest cell size of each level, metres, finest first."""
     geoms: np.ndarray
-    """(len(LOD_STEPS),) geom ids of the levels, finest first."""
+    """(len(TIERS[tier]),) geom ids of the levels, finest first."""
 
 
 def build_scene(emap: ElevationMap, camera: CameraConfig):  # -> tuple[mujoco.MjModel, list[TerrainTile]]
@@ -65,20 +90,34 @@ def build_scene(emap: ElevationMap, camera: CameraConfig):  # -> tuple[mujoco.Mj
                      rgb1=list(SKY_ZENITH), rgb2=list(SKY_HORIZON), width=256, height=256)
     image, texels_per_cell = terrain_texture(emap)
     ny, nx = emap.shape
+    base = tile_cells(emap.shape)
     pending = []
-    for i0 in range(0, ny - 1, TILE_CELLS):
-        for j0 in range(0, nx - 1, TILE_CELLS):
-            i1, j1 = min(i0 + TILE_CELLS, ny - 1), min(j0 + TILE_CELLS, nx - 1)
-            pending.append(_add_tile(spec, emap, image, texels_per_cell, (i0, i1, j0, j1)))
+    for tier, steps in enumerate(TIERS):
+        cells = base << tier
+        for i0 in range(0, ny - 1, cells):
+            for j0 in range(0, nx - 1, cells):
+                i1, j1 = min(i0 + cells, ny - 1), min(j0 + cells, nx - 1)
+                box, cell_m, names = _add_tile(spec, emap, image, texels_per_cell, (i0, i1, j0, j1), steps)
+                pending.append((tier, (i0 // cells, j0 // cells), (i0, i1, j0, j1), box, cell_m, names))
     spec.worldbody.add_light(type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
                              dir=list(SUN_DIRECTION), pos=[0, 0, emap.z_max + 100],
                              diffuse=[0.75, 0.72, 0.65], ambient=[0.1, 0.1, 0.12], specular=[0, 0, 0])
     for name in ("forward", "tilted"):
         spec.worldbody.add_camera(name=name, fovy=camera.fov_deg, pos=[0, 0, 0], quat=[1, 0, 0, 0])
     model = spec.compile()
-    tiles = [TerrainTile(box, cells, np.array([model.geom(name).id for name in names]))
-             for box, cells, names in pending]
+    tiles = [TerrainTile(tier, index, cells, box, cell_m, np.array([model.geom(name).id for name in names]))
+             for tier, index, cells, box, cell_m, names in pending]
     return model, tiles
+
+
+def tile_cells(shape: tuple[int, int]) -> int:
+    """Side of the finest tier's tiles: ``BASE_TILE_CELLS``, doubled until the tiles of all tiers
+    (one material each) fit MuJoCo's limit."""
+    cells = BASE_TILE_CELLS
+    while sum(-(-(shape[0] - 1) // (cells << k)) * -(-(shape[1] - 1) // (cells << k))
+              for k in range(len(TIERS))) > MAX_MATERIALS:
+        cells *= 2
+    return cells
 
 
 def _visual(spec, emap: ElevationMap, camera: CameraConfig) -> None:
@@ -90,6 +129,7 @@ def _visual(spec, emap: ElevationMap, camera: CameraConfig) -> None:
     vis.global_.offwidth, vis.global_.offheight = camera.width, camera.height
     vis.global_.fovy = camera.fov_deg
     vis.quality.offsamples = 0
+    vis.quality.numquads = 1  # the heightfields' bottoms, which no camera above them sees: 2 triangles, not 32
     vis.map.znear = NEAR_M / extent
     vis.map.zfar = SKY_DISTANCE_FACTOR * camera.max_depth_m / extent
     vis.map.fogstart = 0.25 * camera.max_depth_m / extent
@@ -102,59 +142,60 @@ def _visual(spec, emap: ElevationMap, camera: CameraConfig) -> None:
 
 
 def _add_tile(spec, emap: ElevationMap, image: np.ndarray, texels_per_cell: int,
-              cells: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Add one tile's level-of-detail geoms (each with its texture piece); return box, cell sizes, names.
+              cells: tuple[int, int, int, int], steps: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Add one tile's level-of-detail geoms, sharing one texture piece; return box, cell sizes, names.
 
-    Each level overlaps its neighbours by one of its own steps (clipped at the map's edge): where a
-    fine tile meets a coarse one their edges differ slightly, and the overlap covers the crack that
-    would otherwise show the heightfield's dark side wall as a dotted line across the terrain.
+    Every level covers the tile grown by the widest of ``steps`` (clipped at the map's edge). The
+    geoms thus share their centre, and MuJoCo maps a texture onto a heightfield from its centre
+    (with ``texuniform`` in metres, whatever the geom's size), so one material serves all of them.
     """
     import mujoco
 
     i0, i1, j0, j1 = cells
     ny, nx = emap.shape
     res, k = emap.resolution_m, texels_per_cell
+    pad = max(steps)
+    a0, a1 = max(i0 - pad, 0), min(i1 + pad, ny - 1)
+    b0, b1 = max(j0 - pad, 0), min(j1 + pad, nx - 1)
+    hx, hy = (b1 - b0) * res / 2, (a1 - a0) * res / 2
+    name = f"tile_{i0}_{j0}_from_{steps[0]}"
+    texture = _framed(np.flipud(image[a0 * k:a1 * k + 1, b0 * k:b1 * k + 1]))  # rows run north to south
+    spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=texture.shape[1],
+                     height=texture.shape[0], nchannel=3).data = texture.tobytes()
+    # texuniform: texture coordinate = 0.5 * texrepeat * metres from the centre; one texel per node.
+    repeat = [2 * k / (res * texture.shape[1]), 2 * k / (res * texture.shape[0])]
+    material = spec.add_material(name=name, texrepeat=repeat, texuniform=True, specular=0.0, shininess=0.0,
+                                 reflectance=0.0)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
     names, cell_m = [], []
-    for step in LOD_STEPS:
-        sj, si = _divisor_at_most(j1 - j0, step), _divisor_at_most(i1 - i0, step)
-        a0, a1 = (i0 - si if i0 > 0 else i0), (i1 + si if i1 < ny - 1 else i1)
-        b0, b1 = (j0 - sj if j0 > 0 else j0), (j1 + sj if j1 < nx - 1 else j1)
-        name = f"tile_{i0}_{j0}_{step}"
-        piece = _mirrored(np.flipud(image[a0 * k:a1 * k + 1, b0 * k:b1 * k + 1]))  # texture rows run north to south
-        texture = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D,
-                                   width=piece.shape[1], height=piece.shape[0], nchannel=3)
-        texture.data = piece.tobytes()
-        material = spec.add_material(name=name, texrepeat=[0.5, 0.5], texuniform=False,
-                                     specular=0.0, shininess=0.0, reflectance=0.0)
-        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+    for step in steps:
+        sj, si = _divisor_at_most(b1 - b0, step), _divisor_at_most(a1 - a0, step)
         z = emap.elevations[a0:a1 + 1:si, b0:b1 + 1:sj].astype(np.float64)
         z_lo, relief = float(z.min()), max(float(z.max() - z.min()), 1e-3)
-        hx, hy = (b1 - b0) * res / 2, (a1 - a0) * res / 2
-        hfield = spec.add_hfield(name=name, nrow=z.shape[0], ncol=z.shape[1], size=[hx, hy, relief, 1.0])
+        level = f"{name}_{step}"
+        hfield = spec.add_hfield(name=level, nrow=z.shape[0], ncol=z.shape[1], size=[hx, hy, relief, 1.0])
         hfield.userdata = ((z - z_lo) / relief).reshape(-1).astype(np.float32)
-        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name, material=name,
+        spec.worldbody.add_geom(name=level, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=level, material=name,
                                 group=HIDDEN_GROUP, pos=[b0 * res + hx, a0 * res + hy, z_lo])
-        names.append(name)
+        names.append(level)
         cell_m.append(max(si, sj) * res)
-    pad = max(LOD_STEPS)  # the widest overlap, in cells
-    block = emap.elevations[max(i0 - pad, 0):i1 + pad + 1, max(j0 - pad, 0):j1 + pad + 1]
-    box = np.array([[(j0 - pad) * res, (i0 - pad) * res, float(block.min())],
-                    [(j1 + pad) * res, (i1 + pad) * res, float(block.max())]])
+    block = emap.elevations[a0:a1 + 1, b0:b1 + 1]
+    box = np.array([[b0 * res, a0 * res, float(block.min())], [b1 * res, a1 * res, float(block.max())]])
     return box, np.array(cell_m), names
 
 
-def _mirrored(piece: np.ndarray) -> np.ndarray:
-    """The piece in the middle of a texture twice its size, framed by its own mirror images.
+def _framed(piece: np.ndarray) -> np.ndarray:
+    """The piece framed by its own mirror images, its centre at the centre of the texture.
 
-    A heightfield shows the middle half of its texture at ``texrepeat`` 0.5. GL wraps textures, so
-    with the piece alone, filtering at a tile's edge would blend in the opposite edge's colour and
-    draw a line along every seam; framed by mirror images, the edge meets its own colour.
+    MuJoCo maps a heightfield's centre to the middle of its texture and wraps beyond the edges, so
+    the piece lies in the middle half (with an odd side the frame is one texel narrower, so the
+    centre texel of the piece sits on the texture's centre). GL filtering at a tile's edge then
+    blends in the edge's own colour instead of the opposite edge's, which would draw a seam.
     """
     rows, cols = piece.shape[:2]
-    left, right = piece[:, (cols + 1) // 2 - 1::-1], piece[:, :cols // 2 - 1:-1]
-    wide = np.concatenate([left, piece, right], axis=1)
-    top, bottom = wide[(rows + 1) // 2 - 1::-1], wide[:rows // 2 - 1:-1]
-    return np.ascontiguousarray(np.concatenate([top, wide, bottom], axis=0))
+    fr, fc = rows // 2, cols // 2
+    wide = np.concatenate([piece[:, fc - 1::-1], piece, piece[:, :cols - fc - 1:-1]], axis=1)
+    return np.ascontiguousarray(np.concatenate([wide[fr - 1::-1], wide, wide[:rows - fr - 1:-1]], axis=0))
 
 
 def _divisor_at_most(n: int, step: int) -> int:

@@ -29,7 +29,7 @@ import numpy as np
 from .camera import CameraConfig, rotation_matrix
 from .elevation_map import ElevationMap
 from .errors import NoeError
-from .render_scene import HIDDEN_GROUP, build_scene
+from .render_scene import HIDDEN_GROUP, TIERS, TerrainTile, build_scene
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen by default; read when mujoco is imported
 
@@ -62,6 +62,37 @@ def camera_rotations(quaternion_wxyz: np.ndarray, tilt_deg: float) -> tuple[np.n
     return body @ BODY_TO_MUJOCO_CAMERA, body @ pitch_down @ BODY_TO_MUJOCO_CAMERA
 
 
+@dataclass(frozen=True)
+class _Tier:
+    """One tier's tiles as arrays, for the vectorised choice of levels per pass."""
+
+    boxes: np.ndarray
+    """(n, 2, 3) lower and upper corners."""
+    corners: np.ndarray
+    """(n, 8, 3) the boxes' corners."""
+    cell_m: np.ndarray
+    """(n, levels) cell size of each level."""
+    geoms: np.ndarray
+    """(n, levels) geom ids."""
+    parent: np.ndarray
+    """(n,) index of each tile's parent among the next coarser tier's tiles (0 for the coarsest)."""
+    finest: bool
+    """The finest tier, whose first level is the map itself."""
+
+    @classmethod
+    def of(cls, tiles: list[TerrainTile], *, has_parent: bool) -> _Tier:
+        boxes = np.stack([t.box for t in tiles])
+        corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        index = np.array([t.index for t in tiles])
+        if has_parent:  # the tier above has half as many tiles a side, in the same row-major order
+            parent = (index[:, 0] // 2) * (-(-(index[:, 1].max() + 1) // 2)) + index[:, 1] // 2
+        else:
+            parent = np.zeros(len(tiles), dtype=np.intp)
+        return cls(boxes, np.stack([boxes[:, corners[:, a], a] for a in range(3)], axis=-1),
+                   np.stack([t.cell_m for t in tiles]), np.stack([t.geoms for t in tiles]),
+                   parent, tiles[0].tier == 0)
+
+
 class TerrainRenderer:
     """Renders the onboard cameras over one terrain; build once, call :meth:`render` per pose."""
 
@@ -92,12 +123,9 @@ class TerrainRenderer:
         self._mjcam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._rgb = np.empty((camera.height, camera.width, 3), dtype=np.uint8)
         self._depth = np.empty((camera.height, camera.width), dtype=np.float32)
-        boxes = np.stack([t.box for t in self._tiles])  # (n, 2, 3)
-        corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-        self._corners = np.stack([boxes[:, corners[:, a], a] for a in range(3)], axis=-1)  # (n, 8, 3)
-        self._boxes = boxes
-        self._cell_m = np.stack([t.cell_m for t in self._tiles])  # (n, levels)
-        self._geoms = np.stack([t.geoms for t in self._tiles])  # (n, levels)
+        self._tiers = [_Tier.of([t for t in self._tiles if t.tier == k], has_parent=k + 1 < len(TIERS))
+                       for k in range(len(TIERS))]
+        self._all_geoms = np.concatenate([t.geoms.reshape(-1) for t in self._tiers])
         half_h = np.radians(camera.fov_deg) / 2
         self._tan = np.array([np.tan(half_h) * camera.width / camera.height, np.tan(half_h)])
         self._pixel_rad = 2 * half_h / camera.height
@@ -127,20 +155,31 @@ class TerrainRenderer:
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
 
+    def full_resolution_geoms(self) -> np.ndarray:
+        """Geom ids of the map at full resolution: the finest tier's first level, all its tiles."""
+        return self._tiers[0].geoms[:, 0]
+
     def _show_levels(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        """Per tile: hidden outside the frustum, else the coarsest level that looks fine enough."""
+        """Walk the quadtree from its coarsest tier: a tile whose tier's finest level looks fine
+        enough shows the coarsest level that does (if it is inside the frustum), else its children
+        decide; the finest tier always shows."""
         tx, ty = self._tan
         planes = np.array([[1, 0, -tx], [-1, 0, -tx], [0, 1, -ty], [0, -1, -ty], [0, 0, -1]]) @ rotation.T
-        inside = np.einsum("pk,nck->npc", planes, self._corners - position) >= 0  # (n, planes, 8)
-        visible = inside.any(axis=2).all(axis=1)
-        nearest = np.clip(position, self._boxes[:, 0], self._boxes[:, 1])
-        distance = np.linalg.norm(nearest - position, axis=1)
-        fine_enough = self._cell_m <= self.lod_pixels * self._pixel_rad * distance[:, None]
-        fine_enough[:, 0] = True  # full resolution is always fine enough
-        level = fine_enough.shape[1] - 1 - np.argmax(fine_enough[:, ::-1], axis=1)
-        groups = np.full(self._geoms.shape, HIDDEN_GROUP, dtype=np.int32)
-        groups[np.flatnonzero(visible), level[visible]] = 0
-        self.model.geom_group[self._geoms.reshape(-1)] = groups.reshape(-1)
+        self.model.geom_group[self._all_geoms] = HIDDEN_GROUP
+        split = None  # per tile of the tier above: its children decide
+        for tier in reversed(self._tiers):
+            reached = np.ones(len(tier.parent), dtype=bool) if split is None else split[tier.parent]
+            inside = np.einsum("pk,nck->npc", planes, tier.corners - position) >= 0  # (n, planes, 8)
+            visible = inside.any(axis=2).all(axis=1)
+            nearest = np.clip(position, tier.boxes[:, 0], tier.boxes[:, 1])
+            distance = np.linalg.norm(nearest - position, axis=1)
+            fine_enough = tier.cell_m <= self.lod_pixels * self._pixel_rad * distance[:, None]
+            if tier.finest:
+                fine_enough[:, 0] = True  # full resolution is always fine enough
+            shown = reached & fine_enough[:, 0] & visible
+            split = reached & ~fine_enough[:, 0]
+            level = fine_enough.shape[1] - 1 - np.argmax(fine_enough[:, ::-1], axis=1)
+            self.model.geom_group[tier.geoms[shown, level[shown]]] = 0
 
     def _pass(self, camera_id: int, position: np.ndarray, rotation: np.ndarray, *,
               with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:

@@ -145,7 +145,7 @@ def _reach(space: object, start: object, target: np.ndarray, yaw: float) -> tupl
     where OMPL has no curve so (steep and short), with the heading turned a quarter or half a turn,
     which lengthens the curve enough to climb; the point itself does not move."""
     for turn in (0.0, math.pi / 2, -math.pi / 2, math.pi):
-        state = owen_state(space, (*target, yaw + turn))
+        state = owen_state(space, (float(target[0]), float(target[1]), float(target[2]), yaw + turn))
         length = segment_length(space, start, state)
         if length is not None:
             return state, length

@@ -27,6 +27,7 @@ their meaning whatever the batch size.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -164,5 +165,5 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
             z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([ground, terrain.ground(inside)], dim=-1)
         terms["terrain"] = l_terrain(z, under.detach() if stop_terrain else under)
     weights = config.loss_weights
-    terms["total"] = sum(getattr(weights, name) * value for name, value in terms.items())
+    terms["total"] = cast(Tensor, sum(getattr(weights, name) * value for name, value in terms.items()))
     return terms

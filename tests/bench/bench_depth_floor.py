@@ -2,6 +2,7 @@
 
     .venv/bin/python tests/bench/bench_depth_floor.py                 # 64, 128 and 224 pixels, Table-1 starts
     .venv/bin/python tests/bench/bench_depth_floor.py --sizes 64 96 --pairs 100 --seed 1
+    .venv/bin/python tests/bench/bench_depth_floor.py --anatomy models/checkpoints/bc.onnx --pairs 100 --seed 1
 
 Issue 18 asks for depth within 3 m (the paper's metric, mean |error| on terrain pixels), AbsRel <= 0.10
 and δ<1.25 >= 0.90. A network's depth is at best sharp to about a pixel, and at a ridgeline one pixel
@@ -10,6 +11,10 @@ each evaluation start exactly as ``noe evaluate`` does (at the start, yawed to t
 training renderer), takes the *true* log depth blurred by a 3 x 3 mean (one pixel each way) as the
 "prediction", and scores it with ``models.evaluation.metrics.depth_metrics``: what a network that is
 perfect but for one pixel of blur would score at that image size. Prints a markdown table.
+
+``--anatomy POLICY`` instead scores a policy's depth at the same starts and splits its error by the
+distance from the skyline (pixels to the nearest sky pixel) and by the true depth: whether the error
+sits at the ridgelines, where the floor is, or everywhere.
 """
 
 from __future__ import annotations
@@ -31,7 +36,11 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 224], help="image sizes (square)")
     parser.add_argument("--pairs", type=int, default=20, help="evaluation pairs (Table 1: 20)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs (Table 1: 0)")
+    parser.add_argument("--anatomy", metavar="POLICY", help="split a policy's (.onnx or .pt) depth error instead")
     args = parser.parse_args()
+    if args.anatomy:
+        anatomy(args.anatomy, args.pairs, args.seed)
+        return
     from scipy.ndimage import uniform_filter
 
     from models.config import PRESETS
@@ -62,6 +71,44 @@ def main() -> None:
         error, abs_rel, delta = (np.nanmean([getattr(r, f) for r in rows]) for f in ("error_m", "abs_rel", "delta_1_25"))
         print(f"| {size} x {size} | {np.mean(share):.0%} | {np.mean(mean_depth):.1f} | {error:.2f} | "
               f"{abs_rel:.3f} | {delta:.3f} |")
+
+
+def anatomy(policy_path: str, n_pairs: int, seed: int) -> None:
+    """A policy's depth error at the evaluation starts, by distance from the skyline and by depth."""
+    from scipy.ndimage import distance_transform_edt
+
+    from models.evaluation.runs import sample_pairs
+    from models.policy.inference import PolicyPlanner
+    from terrains import default_terrain
+    from terrains.rendering import TerrainRenderer
+
+    emap, policy = default_terrain(), PolicyPlanner.load(policy_path)
+    camera = policy.config.camera
+    rel, err, skyline, depth = [], [], [], []
+    with TerrainRenderer(emap, camera) as renderer:
+        for pair in sample_pairs(emap, n_pairs, seed, expert=policy.config.expert):
+            _, plan, images = policy.plan_to_goal(renderer, pair.start, pair.goal)
+            truth = images.depth_m.astype(np.float64)
+            pred = np.minimum(plan.depth_m.astype(np.float64), camera.max_depth_m)
+            terrain = truth < camera.max_depth_m * (1 - 1e-6)
+            rel.append((np.abs(pred - truth) / truth)[terrain])
+            err.append(np.abs(pred - truth)[terrain])
+            skyline.append(distance_transform_edt(terrain)[terrain])  # pixels to the nearest sky pixel
+            depth.append(truth[terrain])
+    r, e, d, z = (np.concatenate(a) for a in (rel, err, skyline, depth))
+    print(f"{policy_path}, {n_pairs} starts (seed {seed}), {r.size} terrain pixels: AbsRel {r.mean():.3f}, "
+          f"error {e.mean():.1f} m\n")
+    for title, values, bins in (("pixels from the skyline", d, ((1, 1), (2, 2), (3, 4), (5, 8), (9, 16), (17, np.inf))),
+                                ("true depth (m)", z, ((0, 25), (25, 50), (50, 100), (100, 200), (200, 400),
+                                                       (400, np.inf)))):
+        print(f"| {title} | share of pixels | AbsRel | share of AbsRel | error (m) | share of error |\n"
+              "| --- | ---: | ---: | ---: | ---: | ---: |")
+        for lo, hi in bins:
+            m = (values >= lo) & (values <= hi) if title.startswith("pixels") else (values >= lo) & (values < hi)
+            if m.any():
+                print(f"| {lo:g}-{hi:g} | {m.mean():.3f} | {r[m].mean():.3f} | {r[m].sum() / r.sum():.3f} | "
+                      f"{e[m].mean():.1f} | {e[m].sum() / e.sum():.3f} |")
+        print()
 
 
 if __name__ == "__main__":

@@ -64,9 +64,8 @@ def stock_renderer_sample(emap, camera):
     from terrains.rendering import TerrainRenderer, camera_rotations
 
     ours = TerrainRenderer(emap, camera)  # for its model and camera placement only
-    levels = ours._geoms  # (tiles, levels) geom ids
-    ours.model.geom_group[levels[:, 1:].reshape(-1)] = HIDDEN_GROUP
-    ours.model.geom_group[levels[:, 0]] = 0
+    ours.model.geom_group[:] = HIDDEN_GROUP
+    ours.model.geom_group[ours.full_resolution_geoms()] = 0
     stock = mujoco.Renderer(ours.model, camera.height, camera.width)
 
     def sample(position, quaternion):

@@ -114,6 +114,10 @@ ROWS |= {
     "below9_dz15": Row("lite0b + below 9x (expectile 0.9), dz_des 1.5 m",
                        train={**LITE, "elevation_below_weight": 9.0, "dz_des_m": 1.5},
                        data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
+    "lite0_quadtree": Row("the shipped checkpoints (lite0) on images of the quadtree scene (issue 13)",
+                          checkpoints="models/checkpoints"),
+    "traj1200": Row("noe reproduce --preset lite --trajectories 1200 --depth-epochs 8 --epochs 10 "
+                    "(4x the paths, 2x the training steps)", checkpoints="runs/repro/traj1200"),
 }
 
 

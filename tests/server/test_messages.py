@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import types
 import typing
 
@@ -85,6 +86,24 @@ def test_replies_round_trip() -> None:
     assert Health.from_json(health.to_json()) == health
     flight = FlightRequest("expert", StartPose(1, 2, yaw=0.5), GoalPoint(50, 60), time_scale=10.0)
     assert FlightRequest.from_json(flight.to_json()) == flight
+
+
+@pytest.mark.parametrize(("bad", "expected"), [
+    (float("nan"), "waypoints[1][2] must be a finite number, got nan"),
+    (True, "waypoints[1][2] must be a finite number, got True"),
+    ("1", "waypoints[1][2] must be a finite number, got '1'"),
+])
+def test_a_bad_number_deep_in_a_list_is_named_where_it_is(bad, expected: str) -> None:
+    """Lists of valid floats decode at once (a reply's coordinates); one bad element still gets its
+    own place in the error, and integers among floats still decode as floats."""
+    raw = json.loads(PlanReply("abc", "ours", True, [[0.0, 0.0, 10.0], [10.0, 0.0, 11.0]], 10.05, 10.5, 4.0,
+                               0.02).to_json())
+    raw["waypoints"][1][0] = 10  # an integer where floats are
+    decoded = PlanReply.from_dict(raw)
+    assert decoded.waypoints == [[0.0, 0.0, 10.0], [10.0, 0.0, 11.0]] and type(decoded.waypoints[1][0]) is float
+    raw["waypoints"][1][2] = bad
+    with pytest.raises(MessageError, match=re.escape(expected)):
+        PlanReply.from_dict(raw)
 
 
 def test_infeasible_reply_allows_null_metrics() -> None:

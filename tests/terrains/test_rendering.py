@@ -141,3 +141,67 @@ def test_bad_pose_is_refused(flat_renderer: TerrainRenderer):
         flat_renderer.render(np.array([np.nan, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]))
     with pytest.raises(NoeError, match="zero"):
         flat_renderer.render(np.zeros(3), np.zeros(4))
+
+
+@pytest.mark.parametrize("size", [100, 300])
+def test_texture_is_registered_to_the_map_nodes(size: int):
+    """Straight down at full resolution, every pixel is the texture sampled where the map says: each
+    tile's texture piece has one texel per node, centred on it, whichever tile and level shows it
+    (a piece stretched over its tile by half a texel was off by 0.5-0.9 of 255 here)."""
+    from scipy.ndimage import map_coordinates
+
+    flat = ElevationMap(np.zeros((size + 1, size + 1), np.float32), 1.0)
+    camera = CameraConfig(width=256, height=256, fov_deg=60.0)
+    texture, texels_per_cell = terrain_texture(flat)
+    height, half = 40.0, 40.0 * np.tan(np.radians(30.0))
+    with TerrainRenderer(flat, camera, lod_pixels=0.0) as renderer:
+        for cx, cy in ((size / 2, size / 2), (size / 3 + 0.3, size / 2.5 + 0.7)):  # on a tile's centre, off it
+            image = renderer.render(np.array([cx, cy, height]), quaternion_from_euler(0.0, -np.pi / 2, np.pi / 2))
+            offsets = (np.arange(256) + 0.5) / 256 * 2 * half
+            x, y = np.meshgrid(cx - half + offsets, cy + half - offsets)  # image rows run north to south
+            expected = np.stack([map_coordinates(texture[..., c].astype(float), [y * texels_per_cell, x * texels_per_cell],
+                                                 order=1) for c in range(3)], axis=-1)
+            assert np.abs(expected - image.rgb_forward).mean() < 0.35
+
+
+def test_each_pass_draws_every_part_of_the_map_once_at_most():
+    """The quadtree walk shows a tile or its children, never both: no part of the map is drawn by
+    two tiles' levels at once (which would z-fight), and the full resolution is only near the camera."""
+    from terrains.render_scene import HIDDEN_GROUP
+
+    emap = generate_terrain(seed=3, size_m=400.0, relief_m=40.0, resolution_m=1.0)
+    with TerrainRenderer(emap, CAMERA) as renderer:
+        rng = np.random.default_rng(1)
+        for _ in range(10):
+            x, y = rng.uniform(20.0, 380.0, 2)
+            position = np.array([x, y, float(emap.elevation(x, y)) + rng.uniform(3.0, 30.0)])
+            rotation = camera_rotations(quaternion_from_euler(0.0, rng.uniform(-0.5, 0.2), rng.uniform(-np.pi, np.pi)),
+                                        CAMERA.tilt_deg)[0]
+            renderer._show_levels(position, rotation)
+            drawn = np.zeros(emap.shape, dtype=int)
+            full = []
+            for tile in renderer._tiles:
+                shown = renderer.model.geom_group[tile.geoms] != HIDDEN_GROUP
+                assert shown.sum() <= 1
+                if shown.any():
+                    i0, i1, j0, j1 = tile.cells
+                    drawn[i0:i1, j0:j1] += 1
+                    if tile.tier == 0 and shown[0]:
+                        full.append(np.linalg.norm(np.clip(position, *tile.box) - position))
+            assert drawn.max() == 1
+            assert drawn.any()
+            finest = renderer.lod_pixels * renderer._pixel_rad  # level 2 (2 m cells) is fine from 2 / finest on
+            assert max(full, default=0.0) < 2.0 / finest
+
+
+def test_tiles_grow_until_a_large_map_fits_mujocos_materials():
+    from terrains.render_scene import BASE_TILE_CELLS, MAX_MATERIALS, TIERS, build_scene, tile_cells
+
+    assert tile_cells((821, 821)) == BASE_TILE_CELLS
+    for shape in ((1101, 1401), (4097, 4097)):
+        cells = tile_cells(shape)
+        count = sum(-(-(shape[0] - 1) // (cells << k)) * -(-(shape[1] - 1) // (cells << k)) for k in range(len(TIERS)))
+        assert count <= MAX_MATERIALS and cells > BASE_TILE_CELLS
+    wide = generate_terrain(seed=4, size_m=1100.0, relief_m=30.0, resolution_m=1.0)
+    model, tiles = build_scene(wide, CAMERA)  # 32-cell tiles would need 1,650 materials: MuJoCo refuses them
+    assert model.nmat == len(tiles) <= MAX_MATERIALS
