@@ -116,8 +116,8 @@ ROWS |= {
                        data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
     "lite0_quadtree": Row("the shipped checkpoints (lite0) on images of the quadtree scene (issue 13)",
                           checkpoints="models/checkpoints"),
-    "traj1200": Row("noe reproduce --preset lite --trajectories 1200 --depth-epochs 8 --epochs 10 "
-                    "(4x the paths, 2x the training steps)", checkpoints="runs/repro/traj1200"),
+    "traj1200": Row("noe reproduce --preset lite --trajectories 1200 --depth-epochs 4 --epochs 5 "
+                    "(4x the paths at the lite preset's training steps)", checkpoints="runs/repro/traj1200"),
 }
 
 
