@@ -98,13 +98,13 @@ def anatomy(policy_path: str, n_pairs: int, seed: int) -> None:
     r, e, d, z = (np.concatenate(a) for a in (rel, err, skyline, depth))
     print(f"{policy_path}, {n_pairs} starts (seed {seed}), {r.size} terrain pixels: AbsRel {r.mean():.3f}, "
           f"error {e.mean():.1f} m\n")
-    for title, values, bins in (("pixels from the skyline", d, ((1, 1), (2, 2), (3, 4), (5, 8), (9, 16), (17, np.inf))),
-                                ("true depth (m)", z, ((0, 25), (25, 50), (50, 100), (100, 200), (200, 400),
-                                                       (400, np.inf)))):
-        print(f"| {title} | share of pixels | AbsRel | share of AbsRel | error (m) | share of error |\n"
+    # bins are [lo, hi): the distance is Euclidean (a diagonal neighbour of the sky is 1.41 px away)
+    for title, values, edges in (("pixels from the skyline", d, (1, 2, 3, 5, 9, 17, np.inf)),
+                                 ("true depth (m)", z, (0, 25, 50, 100, 200, 400, np.inf))):
+        print(f"| {title}, at least - under | share of pixels | AbsRel | share of AbsRel | error (m) | share of error |\n"
               "| --- | ---: | ---: | ---: | ---: | ---: |")
-        for lo, hi in bins:
-            m = (values >= lo) & (values <= hi) if title.startswith("pixels") else (values >= lo) & (values < hi)
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            m = (values >= lo) & (values < hi)
             if m.any():
                 print(f"| {lo:g}-{hi:g} | {m.mean():.3f} | {r[m].mean():.3f} | {r[m].sum() / r.sum():.3f} | "
                       f"{e[m].mean():.1f} | {e[m].sum() / e.sum():.3f} |")
