@@ -17,6 +17,7 @@ another worker, and results come back as they finish, so the caller can store ea
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -42,26 +43,32 @@ def open_cluster(*, workers: int = 1, address: str | None = None) -> Iterator[Cl
     if address is None:
         if workers < 1:
             raise NoeError(f"need at least one worker, got {workers}")
+        environ = dict(os.environ)  # LocalCluster sets OMP_NUM_THREADS=1 and more in this process too
         try:
-            with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
-        except RuntimeError as exc:  # a worker process that could not start (a script without a
-            # `if __name__ == "__main__":` guard re-runs itself in every spawned worker)
-            raise NoeError(f"the local Dask cluster of {workers} workers did not start: {_first_line(exc)}") from None
-        try:
-            with Client(cluster) as client:
-                yield client
-        finally:
-            # A worker process that holds OMPL and a GL context can take seconds to exit; the nanny
-            # then kills it, which is how this local cluster should end anyway: no warning for it.
-            nanny = logging.getLogger("distributed.nanny")
-            level = nanny.level
-            nanny.setLevel(logging.ERROR)
             try:
-                cluster.close()
+                with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address=None)
+            except RuntimeError as exc:  # a worker process that could not start (a script without a
+                # `if __name__ == "__main__":` guard re-runs itself in every spawned worker)
+                raise NoeError(f"the local Dask cluster of {workers} workers did not start: "
+                               f"{_first_line(exc)}") from None
+            try:
+                with Client(cluster) as client:
+                    yield client
             finally:
-                nanny.setLevel(level)
+                # A worker process that holds OMPL and a GL context can take seconds to exit; the nanny
+                # then kills it, which is how this local cluster should end anyway: no warning for it.
+                nanny = logging.getLogger("distributed.nanny")
+                level = nanny.level
+                nanny.setLevel(logging.ERROR)
+                try:
+                    cluster.close()
+                finally:
+                    nanny.setLevel(level)
+        finally:  # or a training started after a collection would run on one thread
+            os.environ.clear()
+            os.environ.update(environ)
         return
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S)

@@ -11,14 +11,14 @@ Choices the paper leaves open (also in README, "Method"):
 - Labels are the N_T positions *after* the current one (arc length s + k d, k = 1..N_T), padded
   with the path's last point; the current position would be a constant zero in the yaw frame.
 - The ``lite`` network is a narrow ResNet (widths 16-128, one BasicBlock a stage): 0.84 M
-  parameters, 10 MB checkpoints with Adam's state (budget 20 MB), about 90 training samples/s
-  at 64x64 on 2 CPU cores, so ~2000 samples x 30 epochs train in about 15 minutes.
+  parameters, 10 MB checkpoints with Adam's state (budget 20 MB); at 64x64 on 2 CPU cores an
+  epoch of 27 k samples takes about 70 s in the depth stage and 43 s in the joint training.
 - ``dz_des`` = 6 m in ``paper`` (just above the expert's 5 m lower layer); ``lite`` aims at 4 m.
 - ``lite`` is the recipe of the training study (issue 18, README "Results", ``docs/results/``):
-  300 trajectories of a fixed 2000 RRT* iterations each (a collection independent of the machine's
-  load), a sample every 5 m, a depth stage of 15 epochs shared by both methods and then frozen,
-  20 joint epochs, the stop-gradient on x, y in the terrain terms, L_terrain inside the segments,
-  dz_des 4 m. The ``paper`` preset keeps the paper's recipe.
+  1,200 trajectories (the paper's count) of a fixed 2000 RRT* iterations each (a collection
+  independent of the machine's load), a sample every 5 m, a depth stage of 15 epochs shared by
+  both methods and then frozen, 20 joint epochs, the stop-gradient on x, y in the terrain terms,
+  L_terrain inside the segments, dz_des 4 m. The ``paper`` preset keeps the paper's recipe.
 """
 
 from __future__ import annotations
@@ -297,7 +297,7 @@ PRESETS: dict[str, NoeConfig] = {
         preset="lite",
         camera=CameraConfig(width=64, height=64),
         expert=ExpertConfig(time_budget_s=10.0),
-        data=DataConfig(trajectories=300, expert_iterations=2000, expert_time_s=300.0, sample_step_m=5.0),
+        data=DataConfig(trajectories=1200, expert_iterations=2000, expert_time_s=300.0, sample_step_m=5.0),
         policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), mlp_hidden=128),
         train=TrainConfig(epochs=20, lr=1e-3, depth_epochs=15, stop_gradient_xy=True, dz_des_m=4.0,
                           terrain_samples_per_segment=4),

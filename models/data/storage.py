@@ -110,8 +110,12 @@ def mark_skipped(path: Path, reason: str) -> None:
 class DatasetReader:
     """Samples of a dataset directory as dicts of float32 arrays, processed as the network sees them.
 
-    Nothing but the index (which file, which row) is loaded up front; each process opens its own
-    HDF5 handles on first use (h5py handles must not cross ``fork``, e.g. into DataLoader workers).
+    Only the index (which file, which row) is read up front. A trajectory's file is read whole the
+    first time one of its samples is asked for, and its arrays are kept: training then costs one
+    read per array and file instead of twelve HDF5 reads a sample, which were two thirds of a
+    training step on two cores. After one epoch the dataset is in memory, uncompressed: 10 bytes a
+    pixel a sample (1.1 GB for 27 k samples at 64 x 64). No HDF5 handle stays open, so the reader
+    may cross ``fork`` into DataLoader workers (each then fills its own copy).
     """
 
     def __init__(self, path: str | os.PathLike) -> None:
@@ -134,8 +138,7 @@ class DatasetReader:
         self.sample_trajectories = np.repeat(np.arange(len(self.files)), counts)
         """(len,) which trajectory (index into ``files``) each sample comes from: split on this."""
         self._rows = np.concatenate([np.arange(c) for c in counts]) if counts else np.zeros(0, int)
-        self._handles: dict[int, Any] = {}
-        self._pid = os.getpid()
+        self._loaded: dict[int, dict[str, np.ndarray]] = {}
 
     @property
     def dataset_id(self) -> str:
@@ -154,14 +157,14 @@ class DatasetReader:
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} of a dataset of {len(self)}")
         k, row = self.locate(int(index) % len(self))
-        f = self._file(k)
+        arrays = self.trajectory(k)
         item = {
-            "rgb_forward": rgb_input(f["rgb_forward"][row]),
-            "rgb_tilted": rgb_input(f["rgb_tilted"][row]),
-            "log_depth": log_depth(f["depth_m"][row], self.config.data.log_depth_scale)[None],
+            "rgb_forward": rgb_input(arrays["rgb_forward"][row]),
+            "rgb_tilted": rgb_input(arrays["rgb_tilted"][row]),
+            "log_depth": log_depth(arrays["depth_m"][row], self.config.data.log_depth_scale)[None],
         }
         for key in VECTOR_KEYS:
-            item[key] = np.asarray(f[key][row], dtype=np.float32)
+            item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
         item["quaternion"] = item.pop("quaternion_wxyz")
         return item
 
@@ -170,25 +173,15 @@ class DatasetReader:
         return int(self.sample_trajectories[index]), int(self._rows[index])
 
     def trajectory(self, k: int) -> dict[str, np.ndarray]:
-        """All arrays of trajectory ``k`` (for inspection and figures), loaded into memory."""
-        f = self._file(k)
-        return {key: f[key][()] for key in f}
-
-    def _file(self, k: int):
+        """All arrays of trajectory ``k``, read on first use and kept (treat them as read-only)."""
         import h5py
 
-        if os.getpid() != self._pid:  # a forked DataLoader worker: open our own handles
-            self._handles, self._pid = {}, os.getpid()
-        if k not in self._handles:
-            self._handles[k] = h5py.File(self.files[k], "r")
-        return self._handles[k]
-
-    def close(self) -> None:
-        for handle in self._handles.values():
-            handle.close()
-        self._handles = {}
+        if k not in self._loaded:
+            with h5py.File(self.files[k], "r") as f:
+                self._loaded[k] = {key: f[key][()] for key in f}
+        return self._loaded[k]
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state["_handles"] = {}
+        state["_loaded"] = {}  # a spawned worker reads the files itself rather than receive a copy by pipe
         return state

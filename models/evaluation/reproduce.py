@@ -140,9 +140,10 @@ def trained_epochs(path: Path) -> int:
 
 
 def stage_train(root: Path, config: NoeConfig, method: str, out: Path, depth_from: Path | None = None,
-                threads: int | None = None) -> None:
-    """Train ``method`` with the run's training configuration; ``depth_from`` supplies the depth stage,
-    ``threads`` caps torch's threads (two trainings side by side: one each)."""
+                threads: int | None = None, until_epoch: int | None = None) -> None:
+    """Train ``method`` with the run's training configuration (up to ``until_epoch`` when given);
+    ``depth_from`` supplies the depth stage, ``threads`` caps torch's threads (two trainings side by
+    side: one each)."""
     import torch
 
     from ..data.dataset import NoeDataset
@@ -155,33 +156,34 @@ def stage_train(root: Path, config: NoeConfig, method: str, out: Path, depth_fro
     run_config = replace(dataset.config, preset=config.preset, policy=config.policy, train=config.train)
     resume = out.is_file()
     fit(dataset, run_config, method=method, out=out, resume=resume,  # type: ignore[arg-type]
-        depth_from=None if resume else depth_from)
+        depth_from=None if resume else depth_from, until_epoch=until_epoch)
 
 
-def stage_train_both(root: Path, config: NoeConfig, checkpoints: dict[str, Path], poll_s: float = 5.0) -> None:
-    """bc (depth stage, then joint) and ours (bc's depth stage, then joint) in two processes.
+def stage_train_both(root: Path, config: NoeConfig, checkpoints: dict[str, Path]) -> None:
+    """The depth stage (in bc's checkpoint) on every core, then the joint trainings of bc and ours
+    (which takes bc's depth stage) side by side in two processes, one torch thread each.
 
-    Ours starts as soon as bc's checkpoint holds the finished depth stage, so the two joint
-    trainings (one torch thread each) run side by side on two cores. Taking the depth stage from a
-    later bc checkpoint changes nothing: the depth branch is frozen after it.
+    One training of this small network uses two cores almost fully (a depth step 171 -> 90 ms
+    from one thread to two), so the shared stage runs alone and the two joint stages together.
     """
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
-    bc = context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, 1))
-    bc.start()
-    while bc.is_alive() and trained_epochs(checkpoints["bc"]) < config.train.depth_epochs:
-        time.sleep(poll_s)
-    if trained_epochs(checkpoints["bc"]) < config.train.depth_epochs:
-        bc.join()
-        raise NoeError("training bc stopped before its depth stage was done; run the same command again to resume")
-    ours = context.Process(target=stage_train, args=(root, config, "ours", checkpoints["ours"], checkpoints["bc"], 1))
-    ours.start()
-    for process in (bc, ours):
-        process.join()
-    if bc.exitcode or ours.exitcode:
-        raise NoeError(f"training stopped (bc exit {bc.exitcode}, ours exit {ours.exitcode}); run the same "
-                       "command again to resume")
+
+    def run(*processes: multiprocessing.process.BaseProcess) -> None:
+        for process in processes:
+            process.start()
+        for process in processes:
+            process.join()
+        if any(process.exitcode for process in processes):
+            raise NoeError(f"training stopped (exit {', '.join(str(p.exitcode) for p in processes)}); run the "
+                           "same command again to resume")
+
+    depth_epochs = config.train.depth_epochs
+    if trained_epochs(checkpoints["bc"]) < depth_epochs:
+        run(context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, None, depth_epochs)))
+    run(context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, 1)),
+        context.Process(target=stage_train, args=(root, config, "ours", checkpoints["ours"], checkpoints["bc"], 1)))
 
 
 def evaluated(eval_dir: Path, settings: ReproduceSettings) -> bool:

@@ -327,8 +327,9 @@ def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_
 
 
 def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path, resume: bool = False,
-        progress: bool = True, depth_from: str | Path | None = None) -> dict[str, Any]:
-    """Train (or resume) a policy to ``config.train.total_epochs`` epochs; returns the final checkpoint.
+        progress: bool = True, depth_from: str | Path | None = None, until_epoch: int | None = None
+        ) -> dict[str, Any]:
+    """Train (or resume) a policy to ``config.train.total_epochs`` epochs; returns the last checkpoint.
 
     With ``TrainConfig.depth_epochs`` the first epochs train the depth branch alone and the joint
     training then keeps it frozen. ``depth_from`` (a checkpoint of the same data, network and depth
@@ -372,7 +373,8 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
     ckpt = {"config": config, "method": method, "terrain_id": terrain_id, "dataset_id": dataset_id,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(), "epoch": len(history), "history": history}
-    for epoch in range(len(history), tc.total_epochs):
+    last = tc.total_epochs if until_epoch is None else min(until_epoch, tc.total_epochs)
+    for epoch in range(len(history), last):
         depth_stage = epoch < tc.depth_epochs
         frozen = tc.depth_epochs > 0 and not depth_stage
         set_depth_frozen(model, frozen)
@@ -399,7 +401,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         if rank == 0:
             val = validate(model, val_loader, terrain, method, tc, device, depth_stage=depth_stage)
             row: dict[str, float] = {"epoch": epoch + 1, "lr": float(scheduler.get_last_lr()[0]),
-                                     "depth_stage": float(depth_stage)}
+                                     "depth_stage": float(depth_stage), "threads": float(torch.get_num_threads())}
             row |= {f"train_{k}": v for k, v in train.items()}
             row |= {f"val_{k}": v for k, v in val.items()}
             history.append(row)

@@ -66,7 +66,7 @@ JOINT = {"epochs": 10}
 STAGED = {"depth_epochs": 15, "epochs": 10, "stop_gradient_xy": True}
 ROWS: dict[str, Row] = {
     "shipped": Row("shipped before this study (200 paths on a time budget, 10 m samples, 30 epochs joint)",
-                   checkpoints="models/checkpoints"),
+                   checkpoints="runs/shipped-8ab3c70"),  # git show 8ab3c70:models/checkpoints/{bc,ours}.pt
     "probe_depth": Row("probe: depth stage alone on 120 paths", trajectories=120, train={"depth_epochs": 6, "epochs": 1}),
     "joint": Row("paper's lite recipe: joint training, terrain lookup moves x, y, dz_des 6 m", train=JOINT),
     "sg": Row("+ stop-gradient on x, y in L_elevation, L_terrain", train={**JOINT, "stop_gradient_xy": True},
@@ -92,15 +92,16 @@ ROWS: dict[str, Row] = {
                                                                    "pose_noise_rad": 0.02}, depth_from="depth"),
 }
 REPRODUCTIONS = ("lite0", "lite1", "lite2")
-"""``noe reproduce --preset lite --run-seed N --out runs/repro/seedN`` for N = 0, 1, 2: the final recipe,
-three independent runs (collection and training seeded by N)."""
-ROWS |= {name: Row(f"noe reproduce --preset lite --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
+"""``noe reproduce --preset lite --trajectories 300 --run-seed N --out runs/repro/seedN`` for N = 0, 1, 2:
+the recipe of 2026-12-18 (300 paths; the preset has 1,200 since 2026-12-20), three independent runs
+(collection and training seeded by N)."""
+ROWS |= {name: Row(f"noe reproduce --preset lite --trajectories 300 --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
          for n, name in enumerate(REPRODUCTIONS)}
 LITE = {f.name: getattr(preset("lite").train, f.name) for f in fields(TrainConfig)
         if getattr(preset("lite").train, f.name) != getattr(BASE_TRAIN, f.name)}
 """The lite preset's training, as a row's change from ``BASE_TRAIN``."""
 REPRO_DATA = "runs/repro/seed0/dataset"
-"""Run seed 0's dataset (``noe reproduce --preset lite --run-seed 0``: 300 paths, a sample every 5 m)."""
+"""Run seed 0's dataset (``noe reproduce --preset lite --trajectories 300 --run-seed 0``: 300 paths, a sample every 5 m)."""
 ROWS |= {
     "lite0b": Row("the lite recipe trained again on run seed 0's dataset (the baseline of the rows below)",
                   train=LITE, data=REPRO_DATA),
@@ -115,9 +116,15 @@ ROWS |= {
                        train={**LITE, "elevation_below_weight": 9.0, "dz_des_m": 1.5},
                        data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
     "lite0_quadtree": Row("the shipped checkpoints (lite0) on images of the quadtree scene (issue 13)",
-                          checkpoints="models/checkpoints"),
+                          checkpoints="runs/repro/seed0"),
     "traj1200": Row("noe reproduce --preset lite --trajectories 1200 --depth-epochs 4 --epochs 5 "
                     "(4x the paths at the lite preset's training steps)", checkpoints="runs/repro/traj1200"),
+    "traj1200_full": Row("noe reproduce --preset lite --trajectories 1200 (traj1200's paths, the preset's 15 + 20 "
+                         "epochs)", checkpoints="runs/repro/t1200full"),
+    "traj1200_dz3": Row("traj1200_full + dz_des 3 m (ours only; its BC and depth stage)", train={**LITE, "dz_des_m": 3.0},
+                        data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
+    "lite1_1200": Row("noe reproduce --preset lite --run-seed 1 (the 1,200-path preset, an independent run)",
+                      checkpoints="runs/repro/seed1_1200"),
 }
 
 

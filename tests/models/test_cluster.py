@@ -34,9 +34,23 @@ from terrains import CameraConfig, ElevationMap
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[tuple[str, Client]]:
     """Two worker processes of one thread each on loopback; the scheduler's address and a client of it."""
+    environ = dict(os.environ)  # LocalCluster sets OMP_NUM_THREADS=1 here too: keep it out of later tests
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as local, Client(local) as client:
         yield local.scheduler_address, client
+    os.environ.clear()
+    os.environ.update(environ)
+
+
+def test_a_local_cluster_leaves_this_processs_environment_as_it_found_it() -> None:
+    """Dask's LocalCluster sets OMP_NUM_THREADS=1 (and PYTHONHASHSEED, ...) in the process that starts it;
+    ``noe reproduce`` trains after collecting, and its trainings would inherit one thread."""
+    from models.cluster import open_cluster
+
+    before = dict(os.environ)
+    with open_cluster(workers=1) as client:
+        assert client.submit(os.getpid).result() != os.getpid()
+    assert dict(os.environ) == before
 
 
 def tiny_config(*, algorithm: str = "rrtconnect", expert_time_s: float = 2.0) -> NoeConfig:

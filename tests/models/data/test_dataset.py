@@ -210,6 +210,25 @@ def test_items_are_bit_identical_to_the_pipeline_before_the_processing_module(co
             assert np.ascontiguousarray(arrays[key]).tobytes() == want.numpy().tobytes(), key
 
 
+def test_a_trajectory_is_read_once_kept_and_no_file_stays_open(collected: Path, tmp_path: Path):
+    """Training reads each file whole once (per-sample HDF5 reads were two thirds of a step): after
+    one pass the samples come from memory, equal to the files', and no handle on them is left."""
+    import shutil
+
+    copy = tmp_path / "data"
+    shutil.copytree(collected, copy)
+    dataset, fresh = NoeDataset(copy), NoeDataset(collected)
+    first = [dataset[i] for i in range(len(dataset))]
+    open_files = {os.path.realpath(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")}
+    assert not any(name.startswith(str(copy.resolve())) for name in open_files)
+    for file in copy.glob("traj_*.h5"):
+        file.unlink()
+    first[0]["position"] += 1.0  # an item is the caller's: changing it leaves the kept arrays alone
+    for i in range(len(dataset)):
+        again, want = dataset[i], fresh[i]
+        assert all(torch.equal(again[key], want[key]) for key in want), i
+
+
 def test_resume_keeps_finished_trajectories(collected: Path, small_terrain: ElevationMap):
     files = sorted(collected.glob("traj_*.h5"))
     before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in files}

@@ -460,6 +460,11 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
 
     bc, ours = (load_checkpoint(tmp_path / f"{m}.pt") for m in ("bc", "ours"))
     assert bc["epoch"] == ours["epoch"] == 2 and bc["history"][0] == ours["history"][0]
+    import torch  # the depth stage on every core (the collection's Dask cluster must not leave OMP_NUM_THREADS=1
+    # behind), then the two joint stages on one each
+
+    for ckpt in (bc, ours):
+        assert [row["threads"] for row in ckpt["history"]] == [torch.get_num_threads(), 1]
     for name in ("bc.pt", "ours.pt", "eval/results.json", "eval/paths_map.png", "reproduce.json"):
         assert (tmp_path / name).is_file(), name
     capsys.readouterr()

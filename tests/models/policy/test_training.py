@@ -140,6 +140,20 @@ def test_fit_writes_checkpoint_csv_and_plot_and_resumes_exactly(tiny_data, tmp_p
     assert png_path.stat().st_size > 1000
 
 
+def test_a_run_stopped_at_an_epoch_resumes_to_the_uninterrupted_result(tiny_data, tmp_path):
+    """``until_epoch`` is how ``noe reproduce`` trains the shared depth stage alone, on every core."""
+    config = tiny_config(epochs=1)
+    config = replace(config, train=replace(config.train, depth_epochs=1))
+    straight = fit(tiny_data, config, method="bc", out=tmp_path / "straight.pt", progress=False)
+    out = tmp_path / "bc.pt"
+    partial = fit(tiny_data, config, method="bc", out=out, progress=False, until_epoch=1)
+    assert partial["epoch"] == 1 and load_checkpoint(out)["history"][0]["depth_stage"] == 1.0
+    resumed = fit(tiny_data, config, method="bc", out=out, resume=True, progress=False)
+    assert resumed["epoch"] == 2
+    for key, value in straight["model"].items():
+        assert torch.equal(value, resumed["model"][key]), key
+
+
 def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_data, tmp_path):
     config = tiny_config(epochs=1)
     config = replace(config, train=replace(config.train, depth_epochs=1))
