@@ -384,7 +384,9 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
         guarded = panel.replies["ours"]
         assert guarded.feasible and guarded.reached_goal and guarded.guard == "map", guarded.reason
         assert guarded.repairs.plans_changed >= 1
-        assert [p.plans for p in progress if p.planner == "ours"][-1] == guarded.plans >= 2
+        assert guarded.plans >= 2  # progress comes on its own key: its last message may follow the reply
+        wait_for(lambda: [p.plans for p in progress if p.planner == "ours"][-1:] == [guarded.plans], 10.0,
+                 "the last progress message")
         row = f"| Ours | yes | map | {guarded.repairs.plans_changed} of {guarded.repairs.plans}"
         wait_for(lambda: row in panel.table.content, 20.0, "the guarded row in the table")
         wait_for(lambda: f"{guarded.length_m:.1f}" in page.locator("body").inner_text(), 20.0, "the guarded row")
