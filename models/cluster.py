@@ -36,6 +36,19 @@ IN_FLIGHT_PER_THREAD = 2
 
 
 @contextmanager
+def environment_kept() -> Iterator[None]:
+    """Put ``os.environ`` back as it was on exit. Dask's ``LocalCluster`` sets ``OMP_NUM_THREADS=1``,
+    ``PYTHONHASHSEED`` and more in the process that starts it; a training started after a
+    collection would otherwise get one thread."""
+    environ = dict(os.environ)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(environ)
+
+
+@contextmanager
 def open_cluster(*, workers: int = 1, address: str | None = None) -> Iterator[Client]:
     """A client of the cluster at ``address``, or of a local cluster of ``workers`` processes (closed after)."""
     import dask
@@ -43,8 +56,7 @@ def open_cluster(*, workers: int = 1, address: str | None = None) -> Iterator[Cl
     if address is None:
         if workers < 1:
             raise NoeError(f"need at least one worker, got {workers}")
-        environ = dict(os.environ)  # LocalCluster sets OMP_NUM_THREADS=1 and more in this process too
-        try:
+        with environment_kept():
             try:
                 with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -66,9 +78,6 @@ def open_cluster(*, workers: int = 1, address: str | None = None) -> Iterator[Cl
                     cluster.close()
                 finally:
                     nanny.setLevel(level)
-        finally:  # or a training started after a collection would run on one thread
-            os.environ.clear()
-            os.environ.update(environ)
         return
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S)

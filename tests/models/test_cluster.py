@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from distributed import Client, LocalCluster
 
+from models.cluster import environment_kept
 from models.config import NoeConfig, preset
 from models.data.collect import collect
 from models.evaluation.results import evaluate_to_dir
@@ -33,13 +34,11 @@ from terrains import CameraConfig, ElevationMap
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[tuple[str, Client]]:
-    """Two worker processes of one thread each on loopback; the scheduler's address and a client of it."""
-    environ = dict(os.environ)  # LocalCluster sets OMP_NUM_THREADS=1 here too: keep it out of later tests
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as local, Client(local) as client:
+    """Two worker processes of one thread each on loopback; the scheduler's address and a client of it
+    (the environment kept: LocalCluster's OMP_NUM_THREADS=1 stays out of later tests)."""
+    with environment_kept(), LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                          dashboard_address=None) as local, Client(local) as client:
         yield local.scheduler_address, client
-    os.environ.clear()
-    os.environ.update(environ)
 
 
 def test_a_local_cluster_leaves_this_processs_environment_as_it_found_it() -> None:
