@@ -26,7 +26,9 @@ import sys
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser("train", help="train a student policy (ours or bc) on a dataset",
                                   description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    train.add_argument("--data", required=True, help="dataset directory written by `noe collect`")
+    train.add_argument("--data", required=True, nargs="+", metavar="DATASET",
+                       help="dataset directory written by `noe collect`; several (each of its own terrain) "
+                            "train as one")
     train.add_argument("--method", required=True, choices=("ours", "bc"), help="training objective")
     train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
     train.add_argument("--preset", choices=("lite", "paper"), default=None,
@@ -63,7 +65,7 @@ def run_train(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
-    from models.data.dataset import NoeDataset
+    from models.data.dataset import training_dataset
     from models.policy.training import fit, loss_files, training_config
     from terrains.errors import NoeError
 
@@ -79,11 +81,11 @@ def run_train(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    dataset = NoeDataset(args.data)
+    dataset = training_dataset(args.data)
     config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs)
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
-        print(f"noe train: {args.method} on {len(dataset)} samples from {args.data}, preset {config.preset}, "
+        print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "
               f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs", file=sys.stderr)
     ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet,
                depth_from=args.depth_from)

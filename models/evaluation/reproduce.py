@@ -26,7 +26,7 @@ import os
 import resource
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -139,27 +139,27 @@ def trained_epochs(path: Path) -> int:
     return int(load_checkpoint(path)["epoch"]) if path.is_file() else 0
 
 
-def stage_train(root: Path, config: NoeConfig, method: str, out: Path, depth_from: Path | None = None,
+def stage_train(data: Sequence[Path], config: NoeConfig, method: str, out: Path, depth_from: Path | None = None,
                 threads: int | None = None, until_epoch: int | None = None) -> None:
-    """Train ``method`` with the run's training configuration (up to ``until_epoch`` when given);
-    ``depth_from`` supplies the depth stage, ``threads`` caps torch's threads (two trainings side by
-    side: one each)."""
+    """Train ``method`` on the dataset directories ``data`` (several: one per terrain) with the run's
+    training configuration (up to ``until_epoch`` when given); ``depth_from`` supplies the depth stage,
+    ``threads`` caps torch's threads (two trainings side by side: one each)."""
     import torch
 
-    from ..data.dataset import NoeDataset
+    from ..data.dataset import training_dataset
     from ..policy.training import fit
 
     if threads is not None:
         torch.set_num_threads(threads)
 
-    dataset = NoeDataset(root)
+    dataset = training_dataset(data)
     run_config = replace(dataset.config, preset=config.preset, policy=config.policy, train=config.train)
     resume = out.is_file()
     fit(dataset, run_config, method=method, out=out, resume=resume,  # type: ignore[arg-type]
         depth_from=None if resume else depth_from, until_epoch=until_epoch)
 
 
-def stage_train_both(root: Path, config: NoeConfig, checkpoints: dict[str, Path]) -> None:
+def stage_train_both(data: Sequence[Path], config: NoeConfig, checkpoints: dict[str, Path]) -> None:
     """The depth stage (in bc's checkpoint) on every core, then the joint trainings of bc and ours
     (which takes bc's depth stage) side by side in two processes, one torch thread each.
 
@@ -181,9 +181,9 @@ def stage_train_both(root: Path, config: NoeConfig, checkpoints: dict[str, Path]
 
     depth_epochs = config.train.depth_epochs
     if trained_epochs(checkpoints["bc"]) < depth_epochs:
-        run(context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, None, depth_epochs)))
-    run(context.Process(target=stage_train, args=(root, config, "bc", checkpoints["bc"], None, 1)),
-        context.Process(target=stage_train, args=(root, config, "ours", checkpoints["ours"], checkpoints["bc"], 1)))
+        run(context.Process(target=stage_train, args=(data, config, "bc", checkpoints["bc"], None, None, depth_epochs)))
+    run(context.Process(target=stage_train, args=(data, config, "bc", checkpoints["bc"], None, 1)),
+        context.Process(target=stage_train, args=(data, config, "ours", checkpoints["ours"], checkpoints["bc"], 1)))
 
 
 def evaluated(eval_dir: Path, settings: ReproduceSettings) -> bool:
@@ -222,10 +222,10 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     checkpoints = {m: out / f"{m}.pt" for m in ("bc", "ours")}
     if config.train.depth_epochs:
         _stage("train bc and ours", all(trained_epochs(c) >= config.train.total_epochs for c in checkpoints.values()),
-               lambda: stage_train_both(data_root, config, checkpoints), timings, cpu)
+               lambda: stage_train_both([data_root], config, checkpoints), timings, cpu)
     for method, ckpt in checkpoints.items():
         _stage(f"train {method}", trained_epochs(ckpt) >= config.train.total_epochs,
-               functools.partial(stage_train, data_root, config, method, ckpt), timings, cpu)
+               functools.partial(stage_train, [data_root], config, method, ckpt), timings, cpu)
     eval_dir = out / "eval"
     _stage("evaluate", evaluated(eval_dir, settings),
            lambda: evaluate_to_dir(emap, checkpoints, eval_dir, pairs=settings.pairs, seed=settings.seed,

@@ -26,6 +26,7 @@ their meaning whatever the batch size.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -115,42 +116,69 @@ def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
 
 @dataclass
 class LossTerrain:
-    """The terrain as the losses need it: a torch grid for lookups and the collision cost."""
+    """The terrains as the losses need them: torch grids for lookups and the collision costs.
 
-    elevations: Tensor
-    """(ny, nx) heights, float32, on the training device."""
-    resolution_m: float
-    """Grid spacing in metres."""
-    collision: CollisionCost
-    """Ground-truth collision cost per world point (numpy, no gradient)."""
+    A batch may mix samples of several terrains (``models.data.dataset.MultiTerrainDataset``):
+    ``terrain_index`` (B,) names each sample's, and its points are looked up on that one.
+    """
+
+    elevations: list[Tensor]
+    """(ny, nx) heights per terrain, float32, on the training device."""
+    resolution_m: list[float]
+    """Grid spacing per terrain in metres."""
+    collision: list[CollisionCost]
+    """Ground-truth collision cost per world point, per terrain (numpy, no gradient)."""
 
     @classmethod
-    def of(cls, emap: ElevationMap, device: torch.device | str = "cpu") -> LossTerrain:
-        grid = torch.tensor(np.array(emap.elevations), dtype=torch.float32, device=device)
-        return cls(grid, emap.resolution_m, CollisionCost(emap))
+    def of(cls, emaps: ElevationMap | Sequence[ElevationMap], device: torch.device | str = "cpu") -> LossTerrain:
+        emaps = [emaps] if isinstance(emaps, ElevationMap) else list(emaps)
+        grids = [torch.tensor(np.array(e.elevations), dtype=torch.float32, device=device) for e in emaps]
+        return cls(grids, [e.resolution_m for e in emaps], [CollisionCost(e) for e in emaps])
 
-    def ground(self, world: Tensor) -> Tensor:
-        """Differentiable ``Elevation(x, y)`` under world points (..., 3), shape (...)."""
-        return elevation_torch(self.elevations, self.resolution_m, world[..., 0], world[..., 1])
+    def _per_terrain(self, terrain_index: Tensor | None) -> list[tuple[int, Tensor | None]]:
+        """(terrain, the batch rows on it; None: all rows) for each terrain the batch touches."""
+        if terrain_index is None:
+            return [(0, None)]
+        if int(terrain_index.min()) < 0 or int(terrain_index.max()) >= len(self.elevations):
+            raise NoeError(f"a sample names terrain {int(terrain_index.max())}, the losses hold {len(self.elevations)}")
+        if len(self.elevations) == 1:
+            return [(0, None)]
+        return [(int(k), terrain_index == k) for k in terrain_index.unique()]
 
-    def path_cost(self, world: Tensor) -> Tensor:
+    def ground(self, world: Tensor, terrain_index: Tensor | None = None) -> Tensor:
+        """Differentiable ``Elevation(x, y)`` under world points (B, ..., 3), shape (B, ...), each
+        sample's on its terrain (``terrain_index`` (B,); None: the first)."""
+        out = world.new_zeros(world.shape[:-1])
+        for k, rows in self._per_terrain(terrain_index):
+            points = world if rows is None else world[rows]
+            heights = elevation_torch(self.elevations[k], self.resolution_m[k], points[..., 0], points[..., 1])
+            if rows is None:
+                return heights
+            out[rows] = heights
+        return out
+
+    def path_cost(self, world: Tensor, terrain_index: Tensor | None = None) -> Tensor:
         """Ground-truth collision cost of each path (B, M, N, 3): the mean over its waypoints, (B, M)."""
-        points = world.detach().reshape(-1, 3).cpu().numpy().astype(np.float64)
+        points = world.detach().cpu().numpy().astype(np.float64)
         if not np.isfinite(points).all():
             raise NoeError("training diverged: predicted waypoints are not finite (try a lower learning rate)")
-        cost = torch.as_tensor(np.asarray(self.collision.cost(points)), dtype=torch.float32)
-        return cost.view(world.shape[:-1]).mean(dim=-1).to(world.device)
+        cost = np.zeros(points.shape[:-1])
+        for k, rows in self._per_terrain(terrain_index):
+            at = slice(None) if rows is None else rows.cpu().numpy()
+            cost[at] = np.asarray(self.collision[k].cost(points[at].reshape(-1, 3))).reshape(points[at].shape[:-1])
+        return torch.as_tensor(cost, dtype=torch.float32).mean(dim=-1).to(world.device)
 
 
 def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain, method: Method,
               config: TrainConfig) -> dict[str, Tensor]:
     """Each weighted-in term (unweighted) and their weighted sum under ``"total"``."""
     world = yaw_frame_to_world(out.waypoints, batch["position"], batch["yaw"])  # (B, M, N, 3)
-    ground = terrain.ground(world)  # (B, M, N)
+    on = batch.get("terrain_index")  # (B,) each sample's terrain; absent: the one terrain
+    ground = terrain.ground(world, on)  # (B, M, N)
     dims = 2 if method == "ours" else 3
     terms = {
         "bc": relaxed_wta(out.waypoints[..., :dims], batch["label"][..., :dims], config.wta_epsilon),
-        "collision": l_collision(out.cost, terrain.path_cost(world)),
+        "collision": l_collision(out.cost, terrain.path_cost(world, on)),
         "altitude": l_altitude(out.elevation, ground.detach() - batch["position"][:, 2, None, None]),
         "depth": l_depth(out.log_depth, batch["log_depth"]),
     }
@@ -162,7 +190,7 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
         z, under = world[..., 2], ground
         if config.terrain_samples_per_segment:
             inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)
-            z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([ground, terrain.ground(inside)], dim=-1)
+            z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([ground, terrain.ground(inside, on)], dim=-1)
         terms["terrain"] = l_terrain(z, under.detach() if stop_terrain else under)
     weights = config.loss_weights
     terms["total"] = cast(Tensor, sum(getattr(weights, name) * value for name, value in terms.items()))

@@ -336,8 +336,9 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
     stage, e.g. the other method's) supplies that stage instead of training it again: its depth
     branch and depth-stage history are taken over, which gives the same result as training it here.
 
-    ``dataset`` is a ``models.data.dataset.NoeDataset`` or anything with its items and its
-    ``terrain``, ``terrain_id``, ``dataset_id`` and ``sample_trajectories`` attributes.
+    ``dataset`` is a ``models.data.dataset.NoeDataset``, a ``MultiTerrainDataset`` or anything with
+    their items and their ``terrains``, ``terrain_id``, ``dataset_id`` and ``sample_trajectories``
+    attributes.
     """
     from tqdm import tqdm
 
@@ -369,7 +370,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         scheduler.last_epoch = tc.depth_epochs * steps_per_epoch  # the joint stage starts at factor 1, as the lr is
     net: nn.Module = model
     wrapped_frozen: bool | None = None
-    terrain = LossTerrain.of(dataset.terrain, device)  # type: ignore[attr-defined]  # likewise
+    terrain = LossTerrain.of(dataset.terrains, device)  # type: ignore[attr-defined]  # likewise
     ckpt = {"config": config, "method": method, "terrain_id": terrain_id, "dataset_id": dataset_id,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(), "epoch": len(history), "history": history}

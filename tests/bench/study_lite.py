@@ -55,9 +55,10 @@ class Row:
     """Row whose BC checkpoint supplies the depth stage (default: this row's own BC)."""
     checkpoints: str | None = None
     """A directory with ready ``bc.pt`` and ``ours.pt`` to evaluate instead of training."""
-    data: str | None = None
+    data: str | tuple[str, ...] | None = None
     """A whole dataset to train on as it is (a reproduction's, so that its BC and depth stage can be
-    shared); None: the study dataset's view (``trajectories``, ``thin``)."""
+    shared), or several of other terrains trained as one; None: the study dataset's view
+    (``trajectories``, ``thin``)."""
 
 
 BASE_TRAIN = TrainConfig(epochs=30, lr=1e-3)
@@ -125,6 +126,8 @@ ROWS |= {
                         data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
     "lite1_1200": Row("noe reproduce --preset lite --run-seed 1 (the 1,200-path preset, an independent run)",
                       checkpoints="runs/repro/seed1_1200"),
+    "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
+                  train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
 }
 
 
@@ -141,7 +144,7 @@ def data_view(root: Path, trajectories: int, thin: int):
             if base.sample_trajectories.max() + 1 < trajectories:
                 raise SystemExit(f"{root} holds {base.sample_trajectories.max() + 1} paths, not {trajectories}")
             self.base, self.keep = base, keep
-            self.terrain, self.terrain_id = base.terrain, base.terrain_id
+            self.terrains, self.terrain_id = base.terrains, base.terrain_id
             used = hashlib.sha256((root / "meta.json").read_bytes())  # this view's files only: the base grows
             for file, n in zip(base.files, np.bincount(base.sample_trajectories[keep]), strict=False):
                 used.update(f"{file.name}:{n};".encode())
@@ -171,16 +174,24 @@ def bc_checkpoint(name: str, args: argparse.Namespace) -> Path:
 
 
 def train_row(name: str, args: argparse.Namespace) -> None:
-    from models.data.dataset import NoeDataset
+    from models.data.dataset import training_dataset
+    from models.evaluation.reproduce import stage_train_both
     from models.policy.training import fit
 
     row = ROWS[name]
-    view = NoeDataset(Path(row.data)) if row.data else data_view(args.data, row.trajectories, row.thin)
+    data = (row.data,) if isinstance(row.data, str) else row.data
+    view = training_dataset(data) if data else data_view(args.data, row.trajectories, row.thin)
     config = row_config(view, row)
     out = args.root / name
     out.mkdir(parents=True, exist_ok=True)
     log = {"row": name, "samples": len(view), "config": config.to_dict(), "seconds": {}}
-    for method in args.methods:
+    methods = list(args.methods)
+    if data and config.train.depth_epochs and not (row.bc_from or row.depth_from) and len(methods) == 2:
+        t0 = time.perf_counter()  # as noe reproduce trains: the depth stage on both cores, then bc and ours side by side
+        stage_train_both([Path(d) for d in data], config, {m: out / f"{m}.pt" for m in methods})
+        log["seconds"]["bc and ours"] = time.perf_counter() - t0
+        methods = []
+    for method in methods:
         ckpt = out / f"{method}.pt"
         if method == "bc" and row.bc_from:
             log["seconds"]["bc"] = 0.0

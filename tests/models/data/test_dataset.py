@@ -204,7 +204,7 @@ def test_items_are_bit_identical_to_the_pipeline_before_the_processing_module(co
             "quaternion": torch.from_numpy(np.asarray(raw["quaternion_wxyz"], dtype=np.float32)),
         }
         item, arrays = dataset[index], reader.sample(index)
-        assert set(item) == set(before) == set(arrays)
+        assert set(item) == set(before) | {"terrain_index"} and set(arrays) == set(before)
         for key, want in before.items():
             assert item[key].dtype == want.dtype and torch.equal(item[key], want), key
             assert np.ascontiguousarray(arrays[key]).tobytes() == want.numpy().tobytes(), key
@@ -305,3 +305,26 @@ def test_parallel_workers_write_the_same_pairs(small_terrain: ElevationMap, tmp_
     dataset = NoeDataset(tmp_path / "data")
     assert [p.name for p in dataset.files] == ["traj_00000.h5", "traj_00001.h5", "traj_00002.h5"]
     assert np.isfinite(dataset[0]["log_depth"].numpy()).all()
+
+
+def test_datasets_of_several_terrains_read_as_one(collected: Path, flat_terrain: ElevationMap, tmp_path: Path):
+    """The samples of both, each naming its terrain, trajectories numbered across them; datasets of
+    another camera are refused (training on them: ``tests/models/policy/test_training.py``)."""
+    from models.data.dataset import MultiTerrainDataset
+
+    hills = NoeDataset(collected)
+    flat = tmp_path / "flat"
+    assert collect(flat_terrain, tiny_config(), flat, trajectories=2, seed=0).feasible == 2
+    both = MultiTerrainDataset([collected, flat])
+    assert len(both) == len(hills) + len(NoeDataset(flat))
+    assert [float(t.elevations.max()) for t in both.terrains] == [float(hills.terrain.elevations.max()), 10.0]
+    assert int(both[0]["terrain_index"]) == 0 and int(both[len(both) - 1]["terrain_index"]) == 1
+    assert hills[0]["terrain_index"] == 0
+    torch.testing.assert_close(both[len(hills)]["rgb_forward"], NoeDataset(flat)[0]["rgb_forward"])
+    assert sorted(set(both.sample_trajectories)) == list(range(len(hills.files) + 2))
+    assert both.terrain_id == f"{hills.terrain_id}+{NoeDataset(flat).terrain_id}"
+    other = tmp_path / "wide"
+    wide = replace(tiny_config(), camera=CameraConfig(width=20, height=12))
+    assert collect(flat_terrain, wide, other, trajectories=1, seed=0).feasible == 1
+    with pytest.raises(NoeError, match="another camera, expert or sampling"):
+        MultiTerrainDataset([collected, other])

@@ -194,3 +194,23 @@ def test_collision_label_is_the_cost_of_the_predicted_path(small_terrain):
     cost = terrain.path_cost(torch.stack([buried, high])[None])  # (1, 2 modes, 2 waypoints, 3)
     assert cost.tolist() == [[4.0, 0.0]]
     assert not math.isnan(cost.sum().item())
+
+
+def test_a_batch_of_two_terrains_looks_each_sample_up_on_its_own(small_terrain, flat_terrain):
+    """``terrain_index`` picks each sample's terrain for the lookups, the gradients and the collision cost."""
+    mixed = LossTerrain.of([small_terrain, flat_terrain])
+    world = torch.tensor([[[50.0, 50.0, 30.0]], [[50.0, 50.0, 30.0]], [[70.0, 70.0, 5.0]]], requires_grad=True)
+    index = torch.tensor([0, 1, 0])
+    ground = mixed.ground(world, index)
+    hills = np.asarray(small_terrain.elevation(np.array([50.0, 70.0]), np.array([50.0, 70.0])))
+    np.testing.assert_allclose(ground.detach().numpy()[:, 0], [hills[0], 10.0, hills[1]], atol=1e-4)
+    ground.sum().backward()
+    assert world.grad[1].abs().sum() == 0  # flat ground: no slope
+    assert world.grad[0, 0, :2].abs().sum() > 0 and world.grad[:, :, 2].abs().sum() == 0
+    cost = mixed.path_cost(world.detach()[:, None], index)  # (3 samples, 1 mode)
+    single = [LossTerrain.of(t).path_cost(world.detach()[k:k + 1, None])
+              for k, t in enumerate([small_terrain, flat_terrain, small_terrain])]
+    assert cost[:, 0].tolist() == [float(c) for c in single]
+    assert cost[2, 0] > 0 and cost[1, 0] == 0  # buried in the hills; 20 m over the flat ground
+    with pytest.raises(NoeError, match="names terrain 2"):
+        mixed.ground(world, torch.tensor([0, 2, 0]))

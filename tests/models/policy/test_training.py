@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from models.config import NoeConfig, preset
+from models.data.dataset import NoeDataset
 from models.policy.checkpoint import load_checkpoint, save_checkpoint, save_untrained_checkpoint
 from models.policy.losses import LossTerrain
 from models.policy.network import build_policy
@@ -44,7 +45,7 @@ class TinyDataset(torch.utils.data.Dataset):
 
     def __init__(self, emap: ElevationMap, config: NoeConfig, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
-        self.terrain, self.config = emap, config
+        self.terrains, self.config = [emap], config
         self.terrain_id, self.dataset_id = terrain_id(emap), f"tiny-{seed}"
         self.sample_trajectories = np.repeat(np.arange(6), 2)
         H, W, N, d = config.camera.height, config.camera.width, config.data.n_waypoints, config.data.spacing_m
@@ -94,7 +95,7 @@ def test_a_few_steps_lower_the_loss(tiny_data, method):
     torch.manual_seed(0)
     model = build_policy(config)
     optimizer, scheduler = make_optimizer(model, replace(config.train, lr=3e-3), (0, 1000))
-    terrain = LossTerrain.of(tiny_data.terrain)
+    terrain = LossTerrain.of(tiny_data.terrains)
     batch = torch.utils.data.default_collate([tiny_data[i] for i in range(8)])
     before = validate(model, [batch], terrain, method, config.train)["total"]
     for _ in range(8):
@@ -315,6 +316,23 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
     assert "method 'ours', not 'bc'" in capsys.readouterr().err
     assert noe.main(["train", "--data", str(real_data), "--method", "bc", "--out", str(out), "--threads", "0"]) == 2
     assert "--threads must be at least 1" in capsys.readouterr().err
+
+
+def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
+    """``noe train --data A B``: one run over both, the losses of each sample on its own terrain
+    (``LossTerrain``); the checkpoint names both terrains."""
+    import noe
+    from models.data.collect import collect
+    from models.data.dataset import MultiTerrainDataset
+
+    flat = tmp_path / "flat"
+    assert collect(flat_terrain, NoeDataset(real_data).config, flat, trajectories=2, seed=0).feasible == 2
+    out = tmp_path / "ours.pt"
+    assert noe.main(["train", "--data", str(real_data), str(flat), "--method", "ours", "--out", str(out),
+                     "--epochs", "1", "--depth-epochs", "0", "--quiet"]) == 0
+    both = MultiTerrainDataset([real_data, flat])
+    assert load_checkpoint(out)["terrain_id"] == both.terrain_id and "+" in both.terrain_id
+    assert f"on {len(both)} samples" in capsys.readouterr().err
 
 
 def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
