@@ -232,7 +232,7 @@ def results_markdown(doc: dict[str, Any]) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", _comparison(doc), "", _exposure_sentence(doc), "",
               f"{doc['pairs']} pairs, seed {doc.get('seed')}; terrain mean z {_fmt(doc.get('terrain_mean_z_m'), 2)} m "
-              f"(paper: {PAPER_TERRAIN_MEAN_Z_M} m). Paper's times are on an RTX 4090, ours on this machine's CPU; "
+              f"(paper: {PAPER_TERRAIN_MEAN_Z_M} m), mean slope {_fmt(doc.get('terrain_mean_slope_deg'), 1)} deg. Paper's times are on an RTX 4090, ours on this machine's CPU; "
               "the expert's time is its planning budget spent."]
     return "\n".join(lines) + "\n"
 
@@ -349,7 +349,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             finally:
                 renderer.close()
     meta = {"seed": seed, "terrain_id": terrain_id(emap), "terrain_size_m": list(emap.size_m),
-            "terrain_mean_z_m": emap.z_mean, "expert_time_s": expert_time_s,
+            "terrain_mean_z_m": emap.z_mean, "terrain_mean_slope_deg": float(np.degrees(emap.slope_rad).mean()),
+            "expert_time_s": expert_time_s,
             "expert_iterations": expert_iterations, "distance_m": list(distance_m),
             "checkpoints": {name: str(p) for name, p in policies.items()},
             "exposure_vs_height": exposure_vs_height(emap, runs)}

@@ -139,8 +139,9 @@ class LossTerrain:
         """(terrain, the batch rows on it; None: all rows) for each terrain the batch touches."""
         if terrain_index is None:
             return [(0, None)]
-        if int(terrain_index.min()) < 0 or int(terrain_index.max()) >= len(self.elevations):
-            raise NoeError(f"a sample names terrain {int(terrain_index.max())}, the losses hold {len(self.elevations)}")
+        low, high = int(terrain_index.min()), int(terrain_index.max())
+        if low < 0 or high >= len(self.elevations):
+            raise NoeError(f"a sample names terrain {low if low < 0 else high}, the losses hold {len(self.elevations)}")
         if len(self.elevations) == 1:
             return [(0, None)]
         return [(int(k), terrain_index == k) for k in terrain_index.unique()]

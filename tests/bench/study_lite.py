@@ -212,8 +212,13 @@ EVAL_SETS = {
     "seeds100": {"terrain": None, "pairs": 100, "seed": 1},
     "terrain7": {"terrain": "runs/terrain7.tif", "pairs": 20, "seed": 0},
     "dem": {"terrain": "runs/jacksboro.tif", "pairs": 20, "seed": 0},
+    "coast": {"terrain": "runs/multi/coast.tif", "pairs": 20, "seed": 0},
+    "dem_relief30": {"terrain": "runs/jacksboro_relief30.tif", "pairs": 20, "seed": 0},
 }
-"""Where a row is evaluated: (a) the Table-1 pairs, (b) 100 pairs of another seed, (c) unseen terrains."""
+"""Where a row is evaluated: (a) the Table-1 pairs, (b) 100 pairs of another seed, (c) unseen terrains.
+Diagnostics: ``coast`` is the real DEM that row multi3 trained on (its evaluation pairs lie outside the
+training quarter); ``dem_relief30`` is the real DEM rescaled to 30 m of relief, half the slopes, about
+those of the generated terrains."""
 
 
 def evaluate_row(name: str, args: argparse.Namespace) -> None:

@@ -18,7 +18,7 @@ from models.evaluation.metrics import (
 )
 from models.evaluation.runs import sample_pairs
 from models.path import PlannedPath, path_metrics
-from terrains import ElevationMap, NoeError, TerrainSplit
+from terrains import ElevationMap, NoeError, TerrainSplit, load_terrain
 from terrains.layers import ElevationLayers
 
 
@@ -278,7 +278,12 @@ def test_evaluate_writes_all_outputs(tiny_run, evaluated_run) -> None:
     starts = {tuple(p["start"]) for p in doc["pair_list"]}
     assert len(starts) == 2
     _replan_and_compare(tiny_run, doc)
+    emap = load_terrain(tiny_run / "t.tif")
+    dzdy, dzdx = np.gradient(emap.elevations.astype(np.float64), emap.resolution_m)
+    slope = np.degrees(np.arctan(np.hypot(dzdx, dzdy))).mean()  # how steep the evaluated terrain is
+    assert doc["terrain_mean_slope_deg"] == pytest.approx(slope, abs=1e-3)
     table = (out / "results.md").read_text()
+    assert f"mean slope {slope:.1f} deg" in table
     assert "| metric | paper BC | paper ours | expert | bc | ours |" in table
     assert "Ours vs BC" in table and "| Exposure: share of length seen (3 observers within 400 m) |" in table
     assert "Does flying lower hide the vehicle?" in table
@@ -292,7 +297,6 @@ def _replan_and_compare(run, doc) -> None:
     must be those of the plans themselves (inference and renders are deterministic on the CPU)."""
     from models.evaluation.metrics import is_collision_free
     from models.policy.inference import PolicyPlanner
-    from terrains import load_terrain
     from terrains.rendering import TerrainRenderer
 
     emap = load_terrain(run / "t.tif")
@@ -431,7 +435,6 @@ def test_results_json_comes_last_so_a_failed_evaluation_leaves_none(tiny_run, tm
     """The figures cannot be written (a directory is in the way): the evaluation fails, and leaves no
     results.json that ``noe reproduce`` would take for a finished stage; nor any half-written file."""
     from models.evaluation.results import evaluate_to_dir
-    from terrains import load_terrain
 
     out = tmp_path / "eval"
     (out / "paths_map.png").mkdir(parents=True)
