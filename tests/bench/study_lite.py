@@ -1,9 +1,9 @@
 """The lite training study (issue 18): which lever makes ``ours`` fly lower than BC, measured alike.
 
     .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...] [--method bc|ours]   # train a row's policies
-    .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem]
+    .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem|coast|dem_relief30]
     .venv/bin/python tests/bench/study_lite.py table                  # the ablation table (markdown) and figure
-    .venv/bin/python tests/bench/study_lite.py reproductions          # the three lite reproductions: mean, range
+    .venv/bin/python tests/bench/study_lite.py reproductions          # the lite reproductions per recipe: mean, range
 
 Every row trains on one deterministic dataset (``noe collect ... --expert-iterations 2000
 --sample-step-m 2.5``, collected once: ``--data``), seen through a view that keeps its first
@@ -126,6 +126,8 @@ ROWS |= {
                         data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
     "lite1_1200": Row("noe reproduce --preset lite --run-seed 1 (the 1,200-path preset, an independent run)",
                       checkpoints="runs/repro/seed1_1200"),
+    "lite2_1200": Row("noe reproduce --preset lite --run-seed 2 (the 1,200-path preset, a third independent run)",
+                      checkpoints="runs/repro/seed2_1200"),
     "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
                   train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
 }
@@ -308,31 +310,44 @@ def table(args: argparse.Namespace) -> None:
     fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
 
 
+REPRODUCTIONS_1200 = ("traj1200_full", "lite1_1200", "lite2_1200")
+"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2: the preset since 2026-12-20 (1,200 paths);
+run seed 0 is the shipped pair."""
+
+
 def reproductions(args: argparse.Namespace) -> None:
-    """Per evaluation set, the mean and the range over the reproductions (markdown, stdout and
-    ``reproductions.md``): what the lite recipe gives, run to run."""
+    """Per recipe and evaluation set, the mean and the range over its reproductions (markdown,
+    stdout and ``reproductions.md``): what the lite recipe gives, run to run."""
     keys = (("planned z: ours lower than BC (%)", "z_lower_pct", 1), ("above terrain: ours lower (%)", "agl_lower_pct", 1),
             ("length ours / BC", "length_ratio", 2), ("end to goal, ours (m)", "end_ours", 1),
             ("end to goal, BC (m)", "end_bc", 1), ("collision-free ours", "free_ours", 1),
             ("collision-free BC", "free_bc", 1), ("depth AbsRel", "abs_rel", 3), ("depth δ<1.25", "delta", 3),
             ("depth error (m)", "depth_m", 1))
     lines = []
-    for set_name, spec in EVAL_SETS.items():
-        found = [(name, row_summary(json.loads(p.read_text()))) for name in REPRODUCTIONS
-                 if (p := args.root / name / f"eval-{set_name}" / "results.json").is_file()]
-        if not found:
-            continue
-        lines += [f"\n{set_name} ({spec['pairs']} pairs, seed {spec['seed']}, "
-                  f"terrain {spec['terrain'] or 'default'}), {len(found)} reproductions:\n",
-                  "| metric | " + " | ".join(n for n, _ in found) + " | mean | range |",
-                  "|" + " --- |" * (len(found) + 3)]
-        for label, key, digits in keys:
-            v = np.array([r[key] for _, r in found], dtype=float)
-            cells = " | ".join(f"{x:.{digits}f}" for x in v)
-            lines.append(f"| {label} | {cells} | {v.mean():.{digits}f} | {v.min():.{digits}f} to {v.max():.{digits}f} |")
+    for recipe, names in (("the lite preset, 1,200 paths", REPRODUCTIONS_1200),
+                          ("the recipe of 2026-12-18, 300 paths", REPRODUCTIONS)):
+        lines.append(f"\n## {recipe}")
+        for set_name, spec in EVAL_SETS.items():
+            lines += _reproduction_table(args.root, names, set_name, spec, keys)
     text = "\n".join(lines).lstrip() + "\n"
     print(text)
     (args.root / "reproductions.md").write_text(text)
+
+
+def _reproduction_table(root: Path, names: tuple[str, ...], set_name: str, spec: dict[str, Any],
+                        keys: tuple[tuple[str, str, int], ...]) -> list[str]:
+    found = [(name, row_summary(json.loads(p.read_text()))) for name in names
+             if (p := root / name / f"eval-{set_name}" / "results.json").is_file()]
+    if not found:
+        return []
+    lines = [f"\n{set_name} ({spec['pairs']} pairs, seed {spec['seed']}, terrain {spec['terrain'] or 'default'}), "
+             f"{len(found)} reproductions:\n", "| metric | " + " | ".join(n for n, _ in found) + " | mean | range |",
+             "|" + " --- |" * (len(found) + 3)]
+    for label, key, digits in keys:
+        v = np.array([r[key] for _, r in found], dtype=float)
+        cells = " | ".join(f"{x:.{digits}f}" for x in v)
+        lines.append(f"| {label} | {cells} | {v.mean():.{digits}f} | {v.min():.{digits}f} to {v.max():.{digits}f} |")
+    return lines
 
 
 def main() -> None:
