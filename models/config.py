@@ -198,6 +198,12 @@ class TrainConfig:
     loss): 1 is the paper's squared error, which aims each waypoint at the *mean* of where the
     terrain may be; w > 1 aims at the w / (1 + w) expectile, so a waypoint the network is unsure of
     keeps more clearance and one it is sure of may still fly at ``dz_des``."""
+    clearance_radius_m: float = 0.0
+    """L_elevation and L_terrain measure a waypoint's height above the highest ground within this
+    horizontal radius (the terrain dilated by a disc) instead of the ground under it, so the
+    clearance aimed at grows with the slope (by r tan(slope) on a plane) and covers the few metres
+    by which the terrain under a plan 50-100 m ahead is misplaced. L_altitude and the collision
+    label keep the true ground. 0: the ground under the waypoint (the paper's)."""
     lr_schedule: Literal["linear", "cosine"] = "linear"
     """Decay of the learning rate to zero over each stage: linear (the paper's) or cosine."""
     colour_jitter: float = 0.0
@@ -214,6 +220,8 @@ class TrainConfig:
             raise NoeError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.terrain_samples_per_segment < 0:
             raise NoeError(f"terrain_samples_per_segment must be non-negative, got {self.terrain_samples_per_segment}")
+        if not self.clearance_radius_m >= 0:
+            raise NoeError(f"clearance_radius_m must be non-negative, got {self.clearance_radius_m!r}")
         if self.depth_epochs < 0 or not 0 <= self.colour_jitter < 1 or self.pose_noise_rad < 0:
             raise NoeError(f"need depth_epochs >= 0, 0 <= colour_jitter < 1 and pose_noise_rad >= 0, got "
                            f"{self.depth_epochs}, {self.colour_jitter} and {self.pose_noise_rad}")

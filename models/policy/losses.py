@@ -16,6 +16,10 @@
   ``TrainConfig.elevation_below_weight`` w the waypoints below ``dz_des`` count w times (an expectile
   loss: under uncertainty a waypoint aims above ``dz_des`` by as much as it is unsure).
 
+With ``TrainConfig.clearance_radius_m`` r > 0 the last two measure height above the terrain
+dilated by a disc of radius r (``LossTerrain.floor``): the highest ground within r, so the
+clearance grows with the slope; L_altitude and L_c keep the true ground.
+
 The last two look the terrain up differentiably in x and y (``terrains.elevation_torch``,
 bilinear), so they move the waypoints' x, y as well as z, unless ``TrainConfig.stop_gradient_xy``
 detaches the lookup: then they refine z only and x, y follow L_bc alone (the paper: "BC identifies
@@ -128,12 +132,20 @@ class LossTerrain:
     """Grid spacing per terrain in metres."""
     collision: list[CollisionCost]
     """Ground-truth collision cost per world point, per terrain (numpy, no gradient)."""
+    floors: list[Tensor] | None = None
+    """(ny, nx) per terrain: the highest ground within the clearance radius (``dilated``), what
+    L_elevation and L_terrain clear; None: the elevations themselves (radius 0)."""
 
     @classmethod
-    def of(cls, emaps: ElevationMap | Sequence[ElevationMap], device: torch.device | str = "cpu") -> LossTerrain:
+    def of(cls, emaps: ElevationMap | Sequence[ElevationMap], device: torch.device | str = "cpu",
+           clearance_radius_m: float = 0.0) -> LossTerrain:
         emaps = [emaps] if isinstance(emaps, ElevationMap) else list(emaps)
         grids = [torch.tensor(np.array(e.elevations), dtype=torch.float32, device=device) for e in emaps]
-        return cls(grids, [e.resolution_m for e in emaps], [CollisionCost(e) for e in emaps])
+        floors = None
+        if clearance_radius_m > 0:
+            floors = [torch.tensor(dilated(np.asarray(e.elevations), e.resolution_m, clearance_radius_m),
+                                   dtype=torch.float32, device=device) for e in emaps]
+        return cls(grids, [e.resolution_m for e in emaps], [CollisionCost(e) for e in emaps], floors)
 
     def _per_terrain(self, terrain_index: Tensor | None) -> list[tuple[int, Tensor | None]]:
         """(terrain, the batch rows on it; None: all rows) for each terrain the batch touches."""
@@ -149,10 +161,17 @@ class LossTerrain:
     def ground(self, world: Tensor, terrain_index: Tensor | None = None) -> Tensor:
         """Differentiable ``Elevation(x, y)`` under world points (B, ..., 3), shape (B, ...), each
         sample's on its terrain (``terrain_index`` (B,); None: the first)."""
+        return self._lookup(self.elevations, world, terrain_index)
+
+    def floor(self, world: Tensor, terrain_index: Tensor | None = None) -> Tensor:
+        """Like :meth:`ground`, on the dilated terrain: the height L_elevation and L_terrain clear."""
+        return self._lookup(self.elevations if self.floors is None else self.floors, world, terrain_index)
+
+    def _lookup(self, grids: list[Tensor], world: Tensor, terrain_index: Tensor | None) -> Tensor:
         out = world.new_zeros(world.shape[:-1])
         for k, rows in self._per_terrain(terrain_index):
             points = world if rows is None else world[rows]
-            heights = elevation_torch(self.elevations[k], self.resolution_m[k], points[..., 0], points[..., 1])
+            heights = elevation_torch(grids[k], self.resolution_m[k], points[..., 0], points[..., 1])
             if rows is None:
                 return heights
             out[rows] = heights
@@ -168,6 +187,15 @@ class LossTerrain:
             at = slice(None) if rows is None else rows.cpu().numpy()
             cost[at] = np.asarray(self.collision[k].cost(points[at].reshape(-1, 3))).reshape(points[at].shape[:-1])
         return torch.as_tensor(cost, dtype=torch.float32).mean(dim=-1).to(world.device)
+
+
+def dilated(elevations: np.ndarray, resolution_m: float, radius_m: float) -> np.ndarray:
+    """The highest node within ``radius_m`` (horizontally) of each node: the grid dilated by a disc."""
+    from scipy.ndimage import maximum_filter
+
+    reach = int(radius_m / resolution_m)
+    di, dj = np.mgrid[-reach:reach + 1, -reach:reach + 1]
+    return maximum_filter(elevations, footprint=(di**2 + dj**2) * resolution_m**2 <= radius_m**2, mode="nearest")
 
 
 def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain, method: Method,
@@ -186,12 +214,13 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
     if method == "ours":
         stop_elevation = config.stop_gradient_xy
         stop_terrain = config.stop_gradient_xy and not config.terrain_moves_xy
-        terms["elevation"] = l_elevation(world[..., 2], ground.detach() if stop_elevation else ground, config.dz_des_m,
+        floor = ground if terrain.floors is None else terrain.floor(world, on)  # (B, M, N) the height to clear
+        terms["elevation"] = l_elevation(world[..., 2], floor.detach() if stop_elevation else floor, config.dz_des_m,
                                          config.elevation_below_weight)
-        z, under = world[..., 2], ground
+        z, under = world[..., 2], floor
         if config.terrain_samples_per_segment:
             inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)
-            z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([ground, terrain.ground(inside, on)], dim=-1)
+            z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([floor, terrain.floor(inside, on)], dim=-1)
         terms["terrain"] = l_terrain(z, under.detach() if stop_terrain else under)
     weights = config.loss_weights
     terms["total"] = cast(Tensor, sum(getattr(weights, name) * value for name, value in terms.items()))

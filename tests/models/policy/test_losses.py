@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from models.config import TrainConfig
 from models.policy.losses import (
     LOSS_TERMS,
     LossTerrain,
+    dilated,
     l_elevation,
     l_terrain,
     objective,
@@ -214,3 +216,44 @@ def test_a_batch_of_two_terrains_looks_each_sample_up_on_its_own(small_terrain, 
     assert cost[2, 0] > 0 and cost[1, 0] == 0  # buried in the hills; 20 m over the flat ground
     with pytest.raises(NoeError, match="names terrain 2"):
         mixed.ground(world, torch.tensor([0, 2, 0]))
+
+
+def test_dilated_is_the_highest_node_within_the_radius():
+    grid = np.zeros((21, 21), dtype=np.float32)
+    grid[10, 10] = 5.0
+    out = dilated(grid, 1.0, 3.0)
+    rows, cols = np.mgrid[:21, :21]
+    within = np.hypot(rows - 10, cols - 10) <= 3.0  # (10, 13) and (12, 12) in, (13, 11) out
+    assert np.array_equal(out == 5.0, within) and (out[~within] == 0).all()
+    coarse = dilated(grid, 2.0, 3.0)  # nodes 2 m apart: the neighbours at 2 m and 2.83 m are within 3 m
+    assert coarse[9:12, 9:12].min() == 5.0 and coarse[10, 12] == 0.0
+    with pytest.raises(NoeError, match="clearance_radius_m must be non-negative"):
+        TrainConfig(clearance_radius_m=-1.0)
+
+
+def test_clearance_radius_raises_what_the_terrain_terms_clear_and_not_the_altitude_label(small_terrain, flat_terrain):
+    """With radius r, L_elevation and L_terrain measure height above the highest ground within r (the
+    dilated grid, looked up like the ground); L_altitude still learns the ground under the waypoint."""
+    plain, wide = LossTerrain.of(small_terrain), LossTerrain.of(small_terrain, clearance_radius_m=5.0)
+    assert plain.floors is None
+    world = torch.tensor([[[[30.0, 40.0, 20.0], [70.0, 70.0, 20.0], [62.5, 84.25, 20.0]]]])  # (1, 1, 3, 3)
+    floor, ground = wide.floor(world), wide.ground(world)
+    assert torch.equal(ground, plain.ground(world)) and torch.equal(plain.floor(world), ground)
+    expected = []
+    for x, y in world[0, 0, :, :2].tolist():  # bilinear between the dilated nodes around (x, y)
+        x0, y0 = int(x), int(y)
+        nodes = dilated(np.asarray(small_terrain.elevations), 1.0, 5.0)[y0:y0 + 2, x0:x0 + 2]
+        fx, fy = x - x0, y - y0
+        expected.append(nodes[0, 0] * (1 - fx) * (1 - fy) + nodes[0, 1] * fx * (1 - fy)
+                        + nodes[1, 0] * (1 - fx) * fy + nodes[1, 1] * fx * fy)
+    np.testing.assert_allclose(floor[0, 0].numpy(), expected, rtol=1e-5)
+    assert (floor > ground + 0.1).all()  # on the hills' slopes the floor lies above the ground
+    cfg, out, batch = TrainConfig(stop_gradient_xy=True), _output(), _batch()
+    base = objective(out, batch, plain, "ours", cfg)
+    raised = objective(out, batch, wide, "ours", replace(cfg, clearance_radius_m=5.0))
+    assert torch.equal(raised["altitude"], base["altitude"]) and torch.equal(raised["collision"], base["collision"])
+    assert raised["elevation"] != base["elevation"]
+    (grad,) = torch.autograd.grad(raised["elevation"], [out.waypoints])
+    assert grad[..., 2].abs().sum() > 0 and grad[..., :2].abs().sum() == 0  # still z only
+    flat = objective(out, batch, LossTerrain.of(flat_terrain, clearance_radius_m=5.0), "ours", cfg)
+    assert torch.equal(flat["elevation"], objective(out, batch, LossTerrain.of(flat_terrain), "ours", cfg)["elevation"])
