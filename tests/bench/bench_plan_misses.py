@@ -5,7 +5,7 @@
 
 Plans each evaluation pair as ``noe evaluate`` does (one plan from the start, the lowest-cost mode;
 ``sample_pairs``, ``PolicyPlanner.plan_to_goal``) and prints, per pair, the lowest clearance along the
-path (sampled every 0.25 m) and the arc length where it occurs, and, at the chosen mode's waypoints,
+path (sampled as ``models.path.path_metrics`` does, so "under" is the evaluation's collision) and the arc length where it occurs, and, at the chosen mode's waypoints,
 the elevation head's error (predicted minus true terrain elevation: negative is a terrain guessed too
 low) and the waypoints' height above the true terrain. The summary compares the pairs that go under
 the terrain with the rest: whether a collision comes from flying low or from misjudging the ground.
@@ -28,6 +28,7 @@ from models.policy import network  # noqa: E402,F401  torchvision before any GL 
 
 def main() -> None:
     from models.evaluation.runs import sample_pairs
+    from models.path import DENSE_STEP_M, densify
     from models.policy.inference import PolicyPlanner
     from terrains import default_terrain, load_terrain
     from terrains.rendering import TerrainRenderer
@@ -46,11 +47,9 @@ def main() -> None:
     rows = []
     for pair in sample_pairs(emap, args.pairs, args.seed):
         path, plan, _ = policy.plan_to_goal(renderer, pair.start, pair.goal)
-        p = path.positions
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-        t = np.arange(0.0, s[-1], 0.25)
-        x, y, z = (np.interp(t, s, p[:, k]) for k in range(3))
-        clearance = z - np.asarray(emap.elevation(x, y))
+        dense = densify(path.positions, min(DENSE_STEP_M, 0.25 * emap.resolution_m))  # as path_metrics samples
+        t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+        clearance = dense[:, 2] - np.asarray(emap.elevation(dense[:, 0], dense[:, 1]))
         true = np.asarray(emap.elevation(plan.waypoints[:, 0], plan.waypoints[:, 1]))
         error = plan.elevations[plan.chosen] - true
         k = int(np.argmin(clearance))

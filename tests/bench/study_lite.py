@@ -103,6 +103,16 @@ LITE = {f.name: getattr(preset("lite").train, f.name) for f in fields(TrainConfi
 """The lite preset's training, as a row's change from ``BASE_TRAIN``."""
 REPRO_DATA = "runs/repro/seed0/dataset"
 """Run seed 0's dataset (``noe reproduce --preset lite --trajectories 300 --run-seed 0``: 300 paths, a sample every 5 m)."""
+STEEP4_DATA = ("runs/repro/t1200full/dataset", "runs/steep/data_steep4")
+"""The shipped run's 1,200 paths and 600 on the steep generated terrain (docs/evaluation.md)."""
+
+
+def on_steep4(label: str, **train: Any) -> Row:
+    """A row that changes only ours' loss on steep4's data: steep4's BC and depth stage."""
+    return Row(f"{label} (ours only; steep4's BC and depth stage)", train={**LITE, **train}, data=STEEP4_DATA,
+               bc_from="steep4", depth_from="steep4")
+
+
 ROWS |= {
     "lite0b": Row("the lite recipe trained again on run seed 0's dataset (the baseline of the rows below)",
                   train=LITE, data=REPRO_DATA),
@@ -131,22 +141,12 @@ ROWS |= {
     "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
                   train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
     "steep4": Row("traj1200_full's paths + 600 on a steep generated terrain (seed 4, 140 m relief, mean slope 30.6 deg "
-                  "like the real DEM's 31.4), trained as one",
-                  train=LITE, data=("runs/repro/t1200full/dataset", "runs/steep/data_steep4")),
-    "steep4_r5": Row("steep4 + clearance radius 5 m, dz_des 2.5 m: L_elevation, L_terrain clear the highest ground "
-                     "within 5 m (on the default terrain 1.6 m above the ground under the waypoint on average, on the "
-                     "DEM 3.1 m; ours only, steep4's BC and depth stage)",
-                     train={**LITE, "clearance_radius_m": 5.0, "dz_des_m": 2.5},
-                     data=("runs/repro/t1200full/dataset", "runs/steep/data_steep4"), bc_from="steep4",
-                     depth_from="steep4"),
-    "steep4_r5_dz15": Row("steep4_r5 at dz_des 1.5 m (ours only; steep4's BC and depth stage)",
-                          train={**LITE, "clearance_radius_m": 5.0, "dz_des_m": 1.5},
-                          data=("runs/repro/t1200full/dataset", "runs/steep/data_steep4"), bc_from="steep4",
-                          depth_from="steep4"),
-    "steep4_r3": Row("steep4_r5 with a clearance radius of 3 m (ours only; steep4's BC and depth stage)",
-                     train={**LITE, "clearance_radius_m": 3.0, "dz_des_m": 2.5},
-                     data=("runs/repro/t1200full/dataset", "runs/steep/data_steep4"), bc_from="steep4",
-                     depth_from="steep4"),
+                  "like the real DEM's 31.4), trained as one", train=LITE, data=STEEP4_DATA),
+    "steep4_r5": on_steep4("steep4 + clearance radius 5 m, dz_des 2.5 m: L_elevation, L_terrain clear the highest "
+                           "ground within 5 m (on the default terrain 1.6 m above the ground under the waypoint on "
+                           "average, on the DEM 3.1 m)", clearance_radius_m=5.0, dz_des_m=2.5),
+    "steep4_r5_dz15": on_steep4("steep4_r5 at dz_des 1.5 m", clearance_radius_m=5.0, dz_des_m=1.5),
+    "steep4_r3": on_steep4("steep4_r5 with a clearance radius of 3 m", clearance_radius_m=3.0, dz_des_m=2.5),
     "r5": Row("traj1200_full + clearance radius 5 m, dz_des 2.5 m (the default terrain's paths only; ours only, "
               "traj1200_full's BC and depth stage)", train={**LITE, "clearance_radius_m": 5.0, "dz_des_m": 2.5},
               data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
