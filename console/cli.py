@@ -71,8 +71,7 @@ def _serve_until_stopped(url: str, summary: str) -> None:
     stop = stop_on_signals()
     print(summary, file=sys.stderr)
     print(url, flush=True)
-    while not stop.wait(0.5):
-        pass
+    stop.wait()
 
 
 def run_console(args: argparse.Namespace) -> int:

@@ -17,7 +17,7 @@ import argparse
 import json
 import signal
 import sys
-import threading
+import time
 
 import zenoh
 
@@ -48,9 +48,10 @@ def check(endpoint: str) -> int:
 def serve(listen: list[str], connect: list[str], multicast_scouting: bool) -> int:
     """Route until SIGTERM or SIGINT (handled explicitly: as PID 1, or started in the background,
     the defaults would ignore them)."""
-    stop = threading.Event()
+    stopped: list[int] = []  # not a threading.Event: a handler that takes a lock deadlocks on a second signal
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda number, _: stopped.append(number))
     try:
         session = zenoh.open(config("router", listen, connect, multicast_scouting))
     except zenoh.ZError as exc:
@@ -58,8 +59,8 @@ def serve(listen: list[str], connect: list[str], multicast_scouting: bool) -> in
         return 2
     print(f"zenoh router {session.info.zid()} listening on {', '.join(listen)}", file=sys.stderr, flush=True)
     try:
-        while not stop.wait(1.0):
-            pass
+        while not stopped:
+            time.sleep(0.5)
     finally:
         session.close()
     return 0

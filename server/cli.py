@@ -16,7 +16,8 @@ import argparse
 import logging
 import signal
 import sys
-import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -86,12 +87,31 @@ def interrupt_on_signals() -> None:
         signal.signal(sig, signal.default_int_handler)
 
 
-def stop_on_signals() -> threading.Event:
-    """An event that SIGINT or SIGTERM sets: for the serving loop, whose clean-up a second Ctrl-C must
-    not cut short. Wait on it with a timeout, so that the main thread keeps running the handlers."""
-    stop = threading.Event()
+@dataclass
+class StopSignal:
+    """Whether SIGINT or SIGTERM has arrived: a plain flag, because a handler runs between any two
+    bytecodes of the main thread, inside an earlier handler too, and one that takes a lock
+    (``threading.Event.set``) deadlocks when a second signal lands while the first holds it
+    (docs/CONVENTIONS.md, "Traps")."""
+
+    received: bool = False
+
+    def wait(self, poll_s: float = 0.2) -> None:
+        """Block until a stop signal has arrived (a sleep: signals cut it short)."""
+        while not self.received:
+            time.sleep(poll_s)
+
+
+def stop_on_signals() -> StopSignal:
+    """A :class:`StopSignal` that SIGINT or SIGTERM sets: for the serving loop, whose clean-up a second
+    Ctrl-C must not cut short."""
+    stop = StopSignal()
+
+    def handle(*_: object) -> None:
+        stop.received = True
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, handle)
     return stop
 
 
@@ -120,8 +140,7 @@ def run_serve(args: argparse.Namespace) -> int:
         if settings.http_port:
             http_server = HttpServer(service, settings.http_host, settings.http_port)
         _summary(service, settings, http_server)
-        while not stop.wait(0.5):
-            pass
+        stop.wait()
         print("noe serve: shutting down", file=sys.stderr)
     finally:
         shut_down(service, zenoh_server, http_server)

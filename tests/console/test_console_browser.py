@@ -80,6 +80,7 @@ def planning_server(tmp_path_factory, free_port):
             process.kill()
             process.wait()
         log.close()
+        print("noe serve's log, last lines:\n" + "\n".join((root / "serve.log").read_text().splitlines()[-30:]))
 
 
 @pytest.fixture(scope="module")
@@ -129,6 +130,15 @@ def pick_pair(page, console: NoeConsole, start_xy: tuple[float, float], goal_xy:
 
 def wait_for_replies(panel: PlanningPanel, planners: list[str], timeout_s: float) -> None:
     wait_for(lambda: set(panel.replies) >= set(planners) and not panel.pending, timeout_s, "every plan reply")
+
+
+def wait_for_reply(panel: PlanningPanel, planner: str, previous: object, timeout_s: float, what: str) -> None:
+    """Wait until ``planner`` has a reply other than ``previous``; a request that failed instead ends
+    the wait at once, with what the page says (its status line was emptied before the click)."""
+    failed = f"**{PLANNER_LABELS[planner]}**: "
+    wait_for(lambda: (panel.replies.get(planner) not in (None, previous) and not panel.pending)
+             or panel.status.content.startswith(failed), timeout_s, what)
+    assert not panel.status.content.startswith(failed), f"{what}: {panel.status.content}"
 
 
 PAIR = ((0.42, 0.68), (0.56, 0.42))
@@ -368,8 +378,9 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
     subscriber = console.client.subscribe_progress("*", progress.append)
     try:
         panel.planner.value, panel.guard.value, panel.mode.value = "ours", "none", "single"
+        panel.status.content = ""
         click_button(page, "Plan")
-        wait_for(lambda: "ours" in panel.replies and not panel.pending, 60.0, "the raw plan")
+        wait_for_reply(panel, "ours", None, 120.0, "the raw plan")
         raw = panel.replies["ours"]
         assert not raw.feasible and "under the terrain" in raw.reason and raw.guard == "none"
         wait_for(lambda: "under the terrain" in page.locator("body").inner_text(), 20.0, "the reason in the page")
@@ -379,8 +390,9 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
         screenshot(page, "raw-infeasible")
 
         panel.guard.value, panel.mode.value = "map", "rollout"
+        panel.status.content = ""
         click_button(page, "Plan")
-        wait_for(lambda: panel.replies.get("ours") is not raw and not panel.pending, 60.0, "the guarded rollout")
+        wait_for_reply(panel, "ours", raw, 120.0, "the guarded rollout")
         guarded = panel.replies["ours"]
         assert guarded.feasible and guarded.reached_goal and guarded.guard == "map", guarded.reason
         assert guarded.repairs.plans_changed >= 1

@@ -163,3 +163,23 @@ def test_bad_serve_arguments_are_one_line_errors() -> None:
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1] == ("noe serve: error: argument --render-threads: expected a "
                                                       "non-negative integer or 'auto', got 'many'")
+
+
+def test_a_burst_of_stop_signals_still_stops_the_serving_loop() -> None:
+    """The serving loop's stop handler runs between two bytecodes of the main thread, even inside an
+    earlier handler: one that takes a lock (``threading.Event.set``) deadlocks when a second signal
+    lands while the first holds it (found: a ``noe serve`` that outlived its killed demo, stuck in
+    nested ``Event.set`` frames). A burst of SIGTERMs must end the loop every time."""
+    script = ("import sys; from server.cli import stop_on_signals; stop = stop_on_signals(); "
+              "print('ready', flush=True); stop.wait(); print('stopped', flush=True)")
+    for _ in range(10):  # the Event handler hung in 3 of 10 such bursts
+        process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE, text=True)
+        try:
+            assert process.stdout.readline().strip() == "ready"
+            for _ in range(3000):
+                process.send_signal(signal.SIGTERM)
+            assert process.wait(20) == 0 and process.stdout.read().strip() == "stopped"
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
