@@ -13,12 +13,15 @@ Choices the paper leaves open (also in README, "Method"):
 - The ``lite`` network is a narrow ResNet (widths 16-128, one BasicBlock a stage): 0.84 M
   parameters, 10 MB checkpoints with Adam's state (budget 20 MB); at 64x64 on 2 CPU cores an
   epoch of 27 k samples takes about 70 s in the depth stage and 43 s in the joint training.
-- ``dz_des`` = 6 m in ``paper`` (just above the expert's 5 m lower layer); ``lite`` aims at 4 m.
+- ``dz_des`` = 6 m in ``paper`` (just above the expert's 5 m lower layer); ``lite`` aims at 2.5 m
+  above the highest ground within 3 m (``clearance_radius_m``): on average 3.4 m above the ground
+  under a waypoint on the default terrain, 4.4 m on the steep one and on the Jacksboro DEM.
 - ``lite`` is the recipe of the training study (issue 18, README "Results", ``docs/results/``):
   1,200 trajectories (the paper's count) of a fixed 2000 RRT* iterations each (a collection
-  independent of the machine's load), a sample every 5 m, a depth stage of 15 epochs shared by
-  both methods and then frozen, 20 joint epochs, the stop-gradient on x, y in the terrain terms,
-  L_terrain inside the segments, dz_des 4 m. The ``paper`` preset keeps the paper's recipe.
+  independent of the machine's load) and 600 more on a steep generated terrain, a sample every
+  5 m, a depth stage of 15 epochs shared by both methods and then frozen, 20 joint epochs, the
+  stop-gradient on x, y in the terrain terms, L_terrain inside the segments, the clearance radius.
+  The ``paper`` preset keeps the paper's recipe.
 """
 
 from __future__ import annotations
@@ -133,12 +136,22 @@ class DataConfig:
     sample_step_m: float | None = None
     """Arc length between the start positions of samples along a path; the labels stay
     ``spacing_m`` apart whatever this is. None: ``spacing_m`` (the paper's one sample every d)."""
+    steep_trajectories: int = 0
+    """Expert paths collected besides on a second, steep generated terrain (``steep_relief_m`` of
+    relief) and trained on with the first's: the default terrain's slopes average 17 degrees, a real
+    DEM's 31, and a policy that has seen only the first misjudges the second's hillsides (issue 18).
+    0: the one terrain (the paper's)."""
+    steep_relief_m: float = 140.0
+    """Relief of that terrain: 140 m gives a mean slope of 31 degrees at the default 1 m grid."""
 
     def __post_init__(self) -> None:
         _positive(self, "trajectories", "min_pair_distance_m", "spacing_m", "horizon_steps",
                   "n_waypoints", "heading_scale", "log_depth_scale", "expert_time_s")
         if not self.edge_margin_m >= 0:
             raise NoeError(f"DataConfig.edge_margin_m must be non-negative, got {self.edge_margin_m!r}")
+        if self.steep_trajectories < 0 or not self.steep_relief_m > 0:
+            raise NoeError(f"need steep_trajectories >= 0 and steep_relief_m > 0, got {self.steep_trajectories!r} "
+                           f"and {self.steep_relief_m!r}")
         for name in ("expert_iterations", "sample_step_m"):
             value = getattr(self, name)
             if value is not None and not value > 0:
@@ -305,10 +318,11 @@ PRESETS: dict[str, NoeConfig] = {
         preset="lite",
         camera=CameraConfig(width=64, height=64),
         expert=ExpertConfig(time_budget_s=10.0),
-        data=DataConfig(trajectories=1200, expert_iterations=2000, expert_time_s=300.0, sample_step_m=5.0),
+        data=DataConfig(trajectories=1200, expert_iterations=2000, expert_time_s=300.0, sample_step_m=5.0,
+                        steep_trajectories=600),
         policy=PolicyConfig(encoder="narrow_resnet", widths=(16, 32, 64, 128), blocks=(1, 1, 1, 1), mlp_hidden=128),
-        train=TrainConfig(epochs=20, lr=1e-3, depth_epochs=15, stop_gradient_xy=True, dz_des_m=4.0,
-                          terrain_samples_per_segment=4),
+        train=TrainConfig(epochs=20, lr=1e-3, depth_epochs=15, stop_gradient_xy=True, dz_des_m=2.5,
+                          terrain_samples_per_segment=4, clearance_radius_m=3.0),
     ),
 }
 

@@ -55,6 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--preset", default="lite", choices=("lite", "paper"))
     rp.add_argument("--out", required=True, type=Path, help="run directory")
     rp.add_argument("--trajectories", type=int, default=None, help="expert trajectories (default: the preset's)")
+    rp.add_argument("--steep-trajectories", type=int, default=None,
+                    help="expert trajectories on the second, steep generated terrain, 0 for none (default: the "
+                         "preset's)")
     rp.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
     rp.add_argument("--depth-epochs", type=int, default=None,
                     help="epochs of the depth stage before them, 0 for none (default: the preset's)")
@@ -165,7 +168,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
     settings = ReproduceSettings(preset=args.preset, out=args.out, trajectories=args.trajectories,
-                                 epochs=args.epochs, depth_epochs=args.depth_epochs, workers=args.workers,
+                                 steep_trajectories=args.steep_trajectories, epochs=args.epochs, depth_epochs=args.depth_epochs, workers=args.workers,
                                  cluster=args.cluster, terrain_seed=args.terrain_seed,
                                  pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
                                  run_seed=args.run_seed, expert_cache=args.expert_cache)

@@ -89,9 +89,13 @@ class MultiTerrainDataset(Dataset):
         return item
 
 
+COUNTS = ("trajectories", "steep_trajectories", "steep_relief_m")
+"""Data fields that say how many paths to collect, and where, not how a sample looks."""
+
+
 def _sampling(data: DataConfig) -> dict[str, object]:
-    """The data section without the path count: what decides how a sample looks."""
-    return {k: v for k, v in asdict(data).items() if k != "trajectories"}
+    """The data section without the path counts: what decides how a sample looks."""
+    return {k: v for k, v in asdict(data).items() if k not in COUNTS}
 
 
 def training_dataset(paths: Sequence[str | os.PathLike]) -> NoeDataset | MultiTerrainDataset:

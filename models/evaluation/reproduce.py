@@ -4,8 +4,9 @@
     noe reproduce --preset lite --out runs/lite --trajectories 80 --epochs 12 --pairs 20 --expert-time-s 10
     noe reproduce --preset lite --out runs/lite-seed1 --run-seed 1    # an independent reproduction
 
-The run directory holds one output per stage — ``terrain.tif``, ``dataset/``, ``bc.pt``,
-``ours.pt``, ``eval/results.json`` — and a stage whose output is complete is skipped, so an
+The run directory holds one output per stage — ``terrain.tif``, ``dataset/``, with the preset's
+``steep_trajectories`` also ``steep_terrain.tif`` and ``steep_dataset/``, ``bc.pt``, ``ours.pt``,
+``eval/results.json`` — and a stage whose output is complete is skipped, so an
 interrupted run picks up where it stopped: collection resumes its trajectory files, training
 resumes a checkpoint with fewer epochs than asked (it is written after every epoch). The stages
 that parallelise — collection (a trajectory per task) and the expert's evaluation pairs (a pair
@@ -15,7 +16,9 @@ calls the same library functions as its command (``noe terrain generate``, ``noe
 ``noe train``, ``noe evaluate``). Stage and total wall times go to stderr and ``reproduce.json``.
 
 The terrain is the embedded default one (``terrains.default_terrain``) unless a seed is given, so
-the shipped checkpoints and ``noe evaluate`` on the default terrain agree.
+the shipped checkpoints and ``noe evaluate`` on the default terrain agree. The steep terrain is
+generated with seed ``STEEP_TERRAIN_SEED`` + the run seed, and collected on with that seed too:
+run seed 0 makes the training study's ``steep4`` data. The evaluation stays on the first terrain.
 """
 
 from __future__ import annotations
@@ -37,6 +40,9 @@ from terrains.errors import NoeError
 
 from ..config import NoeConfig, preset
 
+STEEP_TERRAIN_SEED = 4
+"""The steep training terrain's seed at run seed 0 (the study's ``steep4``: 30.6 degrees mean slope)."""
+
 
 @dataclass(frozen=True)
 class ReproduceSettings:
@@ -48,6 +54,8 @@ class ReproduceSettings:
     """Run directory; stage outputs inside it."""
     trajectories: int | None = None
     """Expert trajectories to collect."""
+    steep_trajectories: int | None = None
+    """Expert trajectories to collect on the second, steep generated terrain (0: none)."""
     epochs: int | None = None
     """Joint training epochs of each policy."""
     depth_epochs: int | None = None
@@ -74,6 +82,7 @@ class ReproduceSettings:
         """The preset with this run's trajectory and epoch counts and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
+        data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
         train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
         return replace(cfg, data=data, train=replace(train, seed=self.run_seed))
@@ -111,19 +120,28 @@ def stage_terrain(settings: ReproduceSettings, path: Path) -> ElevationMap:
     return emap
 
 
+def stage_steep_terrain(config: NoeConfig, run_seed: int, path: Path) -> ElevationMap:
+    from terrains import generate_terrain, save_terrain
+
+    emap = generate_terrain(STEEP_TERRAIN_SEED + run_seed, relief_m=config.data.steep_relief_m)
+    save_terrain(emap, path)
+    return emap
+
+
 def stage_collect(emap: ElevationMap, config: NoeConfig, root: Path, workers: int, cluster: str | None,
-                  seed: int = 0) -> None:
+                  seed: int = 0, trajectories: int | None = None) -> None:
+    """Collect ``trajectories`` feasible expert paths (default: the preset's count) into ``root``."""
     from tqdm import tqdm
 
     from ..data.collect import collect, done_pairs
 
+    wanted = config.data.trajectories if trajectories is None else trajectories
     have = len(done_pairs(root)[0]) if root.is_dir() else 0
-    with tqdm(total=config.data.trajectories, initial=have, desc="collect", unit="path") as bar:
-        summary = collect(emap, config, root, trajectories=config.data.trajectories, workers=workers,
-                          cluster=cluster, seed=seed,
+    with tqdm(total=wanted, initial=have, desc="collect", unit="path") as bar:
+        summary = collect(emap, config, root, trajectories=wanted, workers=workers, cluster=cluster, seed=seed,
                           progress=lambda r: bar.update(int(r.feasible)))
-    if summary.feasible < config.data.trajectories:
-        raise NoeError(f"collection ended with {summary.feasible} of {config.data.trajectories} feasible paths")
+    if summary.feasible < wanted:
+        raise NoeError(f"collection ended with {summary.feasible} of {wanted} feasible paths")
 
 
 def collected(root: Path, trajectories: int) -> bool:
@@ -219,13 +237,24 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     _stage("collect", collected(data_root, config.data.trajectories),
            lambda: stage_collect(emap, config, data_root, settings.workers, settings.cluster,
                                  settings.run_seed), timings, cpu)
+    data = [data_root]
+    steep = config.data.steep_trajectories
+    if steep:
+        steep_path, steep_root = out / "steep_terrain.tif", out / "steep_dataset"
+        steep_seed = STEEP_TERRAIN_SEED + settings.run_seed
+        _stage("steep terrain", steep_path.is_file(),
+               lambda: stage_steep_terrain(config, settings.run_seed, steep_path), timings, cpu)
+        _stage("collect steep", collected(steep_root, steep),
+               lambda: stage_collect(load_terrain(steep_path), config, steep_root, settings.workers,
+                                     settings.cluster, steep_seed, steep), timings, cpu)
+        data.append(steep_root)
     checkpoints = {m: out / f"{m}.pt" for m in ("bc", "ours")}
     if config.train.depth_epochs:
         _stage("train bc and ours", all(trained_epochs(c) >= config.train.total_epochs for c in checkpoints.values()),
-               lambda: stage_train_both([data_root], config, checkpoints), timings, cpu)
+               lambda: stage_train_both(data, config, checkpoints), timings, cpu)
     for method, ckpt in checkpoints.items():
         _stage(f"train {method}", trained_epochs(ckpt) >= config.train.total_epochs,
-               functools.partial(stage_train, [data_root], config, method, ckpt), timings, cpu)
+               functools.partial(stage_train, data, config, method, ckpt), timings, cpu)
     eval_dir = out / "eval"
     _stage("evaluate", evaluated(eval_dir, settings),
            lambda: evaluate_to_dir(emap, checkpoints, eval_dir, pairs=settings.pairs, seed=settings.seed,

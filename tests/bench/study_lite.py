@@ -25,7 +25,7 @@ import hashlib
 import json
 import sys
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -98,9 +98,9 @@ the recipe of 2026-12-18 (300 paths; the preset has 1,200 since 2026-12-20), thr
 (collection and training seeded by N)."""
 ROWS |= {name: Row(f"noe reproduce --preset lite --trajectories 300 --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
          for n, name in enumerate(REPRODUCTIONS)}
-LITE = {f.name: getattr(preset("lite").train, f.name) for f in fields(TrainConfig)
-        if getattr(preset("lite").train, f.name) != getattr(BASE_TRAIN, f.name)}
-"""The lite preset's training, as a row's change from ``BASE_TRAIN``."""
+LITE = {"epochs": 20, "depth_epochs": 15, "stop_gradient_xy": True, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}
+"""The lite preset's training until 2026-12-21, as a row's change from ``BASE_TRAIN`` (the rows that
+use it keep meaning what they measured; the preset now is steep4_r3's: ``LITE`` + the radius)."""
 REPRO_DATA = "runs/repro/seed0/dataset"
 """Run seed 0's dataset (``noe reproduce --preset lite --trajectories 300 --run-seed 0``: 300 paths, a sample every 5 m)."""
 STEEP4_DATA = ("runs/repro/t1200full/dataset", "runs/steep/data_steep4")
@@ -138,6 +138,9 @@ ROWS |= {
                       checkpoints="runs/repro/seed1_1200"),
     "lite2_1200": Row("noe reproduce --preset lite --run-seed 2 (the 1,200-path preset, a third independent run)",
                       checkpoints="runs/repro/seed2_1200"),
+    "lite1_steep": Row("noe reproduce --preset lite --run-seed 1 (the preset since 2026-12-21: + 600 paths on a steep "
+                       "terrain, clearance radius 3 m, dz_des 2.5 m; run seed 0 is steep4_r3)",
+                       checkpoints="runs/repro/seed1_steep"),
     "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
                   train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
     "steep4": Row("traj1200_full's paths + 600 on a steep generated terrain (seed 4, 140 m relief, mean slope 30.6 deg "
@@ -330,9 +333,12 @@ def table(args: argparse.Namespace) -> None:
     fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
 
 
+REPRODUCTIONS_STEEP = ("steep4_r3", "lite1_steep")
+"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1: the preset since 2026-12-21 (+ the steep
+terrain, the clearance radius). Run seed 0 was trained by this study from the same stages (steep4's
+BC and depth stage, then ours)."""
 REPRODUCTIONS_1200 = ("traj1200_full", "lite1_1200", "lite2_1200")
-"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2: the preset since 2026-12-20 (1,200 paths);
-run seed 0 is the shipped pair."""
+"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2: the preset of 2026-12-20 (1,200 paths)."""
 
 
 def reproductions(args: argparse.Namespace) -> None:
@@ -344,7 +350,8 @@ def reproductions(args: argparse.Namespace) -> None:
             ("collision-free BC", "free_bc", 1), ("depth AbsRel", "abs_rel", 3), ("depth δ<1.25", "delta", 3),
             ("depth error (m)", "depth_m", 1))
     lines = []
-    for recipe, names in (("the lite preset, 1,200 paths", REPRODUCTIONS_1200),
+    for recipe, names in (("the lite preset: 1,200 paths + 600 on a steep terrain, clearance radius 3 m",
+                           REPRODUCTIONS_STEEP), ("the recipe of 2026-12-20, 1,200 paths", REPRODUCTIONS_1200),
                           ("the recipe of 2026-12-18, 300 paths", REPRODUCTIONS)):
         lines.append(f"\n## {recipe}")
         for set_name, spec in EVAL_SETS.items():

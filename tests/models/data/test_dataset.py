@@ -308,13 +308,15 @@ def test_parallel_workers_write_the_same_pairs(small_terrain: ElevationMap, tmp_
 
 
 def test_datasets_of_several_terrains_read_as_one(collected: Path, flat_terrain: ElevationMap, tmp_path: Path):
-    """The samples of both, each naming its terrain, trajectories numbered across them; datasets of
-    another camera are refused (training on them: ``tests/models/policy/test_training.py``)."""
+    """The samples of both, each naming its terrain, trajectories numbered across them (one collected
+    by a configuration that asks for other path counts); datasets of another camera are refused
+    (training on them: ``tests/models/policy/test_training.py``)."""
     from models.data.dataset import MultiTerrainDataset
 
     hills = NoeDataset(collected)
     flat = tmp_path / "flat"
-    assert collect(flat_terrain, tiny_config(), flat, trajectories=2, seed=0).feasible == 2
+    counts = replace(tiny_config().data, steep_trajectories=600, steep_relief_m=50.0)
+    assert collect(flat_terrain, replace(tiny_config(), data=counts), flat, trajectories=2, seed=0).feasible == 2
     both = MultiTerrainDataset([collected, flat])
     assert len(both) == len(hills) + len(NoeDataset(flat))
     assert [float(t.elevations.max()) for t in both.terrains] == [float(hills.terrain.elevations.max()), 10.0]

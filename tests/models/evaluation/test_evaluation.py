@@ -446,16 +446,22 @@ def test_results_json_comes_last_so_a_failed_evaluation_leaves_none(tiny_run, tm
 
 @pytest.mark.slow
 def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: ElevationMap, capsys) -> None:
-    """The whole pipeline at toy size on a terrain placed in the run directory, then again: all skipped."""
+    """The whole pipeline at toy size on a terrain placed in the run directory, with two paths on the
+    steep second terrain, then again: all skipped."""
     import json
 
-    from models.evaluation.reproduce import ReproduceSettings, reproduce
-    from terrains import save_terrain
+    from models.data.dataset import training_dataset
+    from models.evaluation.reproduce import STEEP_TERRAIN_SEED, ReproduceSettings, reproduce
+    from terrains import generate_terrain, load_terrain, save_terrain, terrain_id
 
     save_terrain(wide_terrain, tmp_path / "terrain.tif")
-    settings = ReproduceSettings(out=tmp_path, trajectories=2, epochs=1, depth_epochs=1, workers=1, pairs=2,
-                                 expert_time_s=1.0)
+    settings = ReproduceSettings(out=tmp_path, trajectories=2, steep_trajectories=2, epochs=1, depth_epochs=1,
+                                 workers=1, pairs=2, expert_time_s=1.0, run_seed=1)
     doc = reproduce(settings)
+    steep = load_terrain(tmp_path / "steep_terrain.tif")
+    assert terrain_id(steep) == terrain_id(generate_terrain(STEEP_TERRAIN_SEED + 1, relief_m=140.0))
+    both = training_dataset([tmp_path / "dataset", tmp_path / "steep_dataset"])
+    assert len(both.terrains) == 2
     assert list(doc["planners"]) == ["expert", "bc", "ours"]
     log = json.loads((tmp_path / "reproduce.json").read_text())
     assert log["stage_cpu_seconds"]["train bc and ours"] > 0  # bc and ours side by side, ours on bc's depth stage
@@ -463,6 +469,7 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
 
     bc, ours = (load_checkpoint(tmp_path / f"{m}.pt") for m in ("bc", "ours"))
     assert bc["epoch"] == ours["epoch"] == 2 and bc["history"][0] == ours["history"][0]
+    assert bc["dataset_id"] == ours["dataset_id"] == both.dataset_id  # trained on both terrains' paths
     import torch  # the depth stage on every core (the collection's Dask cluster must not leave OMP_NUM_THREADS=1
     # behind), then the two joint stages on one each
 
@@ -473,6 +480,17 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
     capsys.readouterr()
     reproduce(settings)
     err = capsys.readouterr().err
-    for stage in ("terrain", "collect", "train bc and ours", "evaluate"):
+    for stage in ("terrain", "collect", "steep terrain", "collect steep", "train bc and ours", "evaluate"):
         assert f"{stage}: output exists, skipped" in err
     assert json.loads((tmp_path / "reproduce.json").read_text())["stage_seconds"]["evaluate"] == 0.0
+
+
+def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to() -> None:
+    from models.config import DataConfig
+    from models.evaluation.reproduce import ReproduceSettings
+
+    assert ReproduceSettings().config().data.steep_trajectories == 600
+    assert ReproduceSettings(steep_trajectories=0).config().data.steep_trajectories == 0
+    assert ReproduceSettings(preset="paper").config().data.steep_trajectories == 0
+    with pytest.raises(NoeError, match="steep_trajectories"):
+        DataConfig(steep_trajectories=-1)
