@@ -120,10 +120,10 @@ def stage_terrain(settings: ReproduceSettings, path: Path) -> ElevationMap:
     return emap
 
 
-def stage_steep_terrain(config: NoeConfig, run_seed: int, path: Path) -> ElevationMap:
+def stage_steep_terrain(config: NoeConfig, seed: int, path: Path) -> ElevationMap:
     from terrains import generate_terrain, save_terrain
 
-    emap = generate_terrain(STEEP_TERRAIN_SEED + run_seed, relief_m=config.data.steep_relief_m)
+    emap = generate_terrain(seed, relief_m=config.data.steep_relief_m)
     save_terrain(emap, path)
     return emap
 
@@ -243,7 +243,7 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
         steep_path, steep_root = out / "steep_terrain.tif", out / "steep_dataset"
         steep_seed = STEEP_TERRAIN_SEED + settings.run_seed
         _stage("steep terrain", steep_path.is_file(),
-               lambda: stage_steep_terrain(config, settings.run_seed, steep_path), timings, cpu)
+               lambda: stage_steep_terrain(config, steep_seed, steep_path), timings, cpu)
         _stage("collect steep", collected(steep_root, steep),
                lambda: stage_collect(load_terrain(steep_path), config, steep_root, settings.workers,
                                      settings.cluster, steep_seed, steep), timings, cpu)
