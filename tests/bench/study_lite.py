@@ -152,6 +152,8 @@ ROWS |= {
                            "average, on the DEM 3.1 m)", clearance_radius_m=5.0, dz_des_m=2.5),
     "steep4_r5_dz15": on_steep4("steep4_r5 at dz_des 1.5 m", clearance_radius_m=5.0, dz_des_m=1.5),
     "steep4_r3": on_steep4("steep4_r5 with a clearance radius of 3 m", clearance_radius_m=3.0, dz_des_m=2.5),
+    "steep4_r4_dz2": on_steep4("steep4 + clearance radius 4 m, dz_des 2 m (between steep4_r3 and steep4_r5_dz15)",
+                               clearance_radius_m=4.0, dz_des_m=2.0),
     "r5": Row("traj1200_full + clearance radius 5 m, dz_des 2.5 m (the default terrain's paths only; ours only, "
               "traj1200_full's BC and depth stage)", train={**LITE, "clearance_radius_m": 5.0, "dz_des_m": 2.5},
               data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
