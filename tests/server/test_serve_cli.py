@@ -170,8 +170,10 @@ def test_a_burst_of_stop_signals_still_stops_the_serving_loop() -> None:
     earlier handler: one that takes a lock (``threading.Event.set``) deadlocks when a second signal
     lands while the first holds it (found: a ``noe serve`` that outlived its killed demo, stuck in
     nested ``Event.set`` frames). A burst of SIGTERMs must end the loop every time."""
-    script = ("import sys; from server.cli import stop_on_signals; stop = stop_on_signals(); "
-              "print('ready', flush=True); stop.wait(); print('stopped', flush=True)")
+    script = ("import signal; from server.cli import stop_on_signals; stop = stop_on_signals(); "
+              "print('ready', flush=True); stop.wait(); signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+              "print('stopped', flush=True)")  # ignored after: at exit Python restores the default, which the
+    # rest of the burst would meet (exit -15, found in CI)
     for _ in range(10):  # the Event handler hung in 3 of 10 such bursts
         process = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE, text=True)
         try:
