@@ -97,7 +97,8 @@ class StopSignal:
     received: bool = False
 
     def wait(self, poll_s: float = 0.2) -> None:
-        """Block until a stop signal has arrived (a sleep: signals cut it short)."""
+        """Block until a stop signal has arrived: a look every ``poll_s`` (a handler does not end the
+        sleep, PEP 475 resumes it), so within ``poll_s`` of the signal."""
         while not self.received:
             time.sleep(poll_s)
 
