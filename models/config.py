@@ -33,6 +33,7 @@ from terrains.camera import CameraConfig
 from terrains.errors import NoeError
 
 Method = Literal["ours", "bc"]
+Precision = Literal["float32", "bfloat16"]
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -226,6 +227,11 @@ class TrainConfig:
     pose_noise_rad: float = 0.0
     """Augmentation of the joint training: Gaussian noise of this standard deviation on the roll
     and pitch inputs and on the heading's bearing. 0: none."""
+    precision: Precision = "float32"
+    """Arithmetic of the network's convolutions in training (``torch.autocast``): bfloat16 runs them
+    on a CPU's AMX / AVX512-BF16 units or a GPU's tensor cores (on a CPU without them it is slower);
+    weights, Adam, the MLP heads, the depth read-out and the losses stay float32, and inference and
+    the ONNX export are float32 either way."""
 
     def __post_init__(self) -> None:
         _positive(self, "epochs", "batch_size", "lr", "elevation_below_weight")
@@ -240,6 +246,8 @@ class TrainConfig:
                            f"{self.depth_epochs}, {self.colour_jitter} and {self.pose_noise_rad}")
         if self.lr_schedule not in ("linear", "cosine"):
             raise NoeError(f"unknown lr_schedule {self.lr_schedule!r}: use 'linear' or 'cosine'")
+        if self.precision not in ("float32", "bfloat16"):
+            raise NoeError(f"unknown precision {self.precision!r}: use 'float32' or 'bfloat16'")
 
     @property
     def total_epochs(self) -> int:

@@ -36,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
     train.add_argument("--depth-epochs", type=int, default=None,
                        help="epochs of the depth stage before them, 0 for none (default: the preset's)")
+    train.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
+                       help="arithmetic of the convolutions (default: the preset's); bfloat16 is faster on CPUs "
+                            "with AMX or AVX512-BF16 and on GPUs, slower elsewhere")
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
     train.add_argument("--depth-from", default=None, metavar="CKPT",
                        help="take the depth stage (TrainConfig.depth_epochs) from this checkpoint of the same "
@@ -82,11 +85,12 @@ def run_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     dataset = training_dataset(args.data)
-    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs)
+    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs, args.precision)
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
         print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "
-              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs", file=sys.stderr)
+              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}",
+              file=sys.stderr)
     ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet,
                depth_from=args.depth_from)
     if not main_process:

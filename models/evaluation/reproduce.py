@@ -38,7 +38,7 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
-from ..config import NoeConfig, preset
+from ..config import NoeConfig, Precision, preset
 
 STEEP_TERRAIN_SEED = 4
 """The steep training terrain's seed at run seed 0 (the study's ``steep4``: 30.6 degrees mean slope)."""
@@ -60,6 +60,8 @@ class ReproduceSettings:
     """Joint training epochs of each policy."""
     depth_epochs: int | None = None
     """Epochs of the depth stage before them (0: none)."""
+    precision: Precision | None = None
+    """Arithmetic of the convolutions in training, ``float32`` or ``bfloat16`` (``TrainConfig.precision``)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -79,12 +81,13 @@ class ReproduceSettings:
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts and seed."""
+        """The preset with this run's trajectory and epoch counts, precision and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
         train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
+        train = train if self.precision is None else replace(train, precision=self.precision)
         return replace(cfg, data=data, train=replace(train, seed=self.run_seed))
 
 

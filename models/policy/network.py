@@ -141,7 +141,8 @@ class DepthBranch(nn.Module):
         x = self.decoder[2](torch.cat([x, fused[1]], dim=1))  # (B, C1, H/4, W/4)
         x = self.decoder[3](torch.cat([x, fused[0]], dim=1))  # (B, C5, H/2, W/2)
         x = self.decoder[4](x)  # (B, C6, H, W)
-        return self.readout(x)  # (B, 1, H, W)
+        with torch.autocast(x.device.type, enabled=False):  # log depth / 10 needs more than bfloat16's 8 bits
+            return self.readout(x.float())  # (B, 1, H, W)
 
 
 class StudentPolicy(nn.Module):
@@ -179,9 +180,10 @@ class StudentPolicy(nn.Module):
         if log_depth is None:
             log_depth = self.depth(rgb_forward, rgb_tilted)  # (B, 1, H, W)
         x = torch.cat([rgb_forward, rgb_tilted, log_depth], dim=1)  # (B, 7, H, W)
-        visual = self.planner_encoder(x)[-1].mean(dim=(2, 3))  # (B, C4) global average pool
-        pose = self.pose_mlp(torch.cat([attitude, heading], dim=1))  # (B, h)
-        raw = self.head(torch.cat([visual, pose], dim=1)).view(B, M, 3 * N + 1 + N)
+        visual = self.planner_encoder(x)[-1].float().mean(dim=(2, 3))  # (B, C4) global average pool
+        with torch.autocast(x.device.type, enabled=False):  # metres of waypoints: float32 under any autocast
+            pose = self.pose_mlp(torch.cat([attitude, heading], dim=1))  # (B, h)
+            raw = self.head(torch.cat([visual, pose], dim=1)).view(B, M, 3 * N + 1 + N)
         waypoints = self.prior + self.spacing_m * raw[..., : 3 * N].reshape(B, M, N, 3)  # (B, M, N, 3)
         cost = raw[..., 3 * N]  # (B, M)
         elevation = self.spacing_m * raw[..., 3 * N + 1 :]  # (B, M, N)

@@ -40,7 +40,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from terrains.errors import NoeError
 
-from ..config import Method, NoeConfig, TrainConfig, preset
+from ..config import Method, NoeConfig, Precision, TrainConfig, preset
 from .checkpoint import load_checkpoint, save_checkpoint
 from .losses import LOSS_TERMS, LossTerrain, depth_objective, objective
 from .network import build_policy
@@ -84,9 +84,15 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def _forward(model: nn.Module, batch: dict[str, torch.Tensor]):
-    return model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"],
-                 log_depth=batch.get("pred_log_depth"))
+def autocast(config: TrainConfig, device: torch.device) -> torch.autocast:
+    """The precision of the network's forward in training (``TrainConfig.precision``)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bfloat16")
+
+
+def _forward(model: nn.Module, batch: dict[str, torch.Tensor], config: TrainConfig):
+    with autocast(config, batch["rgb_forward"].device):
+        return model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"],
+                     log_depth=batch.get("pred_log_depth"))
 
 
 class WithDepth(Dataset):
@@ -103,7 +109,7 @@ class WithDepth(Dataset):
 
 
 @torch.no_grad()
-def predict_depth(model: nn.Module, dataset: Dataset, batch_size: int, device: torch.device) -> torch.Tensor:
+def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, device: torch.device) -> torch.Tensor:
     """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode.
 
     A frozen branch without colour jitter gives every sample the same depth in every epoch, so
@@ -113,8 +119,9 @@ def predict_depth(model: nn.Module, dataset: Dataset, batch_size: int, device: t
     depth = _depth_branch(model)
     depth.eval()
     out = []
-    for batch in DataLoader(dataset, batch_size=2 * batch_size):
-        out.append(depth(batch["rgb_forward"].to(device), batch["rgb_tilted"].to(device)).cpu())
+    for batch in DataLoader(dataset, batch_size=2 * config.batch_size):
+        with autocast(config, device):
+            out.append(depth(batch["rgb_forward"].to(device), batch["rgb_tilted"].to(device)).cpu())
     return torch.cat(out)
 
 
@@ -174,8 +181,10 @@ def _terms(model: nn.Module, batch: dict[str, torch.Tensor], terrain: LossTerrai
            config: TrainConfig, depth_stage: bool) -> dict[str, torch.Tensor]:
     """The loss terms of one batch: the depth stage runs the depth branch only."""
     if depth_stage:
-        return depth_objective(_depth_branch(model)(batch["rgb_forward"], batch["rgb_tilted"]), batch, config)
-    return objective(_forward(model, batch), batch, terrain, method, config)
+        with autocast(config, batch["rgb_forward"].device):
+            log_depth = _depth_branch(model)(batch["rgb_forward"], batch["rgb_tilted"])
+        return depth_objective(log_depth, batch, config)
+    return objective(_forward(model, batch, config), batch, terrain, method, config)
 
 
 def train_step(model: nn.Module, batch: dict[str, torch.Tensor], optimizer: torch.optim.Optimizer,
@@ -236,12 +245,13 @@ def validate(model: nn.Module, loader: Iterable[dict[str, torch.Tensor]], terrai
 
 
 def training_config(data_config: NoeConfig, preset_name: str | None, epochs: int | None,
-                    depth_epochs: int | None = None) -> NoeConfig:
+                    depth_epochs: int | None = None, precision: Precision | None = None) -> NoeConfig:
     """The run's configuration: the dataset's camera and data, the preset's policy and training
-    (its joint and depth-stage epochs replaced when given)."""
+    (its joint and depth-stage epochs and its precision replaced when given)."""
     chosen = preset(preset_name or data_config.preset)
     train = chosen.train if epochs is None else replace(chosen.train, epochs=epochs)
     train = train if depth_epochs is None else replace(train, depth_epochs=depth_epochs)
+    train = train if precision is None else replace(train, precision=precision)
     return replace(data_config, preset=chosen.preset, policy=chosen.policy, train=train)
 
 
@@ -315,8 +325,9 @@ def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_
     ckpt = load_checkpoint(source, preset=config.preset)
     tc, other = config.train, ckpt["config"].train
     same = ((ckpt["config"].policy, ckpt["config"].camera) == (config.policy, config.camera)
-            and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.lr_schedule, other.val_fraction)
-            == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.lr_schedule, tc.val_fraction))
+            and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.lr_schedule, other.val_fraction,
+                 other.precision)
+            == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.lr_schedule, tc.val_fraction, tc.precision))
     if not same or (ckpt["terrain_id"], ckpt["dataset_id"]) != (terrain_id, dataset_id):
         raise NoeError(f"cannot take the depth stage of {source}: it was trained on other data or with another "
                        "network or depth stage")
@@ -384,7 +395,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
             # the depth branch is frozen, so that its parameters are left out of the all-reduce.
             net, wrapped_frozen = nn.parallel.DistributedDataParallel(model), frozen
         if frozen and tc.colour_jitter == 0 and not isinstance(train_set.dataset, WithDepth):
-            with_depth = WithDepth(dataset, predict_depth(model, dataset, tc.batch_size, device))
+            with_depth = WithDepth(dataset, predict_depth(model, dataset, tc, device))
             train_set, val_set = Subset(with_depth, train_idx), Subset(with_depth, val_idx)
             val_loader = DataLoader(val_set, batch_size=tc.batch_size)
             if sampler is not None:

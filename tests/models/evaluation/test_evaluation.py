@@ -492,5 +492,7 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     assert ReproduceSettings().config().data.steep_trajectories == 600
     assert ReproduceSettings(steep_trajectories=0).config().data.steep_trajectories == 0
     assert ReproduceSettings(preset="paper").config().data.steep_trajectories == 0
+    assert ReproduceSettings().config().train.precision == "float32"
+    assert ReproduceSettings(precision="bfloat16", run_seed=3).config().train.precision == "bfloat16"
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)

@@ -105,6 +105,30 @@ def test_a_few_steps_lower_the_loss(tiny_data, method):
     assert set(after) >= {"bc", "depth", "collision", "altitude", "total"}
 
 
+def test_bfloat16_runs_the_convolutions_only_and_lowers_the_loss_like_float32(tiny_data):
+    config = tiny_config()
+    bf16 = replace(config.train, precision="bfloat16", lr=3e-3)
+    terrain = LossTerrain.of(tiny_data.terrains)
+    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(8)])
+    torch.manual_seed(0)
+    model = build_policy(config)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(batch["rgb_forward"], batch["rgb_tilted"], batch["attitude"], batch["heading"])
+        encoded = model.planner_encoder(torch.cat([batch["rgb_forward"], batch["rgb_tilted"], out.log_depth], 1))
+    assert encoded[-1].dtype == torch.bfloat16  # the convolutions in bfloat16 ...
+    assert all(t.dtype == torch.float32 for t in out)  # ... metres and log depth in float32
+    before = validate(model, [batch], terrain, "ours", config.train)
+    low = validate(model, [batch], terrain, "ours", bf16)
+    assert low["total"] == pytest.approx(before["total"], rel=0.02) and low["total"] != before["total"]
+    optimizer, scheduler = make_optimizer(model, bf16, (0, 1000))
+    for _ in range(8):
+        train_step(model, batch, optimizer, scheduler, terrain, "ours", bf16)
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert validate(model, [batch], terrain, "ours", config.train)["total"] < 0.5 * before["total"]
+    with pytest.raises(NoeError, match="unknown precision"):
+        replace(config.train, precision="float16")
+
+
 class Interrupted(TinyDataset):
     """The same data, but the run is killed (Ctrl-C) after ``reads`` samples."""
 
@@ -181,8 +205,9 @@ def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_d
 def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
     from models.policy.training import WithDepth, predict_depth
 
-    model = build_policy(tiny_config())
-    predicted = predict_depth(model, tiny_data, batch_size=4, device=torch.device("cpu"))
+    config = tiny_config()
+    model = build_policy(config)
+    predicted = predict_depth(model, tiny_data, replace(config.train, batch_size=4), torch.device("cpu"))
     batch = torch.utils.data.default_collate([WithDepth(tiny_data, predicted)[i] for i in range(3)])
     model.eval()
     with torch.no_grad():
@@ -320,7 +345,7 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
 
 def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
     """``noe train --data A B``: one run over both, the losses of each sample on its own terrain
-    (``LossTerrain``); the checkpoint names both terrains."""
+    (``LossTerrain``); the checkpoint names both terrains. In bfloat16, which the checkpoint records."""
     import noe
     from models.data.collect import collect
     from models.data.dataset import MultiTerrainDataset
@@ -329,10 +354,14 @@ def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path
     assert collect(flat_terrain, NoeDataset(real_data).config, flat, trajectories=2, seed=0).feasible == 2
     out = tmp_path / "ours.pt"
     assert noe.main(["train", "--data", str(real_data), str(flat), "--method", "ours", "--out", str(out),
-                     "--epochs", "1", "--depth-epochs", "0", "--quiet"]) == 0
+                     "--epochs", "1", "--depth-epochs", "0", "--precision", "bfloat16", "--quiet"]) == 0
     both = MultiTerrainDataset([real_data, flat])
-    assert load_checkpoint(out)["terrain_id"] == both.terrain_id and "+" in both.terrain_id
-    assert f"on {len(both)} samples" in capsys.readouterr().err
+    ckpt = load_checkpoint(out)
+    assert ckpt["terrain_id"] == both.terrain_id and "+" in both.terrain_id
+    assert ckpt["config"].train.precision == "bfloat16"
+    assert all(v.dtype != torch.bfloat16 for v in ckpt["model"].values())
+    err = capsys.readouterr().err
+    assert f"on {len(both)} samples" in err and "in bfloat16" in err
 
 
 def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
