@@ -143,6 +143,8 @@ ROWS |= {
                        checkpoints="runs/repro/seed1_steep"),
     "lite2_steep": Row("noe reproduce --preset lite --run-seed 2 (the preset since 2026-12-21, a third independent run)",
                        checkpoints="runs/repro/seed2_steep"),
+    "lite3_steep": Row("noe reproduce --preset lite --run-seed 3 (the preset since 2026-12-21, a fourth run, timed in "
+                       "one piece from an empty run directory)", checkpoints="runs/repro/seed3_steep"),
     "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
                   train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
     "steep4": Row("traj1200_full's paths + 600 on a steep generated terrain (seed 4, 140 m relief, mean slope 30.6 deg "
@@ -337,8 +339,8 @@ def table(args: argparse.Namespace) -> None:
     fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
 
 
-REPRODUCTIONS_STEEP = ("steep4_r3", "lite1_steep", "lite2_steep")
-"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2: the preset since 2026-12-21 (+ the steep
+REPRODUCTIONS_STEEP = ("steep4_r3", "lite1_steep", "lite2_steep", "lite3_steep")
+"""``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2, 3: the preset since 2026-12-21 (+ the steep
 terrain, the clearance radius). Run seed 0 was trained by this study from the same stages (steep4's
 BC and depth stage, then ours)."""
 REPRODUCTIONS_1200 = ("traj1200_full", "lite1_1200", "lite2_1200")
