@@ -27,13 +27,15 @@ Choices the paper leaves open (also in README, "Method"):
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from terrains.camera import CameraConfig
 from terrains.errors import NoeError
 
 Method = Literal["ours", "bc"]
 Precision = Literal["float32", "bfloat16"]
+PRECISIONS: tuple[Precision, ...] = get_args(Precision)
+"""The values of ``TrainConfig.precision`` (the CLIs' choices)."""
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -246,7 +248,7 @@ class TrainConfig:
                            f"{self.depth_epochs}, {self.colour_jitter} and {self.pose_noise_rad}")
         if self.lr_schedule not in ("linear", "cosine"):
             raise NoeError(f"unknown lr_schedule {self.lr_schedule!r}: use 'linear' or 'cosine'")
-        if self.precision not in ("float32", "bfloat16"):
+        if self.precision not in PRECISIONS:
             raise NoeError(f"unknown precision {self.precision!r}: use 'float32' or 'bfloat16'")
 
     @property

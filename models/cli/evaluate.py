@@ -20,6 +20,7 @@ from pathlib import Path
 
 from terrains.errors import NoeError
 
+from ..config import PRECISIONS
 from .collect import add_cluster_argument
 
 
@@ -61,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
     rp.add_argument("--depth-epochs", type=int, default=None,
                     help="epochs of the depth stage before them, 0 for none (default: the preset's)")
-    rp.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
+    rp.add_argument("--precision", choices=PRECISIONS, default=None,
                     help="arithmetic of the convolutions in training (default: the preset's)")
     rp.add_argument("--workers", type=int, default=2,
                     help="local processes collecting and planning the expert's evaluation pairs (default 2)")

@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..config import PRECISIONS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser("train", help="train a student policy (ours or bc) on a dataset",
@@ -36,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
     train.add_argument("--depth-epochs", type=int, default=None,
                        help="epochs of the depth stage before them, 0 for none (default: the preset's)")
-    train.add_argument("--precision", choices=("float32", "bfloat16"), default=None,
+    train.add_argument("--precision", choices=PRECISIONS, default=None,
                        help="arithmetic of the convolutions (default: the preset's); bfloat16 is faster on CPUs "
                             "with AMX or AVX512-BF16 and on GPUs, slower elsewhere")
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")

@@ -25,13 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from bench_policy import synthetic_batch, time_calls  # noqa: E402
 
-from models.config import NoeConfig, preset  # noqa: E402
+from models.config import PRECISIONS, NoeConfig, preset  # noqa: E402
 from models.policy.losses import LossTerrain  # noqa: E402
 from models.policy.network import build_policy  # noqa: E402
 from models.policy.training import make_optimizer, train_step  # noqa: E402
 from terrains import default_terrain  # noqa: E402
-
-PRECISIONS = ("float32", "bfloat16")
 
 
 def step_seconds(config: NoeConfig, batch: dict[str, torch.Tensor], terrain: LossTerrain, depth_stage: bool,
