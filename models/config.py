@@ -264,7 +264,11 @@ class PolicyConfig:
     encoder: Literal["resnet50", "narrow_resnet"] = "resnet50"
     """``resnet50``: torchvision's; ``narrow_resnet``: BasicBlocks at ``widths``."""
     widths: tuple[int, int, int, int] = (64, 128, 256, 512)
-    """Stage widths of the narrow encoder."""
+    """Stage widths of the narrow encoders."""
+    depth_widths: tuple[int, int, int, int] | None = None
+    """Stage widths of the depth branch's narrow encoder, when they differ from ``widths``: depth
+    underfits at the lite widths, and a wider depth branch costs only in the depth stage (the joint
+    training reads a frozen branch's depth, computed once per sample)."""
     blocks: tuple[int, int, int, int] = (2, 2, 2, 2)
     """BasicBlocks per stage of the narrow encoder (ResNet18's layout by default)."""
     n_modes: int = 3
@@ -276,8 +280,11 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "n_modes", "attitude_dim", "mlp_hidden")
-        if len(self.widths) != 4 or len(self.blocks) != 4 or min(*self.widths, *self.blocks) < 1:
-            raise NoeError(f"PolicyConfig needs 4 positive widths and blocks, got {self.widths} and {self.blocks}")
+        depth_widths = self.widths if self.depth_widths is None else self.depth_widths
+        if len(self.widths) != 4 or len(self.blocks) != 4 or len(depth_widths) != 4 \
+                or min(*self.widths, *depth_widths, *self.blocks) < 1:
+            raise NoeError(f"PolicyConfig needs 4 positive widths, depth widths and blocks, got {self.widths}, "
+                           f"{self.depth_widths} and {self.blocks}")
 
 
 @dataclass(frozen=True)
@@ -303,6 +310,8 @@ class NoeConfig:
             policy = dict(raw["policy"])
             policy["widths"] = tuple(policy["widths"])
             policy["blocks"] = tuple(policy["blocks"])
+            if policy.get("depth_widths") is not None:
+                policy["depth_widths"] = tuple(policy["depth_widths"])
             return cls(
                 preset=raw["preset"],
                 camera=CameraConfig(**raw["camera"]),

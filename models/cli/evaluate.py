@@ -64,6 +64,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="epochs of the depth stage before them, 0 for none (default: the preset's)")
     rp.add_argument("--precision", choices=PRECISIONS, default=None,
                     help="arithmetic of the convolutions in training (default: the preset's)")
+    rp.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
+                    help="stage widths of the depth branch's encoder (default: the preset's widths)")
     rp.add_argument("--workers", type=int, default=2,
                     help="local processes collecting and planning the expert's evaluation pairs (default 2)")
     rp.add_argument("--terrain-seed", type=int, default=None,
@@ -172,7 +174,9 @@ def run_reproduce(args: argparse.Namespace) -> int:
     check_budget(args.pairs, args.expert_time_s, args.workers)
     settings = ReproduceSettings(preset=args.preset, out=args.out, trajectories=args.trajectories,
                                  steep_trajectories=args.steep_trajectories, epochs=args.epochs,
-                                 depth_epochs=args.depth_epochs, precision=args.precision, workers=args.workers,
+                                 depth_epochs=args.depth_epochs, precision=args.precision,
+                                 depth_widths=None if args.depth_widths is None else tuple(args.depth_widths),
+                                 workers=args.workers,
                                  cluster=args.cluster, terrain_seed=args.terrain_seed,
                                  pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
                                  run_seed=args.run_seed, expert_cache=args.expert_cache)

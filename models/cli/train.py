@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--precision", choices=PRECISIONS, default=None,
                        help="arithmetic of the convolutions (default: the preset's); bfloat16 is faster on CPUs "
                             "with AMX or AVX512-BF16 and on GPUs, slower elsewhere")
+    train.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
+                       help="stage widths of the depth branch's encoder (default: the preset's widths); wider "
+                            "costs in the depth stage only")
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
     train.add_argument("--depth-from", default=None, metavar="CKPT",
                        help="take the depth stage (TrainConfig.depth_epochs) from this checkpoint of the same "
@@ -87,7 +90,8 @@ def run_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     dataset = training_dataset(args.data)
-    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs, args.precision)
+    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs, args.precision,
+                             None if args.depth_widths is None else tuple(args.depth_widths))
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
         print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "

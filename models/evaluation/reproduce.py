@@ -62,6 +62,8 @@ class ReproduceSettings:
     """Epochs of the depth stage before them (0: none)."""
     precision: Precision | None = None
     """Arithmetic of the convolutions in training, ``float32`` or ``bfloat16`` (``TrainConfig.precision``)."""
+    depth_widths: tuple[int, int, int, int] | None = None
+    """Stage widths of the depth branch's encoder (``PolicyConfig.depth_widths``)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -81,14 +83,15 @@ class ReproduceSettings:
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts, precision and seed."""
+        """The preset with this run's trajectory and epoch counts, precision, depth widths and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
         train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
         train = train if self.precision is None else replace(train, precision=self.precision)
-        return replace(cfg, data=data, train=replace(train, seed=self.run_seed))
+        policy = cfg.policy if self.depth_widths is None else replace(cfg.policy, depth_widths=self.depth_widths)
+        return replace(cfg, data=data, policy=policy, train=replace(train, seed=self.run_seed))
 
 
 def cpu_seconds() -> float:

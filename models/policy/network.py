@@ -72,7 +72,7 @@ def _narrow_stage(in_channels: int, out_channels: int, blocks: int, stride: int)
 class ResNetEncoder(nn.Module):
     """A ResNet trunk that returns the outputs of its four stages (strides 4, 8, 16, 32)."""
 
-    def __init__(self, in_channels: int, config: PolicyConfig) -> None:
+    def __init__(self, in_channels: int, config: PolicyConfig, widths: tuple[int, int, int, int]) -> None:
         super().__init__()
         if config.encoder == "resnet50":
             net = torchvision.models.resnet50(weights=None)
@@ -82,7 +82,7 @@ class ResNetEncoder(nn.Module):
             self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
             self.channels: tuple[int, ...] = RESNET50_CHANNELS
         else:
-            w = config.widths
+            w = widths
             self.stem = nn.Sequential(
                 nn.Conv2d(in_channels, w[0], kernel_size=7, stride=2, padding=3, bias=False),
                 nn.BatchNorm2d(w[0]),
@@ -121,7 +121,7 @@ class DepthBranch(nn.Module):
 
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
-        self.encoder = ResNetEncoder(3, config)
+        self.encoder = ResNetEncoder(3, config, config.depth_widths or config.widths)
         c1, c2, c3, c4 = self.encoder.channels
         self.fuse = nn.ModuleList(nn.Conv2d(2 * c, c, kernel_size=1) for c in self.encoder.channels)
         c5 = max(c1 // 2, 8)
@@ -158,7 +158,7 @@ class StudentPolicy(nn.Module):
         self.spacing_m = float(spacing_m)
         M, N, h = config.n_modes, n_waypoints, config.mlp_hidden
         self.depth = DepthBranch(config)
-        self.planner_encoder = ResNetEncoder(7, config)
+        self.planner_encoder = ResNetEncoder(7, config, config.widths)
         self.pose_mlp = nn.Sequential(
             nn.Linear(config.attitude_dim + 3, h), nn.ReLU(inplace=True), nn.Linear(h, h), nn.ReLU(inplace=True)
         )

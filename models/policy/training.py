@@ -245,14 +245,16 @@ def validate(model: nn.Module, loader: Iterable[dict[str, torch.Tensor]], terrai
 
 
 def training_config(data_config: NoeConfig, preset_name: str | None, epochs: int | None,
-                    depth_epochs: int | None = None, precision: Precision | None = None) -> NoeConfig:
+                    depth_epochs: int | None = None, precision: Precision | None = None,
+                    depth_widths: tuple[int, int, int, int] | None = None) -> NoeConfig:
     """The run's configuration: the dataset's camera and data, the preset's policy and training
-    (its joint and depth-stage epochs and its precision replaced when given)."""
+    (its joint and depth-stage epochs, precision and depth branch's widths replaced when given)."""
     chosen = preset(preset_name or data_config.preset)
     train = chosen.train if epochs is None else replace(chosen.train, epochs=epochs)
     train = train if depth_epochs is None else replace(train, depth_epochs=depth_epochs)
     train = train if precision is None else replace(train, precision=precision)
-    return replace(data_config, preset=chosen.preset, policy=chosen.policy, train=train)
+    policy = chosen.policy if depth_widths is None else replace(chosen.policy, depth_widths=depth_widths)
+    return replace(data_config, preset=chosen.preset, policy=policy, train=train)
 
 
 def loss_files(out: str | Path) -> tuple[Path, Path]:

@@ -49,6 +49,8 @@ class Row:
     """Keep every thin-th sample of a path (the dataset has one every 2.5 m: 2 = every 5 m)."""
     train: dict[str, Any] = field(default_factory=dict)
     """TrainConfig fields changed from the lite preset."""
+    policy: dict[str, Any] = field(default_factory=dict)
+    """PolicyConfig fields changed from the lite preset."""
     bc_from: str | None = None
     """Row whose BC this row shares (its change concerns ours only)."""
     depth_from: str | None = None
@@ -154,6 +156,14 @@ ROWS |= {
                            "average, on the DEM 3.1 m)", clearance_radius_m=5.0, dz_des_m=2.5),
     "steep4_r5_dz15": on_steep4("steep4_r5 at dz_des 1.5 m", clearance_radius_m=5.0, dz_des_m=1.5),
     "steep4_r3": on_steep4("steep4_r5 with a clearance radius of 3 m", clearance_radius_m=3.0, dz_des_m=2.5),
+    "steep4_wd": Row("steep4_r3's recipe with a depth branch of twice the widths (32-256) and training in bfloat16 "
+                     "(its own BC and depth stage)", train={**LITE, "clearance_radius_m": 3.0, "dz_des_m": 2.5,
+                                                           "precision": "bfloat16"},
+                     policy={"depth_widths": (32, 64, 128, 256)}, data=STEEP4_DATA),
+    "steep4_wd_dz15": Row("steep4_wd at dz_des 1.5 m (ours only; steep4_wd's BC and depth stage)",
+                          train={**LITE, "clearance_radius_m": 3.0, "dz_des_m": 1.5, "precision": "bfloat16"},
+                          policy={"depth_widths": (32, 64, 128, 256)}, data=STEEP4_DATA, bc_from="steep4_wd",
+                          depth_from="steep4_wd"),
     "steep4_r4_dz2": on_steep4("steep4 + clearance radius 4 m, dz_des 2 m (between steep4_r3 and steep4_r5_dz15)",
                                clearance_radius_m=4.0, dz_des_m=2.0),
     "r5": Row("traj1200_full + clearance radius 5 m, dz_des 2.5 m (the default terrain's paths only; ours only, "
@@ -195,7 +205,8 @@ def data_view(root: Path, trajectories: int, thin: int):
 
 
 def row_config(view, row: Row) -> NoeConfig:
-    return replace(view.config, preset="lite", policy=preset("lite").policy, train=replace(BASE_TRAIN, **row.train))
+    return replace(view.config, preset="lite", policy=replace(preset("lite").policy, **row.policy),
+                   train=replace(BASE_TRAIN, **row.train))
 
 
 def bc_checkpoint(name: str, args: argparse.Namespace) -> Path:

@@ -494,5 +494,8 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     assert ReproduceSettings(preset="paper").config().data.steep_trajectories == 0
     assert ReproduceSettings().config().train.precision == "float32"
     assert ReproduceSettings(precision="bfloat16", run_seed=3).config().train.precision == "bfloat16"
+    assert ReproduceSettings().config().policy.depth_widths is None
+    wide = ReproduceSettings(depth_widths=(32, 64, 128, 256)).config().policy
+    assert (wide.depth_widths, wide.widths) == ((32, 64, 128, 256), (16, 32, 64, 128))
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)

@@ -75,3 +75,22 @@ def test_image_size_must_be_a_multiple_of_32():
 def test_bad_widths_are_refused():
     with pytest.raises(NoeError, match="widths"):
         replace(preset("lite").policy, widths=(16, 32, 64))
+
+
+def test_depth_widths_widen_the_depth_branch_only_and_survive_the_config_round_trip():
+    lite = preset("lite", camera=CameraConfig(width=32, height=32))
+    wide = replace(lite, policy=replace(lite.policy, depth_widths=(32, 64, 128, 256)))
+    narrow_model, wide_model = build_policy(lite), build_policy(wide)
+    assert narrow_model.depth.encoder.channels == (16, 32, 64, 128)
+    assert wide_model.depth.encoder.channels == (32, 64, 128, 256)
+    assert wide_model.planner_encoder.channels == narrow_model.planner_encoder.channels
+    assert parameter_count(wide_model.planner_encoder) == parameter_count(narrow_model.planner_encoder)
+    assert parameter_count(wide_model.depth) > 3 * parameter_count(narrow_model.depth)
+    assert 4 * parameter_count(wide_model) < 20e6  # a shipped checkpoint (weights only) stays inside the budget
+    with torch.no_grad():
+        out = wide_model.eval()(torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32), torch.zeros(1, 2), torch.rand(1, 3))
+    assert out.log_depth.shape == (1, 1, 32, 32)
+    assert type(wide).from_dict(wide.to_dict()) == wide  # a checkpoint's JSON keeps the tuple
+    assert type(lite).from_dict(lite.to_dict()).policy.depth_widths is None
+    with pytest.raises(NoeError, match="depth widths"):
+        replace(lite.policy, depth_widths=(32, 64, 128))

@@ -345,7 +345,8 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
 
 def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
     """``noe train --data A B``: one run over both, the losses of each sample on its own terrain
-    (``LossTerrain``); the checkpoint names both terrains. In bfloat16, which the checkpoint records."""
+    (``LossTerrain``); the checkpoint names both terrains. In bfloat16 and with a wider depth branch,
+    which the checkpoint records."""
     import noe
     from models.data.collect import collect
     from models.data.dataset import MultiTerrainDataset
@@ -354,14 +355,20 @@ def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path
     assert collect(flat_terrain, NoeDataset(real_data).config, flat, trajectories=2, seed=0).feasible == 2
     out = tmp_path / "ours.pt"
     assert noe.main(["train", "--data", str(real_data), str(flat), "--method", "ours", "--out", str(out),
-                     "--epochs", "1", "--depth-epochs", "0", "--precision", "bfloat16", "--quiet"]) == 0
+                     "--epochs", "1", "--depth-epochs", "0", "--precision", "bfloat16", "--depth-widths", "32", "64", "128",
+                     "256", "--quiet"]) == 0
     both = MultiTerrainDataset([real_data, flat])
     ckpt = load_checkpoint(out)
     assert ckpt["terrain_id"] == both.terrain_id and "+" in both.terrain_id
     assert ckpt["config"].train.precision == "bfloat16"
+    assert ckpt["config"].policy.depth_widths == (32, 64, 128, 256)
+    assert ckpt["model"]["depth.encoder.stem.0.weight"].shape[0] == 32  # the wider branch, trained
     assert all(v.dtype != torch.bfloat16 for v in ckpt["model"].values())
     err = capsys.readouterr().err
     assert f"on {len(both)} samples" in err and "in bfloat16" in err
+    assert noe.main(["train", "--data", str(real_data), "--method", "ours", "--out", str(tmp_path / "x.pt"),
+                     "--depth-widths", "32", "0", "128", "256", "--quiet"]) == 2
+    assert "depth widths" in capsys.readouterr().err
 
 
 def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
