@@ -182,22 +182,22 @@ def by_height(policy_path: str, dataset_path: str) -> None:
     """A policy's depth on every sample of a dataset, by the sample's height above the terrain."""
     from models.data.storage import DatasetReader
     from models.policy.inference import PolicyPlanner
-    from models.policy.processing import depth_from_log
+    from terrains.rendering import CameraImages
 
     policy, data = PolicyPlanner.load(policy_path), DatasetReader(dataset_path)
-    camera, scale = policy.config.camera, policy.config.data.log_depth_scale
+    camera = policy.config.camera
     height, rel, shift = [], [], []
     for k in range(len(data.files)):
         arrays = data.trajectory(k)
         for i in range(len(arrays["depth_m"])):
-            out = policy.network(policy._image(arrays["rgb_forward"][i]), policy._image(arrays["rgb_tilted"][i]),
-                                 arrays["attitude"][i][None].astype(np.float32),
-                                 arrays["heading"][i][None].astype(np.float32))
             truth = arrays["depth_m"][i].astype(np.float64)
             terrain = truth < camera.max_depth_m * (1 - 1e-6)
             if not terrain.any():
                 continue
-            pred = np.minimum(depth_from_log(out.log_depth[0, 0].astype(np.float64), scale), camera.max_depth_m)
+            images = CameraImages(arrays["rgb_forward"][i], arrays["rgb_tilted"][i], arrays["depth_m"][i])
+            # the depth branch reads the two images alone: the heading given does not change it
+            plan = policy.plan(images, arrays["position"][i], arrays["quaternion_wxyz"][i], np.array([1.0, 0.0, 0.0]))
+            pred = np.minimum(plan.depth_m.astype(np.float64), camera.max_depth_m)
             rel.append((np.abs(pred[terrain] - truth[terrain]) / truth[terrain]).mean())
             shift.append((np.log(pred[terrain]) - np.log(truth[terrain])).mean())
             x, y, z = arrays["position"][i]
