@@ -278,9 +278,14 @@ class PolicyConfig:
     mlp_hidden: int = 256
     """Width of the attitude/heading embedding and the output MLP."""
 
+    @property
+    def depth_branch_widths(self) -> tuple[int, int, int, int]:
+        """The depth branch's encoder widths: ``depth_widths``, else ``widths``."""
+        return self.widths if self.depth_widths is None else self.depth_widths
+
     def __post_init__(self) -> None:
         _positive(self, "n_modes", "attitude_dim", "mlp_hidden")
-        depth_widths = self.widths if self.depth_widths is None else self.depth_widths
+        depth_widths = self.depth_branch_widths
         if len(self.widths) != 4 or len(self.blocks) != 4 or len(depth_widths) != 4 \
                 or min(*self.widths, *depth_widths, *self.blocks) < 1:
             raise NoeError(f"PolicyConfig needs 4 positive widths, depth widths and blocks, got {self.widths}, "

@@ -121,7 +121,7 @@ class DepthBranch(nn.Module):
 
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
-        self.encoder = ResNetEncoder(3, config, config.depth_widths or config.widths)
+        self.encoder = ResNetEncoder(3, config, config.depth_branch_widths)
         c1, c2, c3, c4 = self.encoder.channels
         self.fuse = nn.ModuleList(nn.Conv2d(2 * c, c, kernel_size=1) for c in self.encoder.channels)
         c5 = max(c1 // 2, 8)

@@ -95,6 +95,13 @@ def main() -> None:
               f"{abs_rel:.3f} | {delta:.3f} |")
 
 
+def terrain_pixels(predicted_m: np.ndarray, truth_m: np.ndarray, max_depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Prediction (clipped to the far plane) and truth on the pixels that see terrain, as metrics.depth_metrics."""
+    truth = truth_m.astype(np.float64)
+    terrain = truth < max_depth_m * (1 - 1e-6)
+    return np.minimum(predicted_m.astype(np.float64), max_depth_m)[terrain], truth[terrain]
+
+
 def anatomy(policy_path: str, n_pairs: int, seed: int) -> None:
     """A policy's depth error at the evaluation starts, by distance from the skyline and by depth."""
     from scipy.ndimage import distance_transform_edt
@@ -169,12 +176,10 @@ def regions(policy_path: str, n_starts: int, seed: int) -> None:
                 position, quaternion = np.array([x, y, z]), quaternion_from_euler(0.0, 0.0, yaw)
                 images = renderer.render(position, quaternion)
                 plan = policy.plan(images, position, quaternion, 75.0 * np.array([np.cos(yaw), np.sin(yaw), 0.0]))
-                truth = images.depth_m.astype(np.float64)
-                terrain = truth < camera.max_depth_m * (1 - 1e-6)
-                pred = np.minimum(plan.depth_m.astype(np.float64), camera.max_depth_m)[terrain]
-                rel.append((np.abs(pred - truth[terrain]) / truth[terrain]).mean())
-                shift.append((np.log(pred) - np.log(truth[terrain])).mean())
-                err.append(np.abs(pred - truth[terrain]).mean())
+                pred, truth = terrain_pixels(plan.depth_m, images.depth_m, camera.max_depth_m)
+                rel.append((np.abs(pred - truth) / truth).mean())
+                shift.append((np.log(pred) - np.log(truth)).mean())
+                err.append(np.abs(pred - truth).mean())
             print(f"| {name} | {np.mean(rel):.3f} | {np.mean(shift):+.3f} | {np.mean(err):.1f} |")
 
 
@@ -190,16 +195,14 @@ def by_height(policy_path: str, dataset_path: str) -> None:
     for k in range(len(data.files)):
         arrays = data.trajectory(k)
         for i in range(len(arrays["depth_m"])):
-            truth = arrays["depth_m"][i].astype(np.float64)
-            terrain = truth < camera.max_depth_m * (1 - 1e-6)
-            if not terrain.any():
-                continue
             images = CameraImages(arrays["rgb_forward"][i], arrays["rgb_tilted"][i], arrays["depth_m"][i])
             # the depth branch reads the two images alone: the heading given does not change it
             plan = policy.plan(images, arrays["position"][i], arrays["quaternion_wxyz"][i], np.array([1.0, 0.0, 0.0]))
-            pred = np.minimum(plan.depth_m.astype(np.float64), camera.max_depth_m)
-            rel.append((np.abs(pred[terrain] - truth[terrain]) / truth[terrain]).mean())
-            shift.append((np.log(pred[terrain]) - np.log(truth[terrain])).mean())
+            pred, truth = terrain_pixels(plan.depth_m, images.depth_m, camera.max_depth_m)
+            if not truth.size:
+                continue
+            rel.append((np.abs(pred - truth) / truth).mean())
+            shift.append((np.log(pred) - np.log(truth)).mean())
             x, y, z = arrays["position"][i]
             height.append(z - float(data.terrain.elevation(x, y)))
     h, r, m = np.asarray(height), np.asarray(rel), np.asarray(shift)
