@@ -26,6 +26,7 @@ Choices the paper leaves open (also in README, "Method"):
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal, get_args
 
@@ -146,6 +147,13 @@ class DataConfig:
     0: the one terrain (the paper's)."""
     steep_relief_m: float = 140.0
     """Relief of that terrain: 140 m gives a mean slope of 31 degrees at the default 1 m grid."""
+    depth_view_heights_m: tuple[float, float] | None = None
+    """(low, high): each sample is rendered once more, for the depth stage alone, at its height plus
+    U(low, high) m, same attitude, at least ``models.data.collect.DEPTH_VIEW_MIN_CLEARANCE_M`` above
+    the ground. The path's own views sit where the expert flies, 8.5 m above the terrain on average;
+    a depth branch trained on them alone reads the ground as nearer from higher up (10.7 m at the
+    evaluation starts), and the elevation head inherits it (issue 18). The planner still trains on
+    the path's views, labelled from the pose they were taken at. None: the path's views alone."""
 
     def __post_init__(self) -> None:
         _positive(self, "trajectories", "min_pair_distance_m", "spacing_m", "horizon_steps",
@@ -159,6 +167,11 @@ class DataConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise NoeError(f"DataConfig.{name} must be None or positive, got {value!r}")
+        heights = self.depth_view_heights_m
+        if heights is not None and not (len(heights) == 2 and all(map(math.isfinite, heights))
+                                        and heights[0] <= heights[1]):
+            raise NoeError(f"DataConfig.depth_view_heights_m must be None or finite (low, high) with low <= high, "
+                           f"got {heights!r}")
 
     @property
     def sample_every_m(self) -> float:
@@ -317,11 +330,14 @@ class NoeConfig:
             policy["blocks"] = tuple(policy["blocks"])
             if policy.get("depth_widths") is not None:
                 policy["depth_widths"] = tuple(policy["depth_widths"])
+            data = dict(raw["data"])
+            if data.get("depth_view_heights_m") is not None:
+                data["depth_view_heights_m"] = tuple(data["depth_view_heights_m"])
             return cls(
                 preset=raw["preset"],
                 camera=CameraConfig(**raw["camera"]),
                 expert=ExpertConfig(**raw["expert"]),
-                data=DataConfig(**raw["data"]),
+                data=DataConfig(**data),
                 policy=PolicyConfig(**policy),
                 train=TrainConfig(**train),
             )

@@ -9,7 +9,8 @@ Running the same command again resumes: complete trajectories are kept, the miss
 collected (see ``models.data.collect``). With ``--workers`` > 1 a local Dask cluster of that many
 processes collects; with ``--cluster`` a running one does, and the files are written here either way.
 ``--expert-time-s``, ``--expert-iterations`` and ``--sample-step-m`` override the preset's expert
-budget, RRT* iteration count and sample spacing.
+budget, RRT* iteration count and sample spacing; ``--depth-view-heights -2 4`` renders every sample
+once more, 2 m below to 4 m above its path, for the depth stage (``DataConfig.depth_view_heights_m``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(default: the preset's)")
     parser.add_argument("--sample-step-m", type=float, default=None,
                         help="arc length between sample start positions; labels stay d apart (default: the preset's)")
+    parser.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
+                        help="also render each sample at its height + U(LOW, HIGH) m, the depth stage's views "
+                             "(default: the preset's, none)")
     parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")
     parser.add_argument("--sheet", type=Path, default=None, help="contact sheet path (default DATASET/contact_sheet.png)")
     parser.set_defaults(func=run_collect)
@@ -63,7 +67,8 @@ def run_collect(args: argparse.Namespace) -> int:
     from terrains.io import load_terrain
 
     config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s,
-                         expert_iterations=args.expert_iterations, sample_step_m=args.sample_step_m)
+                         expert_iterations=args.expert_iterations, sample_step_m=args.sample_step_m,
+                         depth_view_heights_m=None if args.depth_view_heights is None else tuple(args.depth_view_heights))
     wanted = config.data.trajectories if args.trajectories is None else args.trajectories
     if wanted < 1 or args.workers < 1:
         raise NoeError(f"--trajectories and --workers must be at least 1, got {wanted} and {args.workers}")

@@ -66,6 +66,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="arithmetic of the convolutions in training (default: the preset's)")
     rp.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
                     help="stage widths of the depth branch's encoder (default: the preset's widths)")
+    rp.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
+                    help="collect each sample's depth view at its height + U(LOW, HIGH) m for the depth stage "
+                         "(default: the preset's, none)")
     rp.add_argument("--workers", type=int, default=2,
                     help="local processes collecting and planning the expert's evaluation pairs (default 2)")
     rp.add_argument("--terrain-seed", type=int, default=None,
@@ -176,6 +179,8 @@ def run_reproduce(args: argparse.Namespace) -> int:
                                  steep_trajectories=args.steep_trajectories, epochs=args.epochs,
                                  depth_epochs=args.depth_epochs, precision=args.precision,
                                  depth_widths=None if args.depth_widths is None else tuple(args.depth_widths),
+                                 depth_view_heights_m=None if args.depth_view_heights is None
+                                 else tuple(args.depth_view_heights),
                                  workers=args.workers,
                                  cluster=args.cluster, terrain_seed=args.terrain_seed,
                                  pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,

@@ -94,9 +94,13 @@ def run_train(args: argparse.Namespace) -> int:
                              None if args.depth_widths is None else tuple(args.depth_widths))
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
+        views = ""
+        if config.data.depth_view_heights_m is not None:
+            views = (", the depth stage on the data's depth views" if config.train.depth_epochs else
+                     "; the data's depth views go unused without a depth stage")
         print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "
-              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}",
-              file=sys.stderr)
+              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}"
+              f"{views}", file=sys.stderr)
     ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet,
                depth_from=args.depth_from)
     if not main_process:

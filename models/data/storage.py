@@ -13,7 +13,10 @@ random read touches one chunk): ``rgb_forward``/``rgb_tilted`` (n, H, W, 3) uint
 (n, 2), ``heading`` (n, 3) yaw frame / heading_scale, ``label`` (n, N_T, 3) yaw frame,
 ``label_world`` (n, N_T, 3), ``label_terrain_z`` (n, N_T) = Elevation(x, y) under each label,
 ``label_collision_cost`` (n, N_T) from ``terrains.CollisionCost``, and the raw expert ``path``
-(T, 3); attributes ``pair``, ``start``, ``goal``, ``planning_time_s``, ``n_samples``.
+(T, 3); attributes ``pair``, ``start``, ``goal``, ``planning_time_s``, ``n_samples``. A dataset
+collected with ``DataConfig.depth_view_heights_m`` also holds each sample's depth view, the depth
+stage's input and target: ``depth_view_rgb_forward``/``depth_view_rgb_tilted``,
+``depth_view_depth_m`` and ``depth_view_position`` (n, 3), the raised pose they were rendered at.
 
 Files are written to ``*.tmp`` (:mod:`terrains.atomic`) and renamed, so a file that exists is complete: a killed
 collection loses only the trajectories in flight, and a restart collects only the missing ones.
@@ -45,8 +48,9 @@ FORMAT = "noe-dataset"
 VERSION = 1
 META = "meta.json"
 TERRAIN = "terrain.npy"
-IMAGE_KEYS = ("rgb_forward", "rgb_tilted", "depth_m")
-"""Per-sample image datasets; the rest of the per-sample datasets are small vectors."""
+IMAGE_KEYS = ("rgb_forward", "rgb_tilted", "depth_m", "depth_view_rgb_forward", "depth_view_rgb_tilted",
+              "depth_view_depth_m")
+"""Per-sample image datasets (the depth views' where collected); the rest are small vectors."""
 COLLECTION_SECTIONS = ("preset", "camera", "expert", "data")
 """The parts of the configuration a collection depends on; the network and training may change."""
 VECTOR_KEYS = ("position", "quaternion_wxyz", "yaw", "attitude", "heading", "label", "label_world",
@@ -69,7 +73,8 @@ def write_meta(root: Path, config: NoeConfig, emap: ElevationMap) -> None:
             raise NoeError(f"{root} holds data of terrain {old['terrain']['id']}, not {meta['terrain']['id']}: "
                            "use another --out")
         new = json.loads(json.dumps(meta["config"]))
-        if any(old["config"].get(k) != new[k] for k in COLLECTION_SECTIONS):
+        before = json.loads(json.dumps(NoeConfig.from_dict(old["config"]).to_dict()))  # fields added since: defaults
+        if any(before[k] != new[k] for k in COLLECTION_SECTIONS):
             raise NoeError(f"{root} was collected with another configuration: use the same preset or another --out")
         return
     with atomic_path(root / TERRAIN) as tmp, open(tmp, "wb") as f:
@@ -153,7 +158,9 @@ class DatasetReader:
 
     def sample(self, index: int) -> dict[str, np.ndarray]:
         """Sample ``index``: ``rgb_forward``/``rgb_tilted`` (3, H, W) in [0, 1], ``log_depth`` (1, H, W),
-        the vectors of :data:`VECTOR_KEYS` as float32 (``quaternion_wxyz`` renamed ``quaternion``)."""
+        the vectors of :data:`VECTOR_KEYS` as float32 (``quaternion_wxyz`` renamed ``quaternion``),
+        and where the data has depth views, ``depth_view_rgb_forward``/``depth_view_rgb_tilted`` and
+        ``depth_view_log_depth`` processed alike."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} of a dataset of {len(self)}")
         k, row = self.locate(int(index) % len(self))
@@ -163,6 +170,11 @@ class DatasetReader:
             "rgb_tilted": rgb_input(arrays["rgb_tilted"][row]),
             "log_depth": log_depth(arrays["depth_m"][row], self.config.data.log_depth_scale)[None],
         }
+        if "depth_view_depth_m" in arrays:
+            item["depth_view_rgb_forward"] = rgb_input(arrays["depth_view_rgb_forward"][row])
+            item["depth_view_rgb_tilted"] = rgb_input(arrays["depth_view_rgb_tilted"][row])
+            item["depth_view_log_depth"] = log_depth(arrays["depth_view_depth_m"][row],
+                                                     self.config.data.log_depth_scale)[None]
         for key in VECTOR_KEYS:
             item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
         item["quaternion"] = item.pop("quaternion_wxyz")

@@ -64,6 +64,8 @@ class ReproduceSettings:
     """Arithmetic of the convolutions in training, ``float32`` or ``bfloat16`` (``TrainConfig.precision``)."""
     depth_widths: tuple[int, int, int, int] | None = None
     """Stage widths of the depth branch's encoder (``PolicyConfig.depth_widths``)."""
+    depth_view_heights_m: tuple[float, float] | None = None
+    """Heights of each sample's depth view above its path (``DataConfig.depth_view_heights_m``)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -83,10 +85,12 @@ class ReproduceSettings:
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts, precision, depth widths and seed."""
+        """The preset with this run's trajectory and epoch counts, depth views, precision, depth widths
+        and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
+        data = data if self.depth_view_heights_m is None else replace(data, depth_view_heights_m=self.depth_view_heights_m)
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
         train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
         train = train if self.precision is None else replace(train, precision=self.precision)

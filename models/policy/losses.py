@@ -88,9 +88,9 @@ def l_depth(pred_log_depth: Tensor, true_log_depth: Tensor) -> Tensor:
     return (pred_log_depth - true_log_depth).square().mean()
 
 
-def depth_objective(pred_log_depth: Tensor, batch: dict[str, Tensor], config: TrainConfig) -> dict[str, Tensor]:
+def depth_objective(pred_log_depth: Tensor, target_log_depth: Tensor, config: TrainConfig) -> dict[str, Tensor]:
     """The depth stage's objective: L_depth alone (weighted under ``"total"``)."""
-    depth = l_depth(pred_log_depth, batch["log_depth"])
+    depth = l_depth(pred_log_depth, target_log_depth)
     return {"depth": depth, "total": config.loss_weights.depth * depth}
 
 

@@ -177,13 +177,21 @@ def _depth_branch(model: nn.Module) -> nn.Module:
     return cast(nn.Module, _unwrap(model).depth)
 
 
+def depth_stage_views(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(forward, tilted, log depth) the depth stage learns from: the depth views where the data has
+    them (``DataConfig.depth_view_heights_m``), else the path's own."""
+    prefix = "depth_view_" if "depth_view_log_depth" in batch else ""
+    return batch[f"{prefix}rgb_forward"], batch[f"{prefix}rgb_tilted"], batch[f"{prefix}log_depth"]
+
+
 def _terms(model: nn.Module, batch: dict[str, torch.Tensor], terrain: LossTerrain, method: Method,
            config: TrainConfig, depth_stage: bool) -> dict[str, torch.Tensor]:
     """The loss terms of one batch: the depth stage runs the depth branch only."""
     if depth_stage:
-        with autocast(config, batch["rgb_forward"].device):
-            log_depth = _depth_branch(model)(batch["rgb_forward"], batch["rgb_tilted"])
-        return depth_objective(log_depth, batch, config)
+        forward, tilted, target = depth_stage_views(batch)
+        with autocast(config, forward.device):
+            log_depth = _depth_branch(model)(forward, tilted)
+        return depth_objective(log_depth, target, config)
     return objective(_forward(model, batch, config), batch, terrain, method, config)
 
 

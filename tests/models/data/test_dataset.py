@@ -210,6 +210,60 @@ def test_items_are_bit_identical_to_the_pipeline_before_the_processing_module(co
             assert np.ascontiguousarray(arrays[key]).tobytes() == want.numpy().tobytes(), key
 
 
+def test_depth_views_are_rendered_from_raised_poses_and_leave_the_planners_data_alone(
+        small_terrain: ElevationMap, tmp_path: Path):
+    """``DataConfig.depth_view_heights_m``: each sample is rendered once more, 2 m below to 4 m above
+    its path but never within 1.5 m of the ground, and read as the depth stage's views; every array
+    the planner trains on is the one a collection without depth views writes."""
+    import h5py
+
+    from models.data.collect import DEPTH_VIEW_MIN_CLEARANCE_M
+    from terrains.rendering import TerrainRenderer
+
+    fixed = replace(tiny_config(), data=replace(tiny_config().data, expert_iterations=300, expert_time_s=20.0))
+    views = replace(fixed, data=replace(fixed.data, depth_view_heights_m=(-2.0, 4.0)))
+    assert collect(small_terrain, fixed, tmp_path / "plain", trajectories=1, seed=0).feasible == 1
+    assert collect(small_terrain, views, tmp_path / "views", trajectories=1, seed=0).feasible == 1
+    (plain_file,), (views_file,) = (sorted((tmp_path / d).glob("traj_*.h5")) for d in ("plain", "views"))
+    with h5py.File(plain_file, "r") as plain, h5py.File(views_file, "r") as f:
+        assert set(f) - set(plain) == {"depth_view_rgb_forward", "depth_view_rgb_tilted", "depth_view_depth_m",
+                                       "depth_view_position"}
+        for key in plain:
+            np.testing.assert_array_equal(plain[key][()], f[key][()], err_msg=key)
+        position, raised = f["position"][()], f["depth_view_position"][()]
+        quaternions, depth = f["quaternion_wxyz"][()], f["depth_view_depth_m"][()]
+        rgb = f["depth_view_rgb_forward"][()]
+    np.testing.assert_array_equal(raised[:, :2], position[:, :2])
+    ground = small_terrain.elevation(position[:, 0], position[:, 1])
+    lift = raised[:, 2] - position[:, 2]
+    assert np.all(raised[:, 2] >= ground + DEPTH_VIEW_MIN_CLEARANCE_M - 1e-9)
+    at_floor = np.isclose(raised[:, 2], ground + DEPTH_VIEW_MIN_CLEARANCE_M)
+    assert np.all(((lift >= -2.0) & (lift <= 4.0)) | at_floor) and lift.std() > 0.5
+    renderer = TerrainRenderer(small_terrain, fixed.camera)
+    try:
+        image = renderer.render(raised[-1], quaternions[-1])
+    finally:
+        renderer.close()
+    np.testing.assert_array_equal(image.rgb_forward, rgb[-1])
+    np.testing.assert_allclose(image.depth_m, depth[-1])
+    item = NoeDataset(tmp_path / "views")[len(position) // 2]
+    for key, shape in (("depth_view_rgb_forward", (3, 12, 16)), ("depth_view_rgb_tilted", (3, 12, 16)),
+                       ("depth_view_log_depth", (1, 12, 16))):
+        assert item[key].shape == shape and item[key].dtype == torch.float32, key
+    assert not torch.equal(item["depth_view_log_depth"], item["log_depth"])
+    assert "depth_view_log_depth" not in NoeDataset(tmp_path / "plain")[0]
+    with pytest.raises(NoeError, match="another configuration"):
+        collect(small_terrain, views, tmp_path / "plain", trajectories=1, seed=0)
+    meta = json.loads((tmp_path / "plain" / "meta.json").read_text())  # a dataset written before the field
+    del meta["config"]["data"]["depth_view_heights_m"]
+    (tmp_path / "plain" / "meta.json").write_text(json.dumps(meta))
+    assert collect(small_terrain, fixed, tmp_path / "plain", trajectories=1, seed=0).resumed == 1
+    for bad in ((4.0, -2.0), (float("nan"), 1.0), (1.0,)):
+        with pytest.raises(NoeError, match="depth_view_heights_m"):
+            DataConfig(depth_view_heights_m=bad)
+    assert NoeConfig.from_dict(views.to_dict()) == views
+
+
 def test_a_trajectory_is_read_once_kept_and_no_file_stays_open(collected: Path, tmp_path: Path):
     """Training reads each file whole once (per-sample HDF5 reads were two thirds of a step): after
     one pass the samples come from memory, equal to the files', and no handle on them is left."""
@@ -290,6 +344,7 @@ def test_inspect_prints_counts_and_writes_a_contact_sheet(collected: Path, tmp_p
     (["--terrain", "/nonexistent.tif", "--out", "x"], "nonexistent"),
     (["--out", "x"], "needs --terrain"),
     (["--terrain", "/nonexistent.tif", "--out", "x", "--trajectories", "0"], "at least 1"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--depth-view-heights", "4", "-2"], "low <= high"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, capsys):
     assert noe.main(["collect", *args]) == 2

@@ -497,5 +497,7 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     assert ReproduceSettings().config().policy.depth_widths is None
     wide = ReproduceSettings(depth_widths=(32, 64, 128, 256)).config().policy
     assert (wide.depth_widths, wide.widths) == ((32, 64, 128, 256), (16, 32, 64, 128))
+    assert ReproduceSettings().config().data.depth_view_heights_m is None
+    assert ReproduceSettings(depth_view_heights_m=(-2.0, 4.0)).config().data.depth_view_heights_m == (-2.0, 4.0)
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)

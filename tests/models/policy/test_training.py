@@ -202,6 +202,28 @@ def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_d
         fit(tiny_data, other, method="ours", out=tmp_path / "x.pt", progress=False, depth_from=tmp_path / "bc.pt")
 
 
+def test_the_depth_stage_learns_from_the_depth_views_where_the_data_has_them(tiny_data):
+    """With depth views (``DataConfig.depth_view_heights_m``) the depth stage's loss is the depth
+    branch on those views against their depth; the joint stage reads the path's views alone."""
+    from models.policy.losses import depth_objective
+
+    config = tiny_config()
+    model = build_policy(config).eval()
+    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(4)])
+    views = {**batch, "depth_view_rgb_forward": batch["rgb_tilted"], "depth_view_rgb_tilted": batch["rgb_forward"],
+             "depth_view_log_depth": batch["log_depth"] + 0.1}
+    terrain = LossTerrain.of(tiny_data.terrains, "cpu", config.train.clearance_radius_m)
+    with_views = validate(model, [views], terrain, "ours", config.train, depth_stage=True)
+    without = validate(model, [batch], terrain, "ours", config.train, depth_stage=True)
+    with torch.no_grad():
+        want = depth_objective(model.depth(batch["rgb_tilted"], batch["rgb_forward"]), batch["log_depth"] + 0.1,
+                               config.train)
+    assert with_views["depth"] == pytest.approx(float(want["depth"]), rel=1e-6)
+    assert with_views["depth"] != pytest.approx(without["depth"], rel=1e-3)
+    assert validate(model, [views], terrain, "ours", config.train) == validate(model, [batch], terrain, "ours",
+                                                                                config.train)
+
+
 def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
     from models.policy.training import WithDepth, predict_depth
 
@@ -341,6 +363,39 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
     assert "method 'ours', not 'bc'" in capsys.readouterr().err
     assert noe.main(["train", "--data", str(real_data), "--method", "bc", "--out", str(out), "--threads", "0"]) == 2
     assert "--threads must be at least 1" in capsys.readouterr().err
+
+
+def test_noe_collect_and_train_with_depth_views(tmp_path, capsys):
+    """``noe collect --depth-view-heights``, then ``noe train`` on it: the depth stage trains on the
+    depth views (its first epoch's loss is the depth branch's on them), the joint stage runs."""
+    import noe
+    from models.data.dataset import NoeDataset
+    from models.policy.losses import depth_objective
+    from terrains import generate_terrain, save_terrain
+
+    # 240 m: the training quarter is 120 m, room for pairs 50 m apart inside the 30 m edge margin.
+    terrain = save_terrain(generate_terrain(seed=5, size_m=240.0, relief_m=30.0, resolution_m=2.0), tmp_path / "t.npz")
+    data, out = tmp_path / "views", tmp_path / "bc.pt"
+    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(data), "--trajectories", "2",
+                     "--expert-time-s", "0.5", "--depth-view-heights", "-2", "4"]) == 0
+    dataset = NoeDataset(data)
+    assert dataset.config.data.depth_view_heights_m == (-2.0, 4.0)
+    capsys.readouterr()
+    assert noe.main(["train", "--data", str(data), "--method", "bc", "--out", str(out), "--epochs", "1",
+                     "--depth-epochs", "1", "--quiet"]) == 0
+    assert "the depth stage on the data's depth views" in capsys.readouterr().err
+    ckpt = load_checkpoint(out)
+    config = ckpt["config"]
+    model = build_policy(config)
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    _, val_idx = split_indices(dataset.sample_trajectories, config.train.val_fraction, config.train.seed)
+    batch = torch.utils.data.default_collate([dataset[i] for i in val_idx])
+    with torch.no_grad():
+        on_views = depth_objective(model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"]),
+                                   batch["depth_view_log_depth"], config.train)["depth"]
+    # the checkpoint's depth branch is the depth stage's (frozen after it): its validation loss was on the views
+    assert ckpt["history"][0]["val_depth"] == pytest.approx(float(on_views), rel=1e-4)
 
 
 def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
