@@ -242,6 +242,11 @@ class TrainConfig:
     pose_noise_rad: float = 0.0
     """Augmentation of the joint training: Gaussian noise of this standard deviation on the roll
     and pitch inputs and on the heading's bearing. 0: none."""
+    depth_view_share: float = 0.0
+    """Augmentation of the joint training on data with depth views (``DataConfig.depth_view_heights_m``):
+    this share of the samples, drawn anew each step, reaches the planner from its depth view (the
+    same place raised -2..4 m, its labels and heading moved with it), so the planner learns how high
+    it is from what it sees instead of assuming the expert's height. 0: the path's views alone."""
     precision: Precision = "float32"
     """Arithmetic of the network's convolutions in training (``torch.autocast``): bfloat16 runs them
     on a CPU's AMX / AVX512-BF16 units or a GPU's tensor cores (on a CPU without them it is slower);
@@ -259,6 +264,8 @@ class TrainConfig:
         if self.depth_epochs < 0 or not 0 <= self.colour_jitter < 1 or self.pose_noise_rad < 0:
             raise NoeError(f"need depth_epochs >= 0, 0 <= colour_jitter < 1 and pose_noise_rad >= 0, got "
                            f"{self.depth_epochs}, {self.colour_jitter} and {self.pose_noise_rad}")
+        if not 0 <= self.depth_view_share <= 1:
+            raise NoeError(f"depth_view_share must be in [0, 1], got {self.depth_view_share!r}")
         if self.lr_schedule not in ("linear", "cosine"):
             raise NoeError(f"unknown lr_schedule {self.lr_schedule!r}: use 'linear' or 'cosine'")
         if self.precision not in PRECISIONS:
@@ -290,6 +297,15 @@ class PolicyConfig:
     """Attitude input: (roll, pitch) in radians; yaw is absorbed by the yaw frame."""
     mlp_hidden: int = 256
     """Width of the attitude/heading embedding and the output MLP."""
+    depth_ray_elevation: bool = False
+    """The depth branch also reads, for every pixel, the sine of its ray's elevation (from the roll,
+    pitch and the camera's mount): over flat ground at height h a pixel's range is h over minus that
+    sine, so the branch need not find the horizon in the image, and the tilted camera, which rarely
+    sees it, gets its attitude too. False: the images alone (the paper's)."""
+    planner_pool_grid: int = 1
+    """The planning branch's last feature map is averaged over a g x g grid of cells and flattened,
+    so the MLP learns *where* in the image a feature is (a hill left or right of the path, near or
+    far); 1 is the paper's global average pool. The map is the image / 32, so g must divide it."""
 
     @property
     def depth_branch_widths(self) -> tuple[int, int, int, int]:
@@ -297,7 +313,7 @@ class PolicyConfig:
         return self.widths if self.depth_widths is None else self.depth_widths
 
     def __post_init__(self) -> None:
-        _positive(self, "n_modes", "attitude_dim", "mlp_hidden")
+        _positive(self, "n_modes", "attitude_dim", "mlp_hidden", "planner_pool_grid")
         depth_widths = self.depth_branch_widths
         if len(self.widths) != 4 or len(self.blocks) != 4 or len(depth_widths) != 4 \
                 or min(*self.widths, *depth_widths, *self.blocks) < 1:

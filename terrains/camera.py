@@ -35,6 +35,23 @@ class CameraConfig:
                 raise NoeError(f"CameraConfig.{name} must be positive, got {getattr(self, name)!r}")
 
 
+def tilt_rotation(tilt_deg: float) -> np.ndarray:
+    """Body-frame rotation of the tilted camera: the forward one pitched down by ``tilt_deg`` about y."""
+    c, s = np.cos(np.radians(tilt_deg)), np.sin(np.radians(tilt_deg))
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def camera_rays(camera: CameraConfig) -> np.ndarray:
+    """(2, H, W, 3) the unit ray through every pixel's centre of the forward and the tilted camera,
+    in the body frame (rows from the top, columns from the left)."""
+    f = (camera.height / 2) / np.tan(np.radians(camera.fov_deg) / 2)
+    cols, rows = np.meshgrid(np.arange(camera.width) + 0.5 - camera.width / 2,
+                             np.arange(camera.height) + 0.5 - camera.height / 2)
+    forward = np.stack([np.full_like(cols, f), -cols, -rows], axis=-1)  # right is -y, down is -z
+    forward /= np.linalg.norm(forward, axis=-1, keepdims=True)
+    return np.stack([forward, forward @ tilt_rotation(camera.tilt_deg).T])
+
+
 def quaternion_from_euler(roll: float | np.ndarray, pitch: float | np.ndarray, yaw: float | np.ndarray) -> np.ndarray:
     """Body-to-world quaternion (w, x, y, z) from roll, pitch (nose up positive) and yaw (from +x, CCW);
     given arrays of angles (n,), the (4, n) quaternions.

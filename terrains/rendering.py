@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import CameraConfig, rotation_matrix
+from .camera import CameraConfig, rotation_matrix, tilt_rotation
 from .elevation_map import ElevationMap
 from .errors import NoeError
 from .render_scene import HIDDEN_GROUP, TIERS, TerrainTile, build_scene
@@ -56,10 +56,7 @@ class CameraImages:
 def camera_rotations(quaternion_wxyz: np.ndarray, tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """World rotation matrices of the forward and tilted cameras in MuJoCo's camera convention."""
     body = rotation_matrix(quaternion_wxyz)
-    tilt = np.radians(tilt_deg)
-    c, s = np.cos(tilt), np.sin(tilt)
-    pitch_down = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about body y (left)
-    return body @ BODY_TO_MUJOCO_CAMERA, body @ pitch_down @ BODY_TO_MUJOCO_CAMERA
+    return body @ BODY_TO_MUJOCO_CAMERA, body @ tilt_rotation(tilt_deg) @ BODY_TO_MUJOCO_CAMERA
 
 
 @dataclass(frozen=True)

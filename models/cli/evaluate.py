@@ -69,6 +69,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
                     help="collect each sample's depth view at its height + U(LOW, HIGH) m for the depth stage "
                          "(default: the preset's, none)")
+    rp.add_argument("--depth-view-share", type=float, default=None, metavar="P",
+                    help="with --depth-view-heights: the share of the joint stage's samples the planner sees from "
+                         "their depth view (default: the preset's, 0)")
     rp.add_argument("--workers", type=int, default=2,
                     help="local processes collecting and planning the expert's evaluation pairs (default 2)")
     rp.add_argument("--terrain-seed", type=int, default=None,
@@ -181,7 +184,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
                                  depth_widths=None if args.depth_widths is None else tuple(args.depth_widths),
                                  depth_view_heights_m=None if args.depth_view_heights is None
                                  else tuple(args.depth_view_heights),
-                                 workers=args.workers,
+                                 depth_view_share=args.depth_view_share, workers=args.workers,
                                  cluster=args.cluster, terrain_seed=args.terrain_seed,
                                  pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
                                  run_seed=args.run_seed, expert_cache=args.expert_cache)

@@ -44,6 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
                        help="stage widths of the depth branch's encoder (default: the preset's widths); wider "
                             "costs in the depth stage only")
+    train.add_argument("--depth-view-share", type=float, default=None, metavar="P",
+                       help="on data with depth views: the share of the joint stage's samples the planner sees "
+                            "from their depth view, so it learns its height from the images (default: the "
+                            "preset's, 0)")
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
     train.add_argument("--depth-from", default=None, metavar="CKPT",
                        help="take the depth stage (TrainConfig.depth_epochs) from this checkpoint of the same "
@@ -71,6 +75,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     import os
+    from dataclasses import replace
     from pathlib import Path
 
     from models.data.dataset import training_dataset
@@ -92,12 +97,18 @@ def run_train(args: argparse.Namespace) -> int:
     dataset = training_dataset(args.data)
     config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs, args.precision,
                              None if args.depth_widths is None else tuple(args.depth_widths))
+    if args.depth_view_share is not None:
+        config = replace(config, train=replace(config.train, depth_view_share=args.depth_view_share))
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
-        views = ""
+        views, share = "", config.train.depth_view_share
         if config.data.depth_view_heights_m is not None:
-            views = (", the depth stage on the data's depth views" if config.train.depth_epochs else
-                     "; the data's depth views go unused without a depth stage")
+            planner = f"the planner on them for {100 * share:.0f} % of its samples" if share else ""
+            if config.train.depth_epochs:
+                views = ", the depth stage on the data's depth views" + (f", {planner}" if share else "")
+            else:
+                views = f", {planner} (no depth stage)" if share else \
+                    "; the data's depth views go unused without a depth stage"
         print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "
               f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}"
               f"{views}", file=sys.stderr)

@@ -160,7 +160,9 @@ class DatasetReader:
         """Sample ``index``: ``rgb_forward``/``rgb_tilted`` (3, H, W) in [0, 1], ``log_depth`` (1, H, W),
         the vectors of :data:`VECTOR_KEYS` as float32 (``quaternion_wxyz`` renamed ``quaternion``),
         and where the data has depth views, ``depth_view_rgb_forward``/``depth_view_rgb_tilted`` and
-        ``depth_view_log_depth`` processed alike."""
+        ``depth_view_log_depth`` processed alike, with the planner's inputs and labels from the raised
+        pose: ``depth_view_position``, ``depth_view_label`` and ``depth_view_heading`` (the same
+        horizontal position, yaw and attitude, so only their z moves)."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} of a dataset of {len(self)}")
         k, row = self.locate(int(index) % len(self))
@@ -178,6 +180,12 @@ class DatasetReader:
         for key in VECTOR_KEYS:
             item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
         item["quaternion"] = item.pop("quaternion_wxyz")
+        if "depth_view_position" in arrays:
+            raised = np.array(arrays["depth_view_position"][row], dtype=np.float32)
+            up = np.array([0.0, 0.0, raised[2] - item["position"][2]], dtype=np.float32)  # yaw frame z = world z
+            item["depth_view_position"] = raised
+            item["depth_view_label"] = item["label"] - up
+            item["depth_view_heading"] = item["heading"] - up / np.float32(self.config.data.heading_scale)
         return item
 
     def locate(self, index: int) -> tuple[int, int]:

@@ -66,6 +66,9 @@ class ReproduceSettings:
     """Stage widths of the depth branch's encoder (``PolicyConfig.depth_widths``)."""
     depth_view_heights_m: tuple[float, float] | None = None
     """Heights of each sample's depth view above its path (``DataConfig.depth_view_heights_m``)."""
+    depth_view_share: float | None = None
+    """Share of the joint stage's samples the planner sees from their depth views
+    (``TrainConfig.depth_view_share``; needs ``depth_view_heights_m``)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -85,8 +88,8 @@ class ReproduceSettings:
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts, depth views, precision, depth widths
-        and seed."""
+        """The preset with this run's trajectory and epoch counts, depth views and their share,
+        precision, depth widths and seed."""
         cfg = preset(self.preset)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
@@ -94,6 +97,9 @@ class ReproduceSettings:
         train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
         train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
         train = train if self.precision is None else replace(train, precision=self.precision)
+        train = train if self.depth_view_share is None else replace(train, depth_view_share=self.depth_view_share)
+        if train.depth_view_share > 0 and data.depth_view_heights_m is None:  # refused before the collection, not after
+            raise NoeError("--depth-view-share needs depth views: give --depth-view-heights LOW HIGH too")
         policy = cfg.policy if self.depth_widths is None else replace(cfg.policy, depth_widths=self.depth_widths)
         return replace(cfg, data=data, policy=policy, train=replace(train, seed=self.run_seed))
 

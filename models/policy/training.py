@@ -96,21 +96,25 @@ def _forward(model: nn.Module, batch: dict[str, torch.Tensor], config: TrainConf
 
 
 class WithDepth(Dataset):
-    """The items of ``dataset`` with a frozen depth branch's prediction attached (``pred_log_depth``)."""
+    """The items of ``dataset`` with a frozen depth branch's predictions attached: ``pred_log_depth``,
+    and ``depth_view_pred_log_depth`` where the planner also sees the depth views."""
 
-    def __init__(self, dataset: Dataset, predicted: torch.Tensor) -> None:
+    def __init__(self, dataset: Dataset, predicted: dict[str, torch.Tensor]) -> None:
         self.dataset, self.predicted = dataset, predicted
 
     def __len__(self) -> int:
-        return len(self.predicted)
+        return len(self.predicted["pred_log_depth"])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return {**self.dataset[i], "pred_log_depth": self.predicted[i]}
+        return {**self.dataset[i], **{key: values[i] for key, values in self.predicted.items()}}
 
 
 @torch.no_grad()
-def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, device: torch.device) -> torch.Tensor:
-    """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode.
+def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, device: torch.device
+                  ) -> dict[str, torch.Tensor]:
+    """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode, under
+    ``pred_log_depth``; with ``TrainConfig.depth_view_share`` also for its depth view, under
+    ``depth_view_pred_log_depth``.
 
     A frozen branch without colour jitter gives every sample the same depth in every epoch, so
     the joint training computes it once: an epoch then runs the planning branch alone (about a
@@ -118,20 +122,42 @@ def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, devic
     """
     depth = _depth_branch(model)
     depth.eval()
-    out = []
+    prefixes = ("", "depth_view_") if config.depth_view_share > 0 else ("",)
+    out: dict[str, list[torch.Tensor]] = {f"{prefix}pred_log_depth": [] for prefix in prefixes}
     for batch in DataLoader(dataset, batch_size=2 * config.batch_size):
-        with autocast(config, device):
-            out.append(depth(batch["rgb_forward"].to(device), batch["rgb_tilted"].to(device)).cpu())
-    return torch.cat(out)
+        for prefix in prefixes:
+            with autocast(config, device):
+                out[f"{prefix}pred_log_depth"].append(depth(batch[f"{prefix}rgb_forward"].to(device),
+                                                            batch[f"{prefix}rgb_tilted"].to(device),
+                                                            batch["attitude"].to(device)).cpu())
+    return {key: torch.cat(values) for key, values in out.items()}
+
+
+PLANNER_VIEW_KEYS = ("rgb_forward", "rgb_tilted", "log_depth", "pred_log_depth", "position", "label", "heading")
+"""What changes when a sample reaches the planner from its depth view (``depth_view_`` + key)."""
+
+
+def from_depth_views(batch: dict[str, torch.Tensor], chosen: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``batch`` with the samples where ``chosen`` (B,) is true seen from their depth views."""
+    out = dict(batch)
+    for key in PLANNER_VIEW_KEYS:
+        if key in batch:
+            view = batch[f"depth_view_{key}"]
+            out[key] = torch.where(chosen.view(-1, *[1] * (view.ndim - 1)).to(view.device), view, batch[key])
+    return out
 
 
 def augment(batch: dict[str, torch.Tensor], config: TrainConfig, generator: torch.Generator
             ) -> dict[str, torch.Tensor]:
-    """Colour jitter of both images and noise on the pose inputs (``TrainConfig``); labels untouched."""
-    if config.colour_jitter == 0 and config.pose_noise_rad == 0:
+    """Depth views for a share of the samples, colour jitter of both images and noise on the pose
+    inputs (``TrainConfig``); labels move only with a depth view's pose."""
+    if config.colour_jitter == 0 and config.pose_noise_rad == 0 and config.depth_view_share == 0:
         return batch
-    out = dict(batch)
     B = batch["rgb_forward"].shape[0]
+    out = dict(batch)
+    if config.depth_view_share > 0:
+        out = from_depth_views(out, torch.rand(B, generator=generator) < config.depth_view_share)
+        batch = out
     if config.colour_jitter > 0:
         a = config.colour_jitter
         gain = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
@@ -177,20 +203,22 @@ def _depth_branch(model: nn.Module) -> nn.Module:
     return cast(nn.Module, _unwrap(model).depth)
 
 
-def depth_stage_views(batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(forward, tilted, log depth) the depth stage learns from: the depth views where the data has
-    them (``DataConfig.depth_view_heights_m``), else the path's own."""
+def depth_stage_views(batch: dict[str, torch.Tensor]
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(forward, tilted, attitude, log depth) the depth stage learns from: the depth views where the
+    data has them (``DataConfig.depth_view_heights_m``; rendered at the path's attitude), else the
+    path's own."""
     prefix = "depth_view_" if "depth_view_log_depth" in batch else ""
-    return batch[f"{prefix}rgb_forward"], batch[f"{prefix}rgb_tilted"], batch[f"{prefix}log_depth"]
+    return batch[f"{prefix}rgb_forward"], batch[f"{prefix}rgb_tilted"], batch["attitude"], batch[f"{prefix}log_depth"]
 
 
 def _terms(model: nn.Module, batch: dict[str, torch.Tensor], terrain: LossTerrain, method: Method,
            config: TrainConfig, depth_stage: bool) -> dict[str, torch.Tensor]:
     """The loss terms of one batch: the depth stage runs the depth branch only."""
     if depth_stage:
-        forward, tilted, target = depth_stage_views(batch)
+        forward, tilted, attitude, target = depth_stage_views(batch)
         with autocast(config, forward.device):
-            log_depth = _depth_branch(model)(forward, tilted)
+            log_depth = _depth_branch(model)(forward, tilted, attitude)
         return depth_objective(log_depth, target, config)
     return objective(_forward(model, batch, config), batch, terrain, method, config)
 
@@ -330,17 +358,24 @@ def _resume_state(out: Path, config: NoeConfig, method: Method, terrain_id: str,
     return ckpt
 
 
+def _depth_branch_config(config: NoeConfig) -> tuple[Any, ...]:
+    """What the depth branch and its stage depend on: the camera and the branch's own layers (it is
+    built first and trained alone, so the planning branch's layout does not change it)."""
+    policy = config.policy
+    return config.camera, policy.encoder, policy.depth_branch_widths, policy.blocks, policy.depth_ray_elevation
+
+
 def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_id: str) -> dict[str, Any]:
-    """A checkpoint whose depth stage can stand in for this run's: same data, network and stage."""
+    """A checkpoint whose depth stage can stand in for this run's: same data, depth branch and stage."""
     ckpt = load_checkpoint(source, preset=config.preset)
     tc, other = config.train, ckpt["config"].train
-    same = ((ckpt["config"].policy, ckpt["config"].camera) == (config.policy, config.camera)
+    same = (_depth_branch_config(ckpt["config"]) == _depth_branch_config(config)
             and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.lr_schedule, other.val_fraction,
                  other.precision)
             == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.lr_schedule, tc.val_fraction, tc.precision))
     if not same or (ckpt["terrain_id"], ckpt["dataset_id"]) != (terrain_id, dataset_id):
         raise NoeError(f"cannot take the depth stage of {source}: it was trained on other data or with another "
-                       "network or depth stage")
+                       "depth branch or depth stage")
     if ckpt["epoch"] < tc.depth_epochs:
         raise NoeError(f"cannot take the depth stage of {source}: it has finished {ckpt['epoch']} of its "
                        f"{tc.depth_epochs} depth epochs")
@@ -365,6 +400,8 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
 
     if method not in METHODS:
         raise NoeError(f"unknown method {method!r}: choose ours or bc")
+    if config.train.depth_view_share > 0 and config.data.depth_view_heights_m is None:
+        raise NoeError("depth_view_share needs data with depth views (noe collect --depth-view-heights LOW HIGH)")
     out = Path(out)
     rank, world, device = _distributed()
     tc = config.train

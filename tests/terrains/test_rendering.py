@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from terrains import ElevationMap, NoeError, generate_terrain
-from terrains.camera import CameraConfig, quaternion_from_euler
+from terrains.camera import CameraConfig, camera_rays, quaternion_from_euler, rotation_matrix, tilt_rotation
 from terrains.render_scene import terrain_texture
 from terrains.rendering import TerrainRenderer, camera_rotations
 
@@ -96,6 +96,33 @@ def test_tilted_camera_looks_thirty_degrees_lower(flat_renderer: TerrainRenderer
     # Level over flat ground (90 m of it ahead): sky fills the upper half, ground the lowest quarter.
     assert np.all(level.depth_m[: h - 1] == CAMERA.max_depth_m)
     assert np.all(level.depth_m[h + h // 2:] < 90.0)
+
+
+def test_camera_rays_give_the_rendered_depth_over_flat_ground(flat_renderer: TerrainRenderer):
+    """``camera_rays`` (what the policy's depth branch may read) are the renderer's pixel rays: over
+    flat ground 12 m below, each ground pixel's planar depth is 12 / -z of its world ray, times the
+    ray's cosine to the optical axis."""
+    rays = camera_rays(CAMERA)
+    assert rays.shape == (2, CAMERA.height, CAMERA.width, 3)
+    assert np.allclose(np.linalg.norm(rays, axis=-1), 1.0)
+    roll, pitch = 0.25, -0.35
+    quaternion = quaternion_from_euler(roll, pitch, 0.7)
+    body = rotation_matrix(quaternion)
+    world = rays[0] @ body.T  # (H, W, 3)
+    axis = camera_rotations(quaternion, CAMERA.tilt_deg)[0][:, 2] * -1  # the forward camera's optical axis
+    position = np.array([30.0, 50.0, 22.0])
+    images = flat_renderer.render(position, quaternion)
+    hit = position + 12.0 / -np.minimum(world[..., 2:], -1e-6) * world
+    down = (world[..., 2] < -0.05) & np.all((hit[..., :2] > 2.0) & (hit[..., :2] < 98.0), axis=-1)  # ground in the map
+    expected = 12.0 / -world[..., 2] * (world @ axis)
+    relative = np.abs(images.depth_m[down] - expected[down]) / expected[down]
+    assert down.mean() > 0.3 and np.median(relative) < 0.01 and relative.max() < 0.05
+    # the tilted camera's rays are the forward ones pitched down about the body's y
+    assert np.allclose(rays[1] @ body.T, world @ (body @ tilt_rotation(CAMERA.tilt_deg) @ body.T).T)
+    tilted_axis = camera_rotations(quaternion, CAMERA.tilt_deg)[1][:, 2] * -1
+    centre = rays[1, CAMERA.height // 2 - 1: CAMERA.height // 2 + 1, CAMERA.width // 2 - 1: CAMERA.width // 2 + 1]
+    assert np.allclose((centre @ body.T).mean(axis=(0, 1)) / np.linalg.norm((centre @ body.T).mean(axis=(0, 1))),
+                       tilted_axis, atol=1e-3)
 
 
 def test_images_have_the_contract_shapes_and_repeat(small_terrain: ElevationMap, hills_renderer: TerrainRenderer):

@@ -251,6 +251,14 @@ def test_depth_views_are_rendered_from_raised_poses_and_leave_the_planners_data_
                        ("depth_view_log_depth", (1, 12, 16))):
         assert item[key].shape == shape and item[key].dtype == torch.float32, key
     assert not torch.equal(item["depth_view_log_depth"], item["log_depth"])
+    # the planner's inputs from the raised pose: the same world labels, heading and place, z moved
+    np.testing.assert_allclose(item["depth_view_position"], raised[len(position) // 2], atol=1e-4)
+    np.testing.assert_allclose(yaw_frame_to_world(item["depth_view_label"].double().numpy(),
+                                                  item["depth_view_position"].double().numpy(), float(item["yaw"])),
+                               item["label_world"].double().numpy(), atol=1e-3)
+    rise = float(item["depth_view_position"][2] - item["position"][2])
+    assert rise != 0 and torch.allclose(item["depth_view_heading"] - item["heading"],
+                                        torch.tensor([0.0, 0.0, -rise / views.data.heading_scale]), atol=1e-6)
     assert "depth_view_log_depth" not in NoeDataset(tmp_path / "plain")[0]
     with pytest.raises(NoeError, match="another configuration"):
         collect(small_terrain, views, tmp_path / "plain", trajectories=1, seed=0)

@@ -499,5 +499,10 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     assert (wide.depth_widths, wide.widths) == ((32, 64, 128, 256), (16, 32, 64, 128))
     assert ReproduceSettings().config().data.depth_view_heights_m is None
     assert ReproduceSettings(depth_view_heights_m=(-2.0, 4.0)).config().data.depth_view_heights_m == (-2.0, 4.0)
+    assert ReproduceSettings().config().train.depth_view_share == 0.0
+    shared = ReproduceSettings(depth_view_heights_m=(-2.0, 4.0), depth_view_share=0.5).config()
+    assert shared.train.depth_view_share == 0.5
+    with pytest.raises(NoeError, match="--depth-view-share needs depth views"):
+        ReproduceSettings(depth_view_share=0.5).config()
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)

@@ -197,9 +197,17 @@ def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_d
         if key.startswith("depth."):
             assert torch.equal(value, bc["model"][key]), key
     assert [row["epoch"] for row in shared["history"]] == [1, 2]
-    other = replace(config, train=replace(config.train, depth_epochs=2))
-    with pytest.raises(NoeError, match="another network or depth stage"):
-        fit(tiny_data, other, method="ours", out=tmp_path / "x.pt", progress=False, depth_from=tmp_path / "bc.pt")
+    # a planning branch of another layout trains the same depth stage, so it may take bc's
+    planner = replace(config, policy=replace(config.policy, mlp_hidden=32))
+    own = fit(tiny_data, planner, method="ours", out=tmp_path / "own.pt", progress=False, until_epoch=1)
+    taken = fit(tiny_data, planner, method="ours", out=tmp_path / "taken.pt", progress=False,
+                depth_from=tmp_path / "bc.pt")
+    for key in depth_keys:
+        assert torch.equal(own["model"][key], bc["model"][key]) and torch.equal(taken["model"][key], bc["model"][key]), key
+    for other in (replace(config, train=replace(config.train, depth_epochs=2)),
+                  replace(config, policy=replace(config.policy, depth_widths=(8, 16, 32, 32)))):
+        with pytest.raises(NoeError, match="another depth branch or depth stage"):
+            fit(tiny_data, other, method="ours", out=tmp_path / "x.pt", progress=False, depth_from=tmp_path / "bc.pt")
 
 
 def test_the_depth_stage_learns_from_the_depth_views_where_the_data_has_them(tiny_data):
@@ -216,12 +224,60 @@ def test_the_depth_stage_learns_from_the_depth_views_where_the_data_has_them(tin
     with_views = validate(model, [views], terrain, "ours", config.train, depth_stage=True)
     without = validate(model, [batch], terrain, "ours", config.train, depth_stage=True)
     with torch.no_grad():
-        want = depth_objective(model.depth(batch["rgb_tilted"], batch["rgb_forward"]), batch["log_depth"] + 0.1,
-                               config.train)
+        want = depth_objective(model.depth(batch["rgb_tilted"], batch["rgb_forward"], batch["attitude"]),
+                               batch["log_depth"] + 0.1, config.train)
     assert with_views["depth"] == pytest.approx(float(want["depth"]), rel=1e-6)
     assert with_views["depth"] != pytest.approx(without["depth"], rel=1e-3)
     assert validate(model, [views], terrain, "ours", config.train) == validate(model, [batch], terrain, "ours",
                                                                                 config.train)
+
+
+class TinyDatasetWithViews(TinyDataset):
+    """:class:`TinyDataset` collected with depth views: each sample also seen 2 m higher."""
+
+    def __init__(self, emap: ElevationMap, config: NoeConfig) -> None:
+        config = replace(config, data=replace(config.data, depth_view_heights_m=(-2.0, 4.0)))
+        super().__init__(emap, config)
+        up = torch.tensor([0.0, 0.0, 2.0])
+        for item in self.items:
+            item |= {"depth_view_rgb_forward": 0.8 * item["rgb_forward"], "depth_view_rgb_tilted": 0.8 * item["rgb_tilted"],
+                     "depth_view_log_depth": item["log_depth"] + 0.05, "depth_view_position": item["position"] + up,
+                     "depth_view_label": item["label"] - up,
+                     "depth_view_heading": item["heading"] - up / config.data.heading_scale}
+
+
+def test_the_planner_sees_a_share_of_the_samples_from_their_depth_views(tiny_data, small_terrain, tmp_path):
+    from models.policy.training import PLANNER_VIEW_KEYS, predict_depth
+
+    config = tiny_config(epochs=1)
+    data = TinyDatasetWithViews(small_terrain, config)
+    batch = torch.utils.data.default_collate([data[i] for i in range(len(data))])
+    assert augment(batch, config.train, torch.Generator().manual_seed(0)) is batch  # share 0: the path's views
+    every = augment(batch, replace(config.train, depth_view_share=1.0), torch.Generator().manual_seed(0))
+    for key in ("rgb_forward", "rgb_tilted", "log_depth", "position", "label", "heading"):
+        assert key in PLANNER_VIEW_KEYS and torch.equal(every[key], batch[f"depth_view_{key}"]), key
+    for key in ("attitude", "yaw"):  # the same attitude and heading direction: untouched
+        assert torch.equal(every[key], batch[key]), key
+    half = replace(config.train, depth_view_share=0.5)
+    some = augment(batch, half, torch.Generator().manual_seed(0))
+    chosen = (some["position"] != batch["position"]).any(dim=1)
+    assert 0 < int(chosen.sum()) < len(chosen)
+    assert torch.equal(some["label"][chosen], batch["depth_view_label"][chosen])
+    assert torch.equal(some["rgb_forward"][~chosen], batch["rgb_forward"][~chosen])
+    assert torch.equal(augment(batch, half, torch.Generator().manual_seed(0))["position"], some["position"])
+
+    model = build_policy(config).eval()
+    predicted = predict_depth(model, data, replace(half, batch_size=4), torch.device("cpu"))
+    with torch.no_grad():
+        live = model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"], batch["attitude"])
+    torch.testing.assert_close(predicted["depth_view_pred_log_depth"], live, rtol=1e-5, atol=1e-6)
+    assert set(predicted) == {"pred_log_depth", "depth_view_pred_log_depth"}
+
+    staged = replace(data.config, train=replace(half, depth_epochs=1))  # the joint stage reads the views' frozen depth
+    ckpt = fit(data, staged, method="ours", out=tmp_path / "ours.pt", progress=False)
+    assert ckpt["epoch"] == 2 and np.isfinite(ckpt["history"][-1]["train_total"])
+    with pytest.raises(NoeError, match="depth_view_share needs data with depth views"):
+        fit(tiny_data, replace(config, train=half), method="ours", out=tmp_path / "x.pt", progress=False)
 
 
 def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
@@ -392,10 +448,20 @@ def test_noe_collect_and_train_with_depth_views(tmp_path, capsys):
     _, val_idx = split_indices(dataset.sample_trajectories, config.train.val_fraction, config.train.seed)
     batch = torch.utils.data.default_collate([dataset[i] for i in val_idx])
     with torch.no_grad():
-        on_views = depth_objective(model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"]),
+        on_views = depth_objective(model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"],
+                                               batch["attitude"]),
                                    batch["depth_view_log_depth"], config.train)["depth"]
     # the checkpoint's depth branch is the depth stage's (frozen after it): its validation loss was on the views
     assert ckpt["history"][0]["val_depth"] == pytest.approx(float(on_views), rel=1e-4)
+
+    shared = tmp_path / "ours.pt"  # the planner on the views too, for half of its samples
+    assert noe.main(["train", "--data", str(data), "--method", "ours", "--out", str(shared), "--epochs", "1",
+                     "--depth-epochs", "1", "--depth-from", str(out), "--depth-view-share", "0.5", "--quiet"]) == 0
+    assert "the planner on them for 50 % of its samples" in capsys.readouterr().err
+    assert load_checkpoint(shared)["config"].train.depth_view_share == 0.5
+    assert noe.main(["train", "--data", str(data), "--method", "ours", "--out", str(tmp_path / "x.pt"),
+                     "--depth-view-share", "1.5", "--quiet"]) == 2
+    assert "depth_view_share must be in [0, 1]" in capsys.readouterr().err
 
 
 def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
