@@ -132,6 +132,27 @@ def wait_for_replies(panel: PlanningPanel, planners: list[str], timeout_s: float
     wait_for(lambda: set(panel.replies) >= set(planners) and not panel.pending, timeout_s, "every plan reply")
 
 
+def plan_and_wait(page, panel: PlanningPanel, planner: str, previous: object, timeout_s: float, what: str) -> None:
+    """Click Plan and wait for ``planner``'s reply (:func:`wait_for_reply`). A click that never reaches
+    the console (its handler marks the planner pending and writes the status line), or a request dropped
+    before its reply (nothing pending any more: a late pair change from an earlier test's clicks
+    bumped the pair's generation), is clicked again, twice at most."""
+    for _ in range(3):
+        panel.status.content = ""
+        click_button(page, "Plan")
+        try:
+            wait_for(lambda: panel.status.content != "" or panel.pending or panel.replies.get(planner) not in (None, previous),
+                     10.0, "the Plan click")
+        except AssertionError:
+            continue
+        wait_for(lambda: panel.replies.get(planner) not in (None, previous) or not panel.pending
+                 or panel.status.content.startswith(f"**{PLANNER_LABELS[planner]}**: "), timeout_s, what)
+        if panel.replies.get(planner) in (None, previous) and not panel.status.content.startswith("**"):
+            continue  # dropped: nothing pending and no reply
+        return wait_for_reply(panel, planner, previous, timeout_s, what)
+    raise AssertionError(f"{what}: three Plan clicks gave no reply")
+
+
 def wait_for_reply(panel: PlanningPanel, planner: str, previous: object, timeout_s: float, what: str) -> None:
     """Wait until ``planner`` has a reply other than ``previous``; a request that failed instead ends
     the wait at once, with what the page says (its status line was emptied before the click)."""
@@ -378,9 +399,7 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
     subscriber = console.client.subscribe_progress("*", progress.append)
     try:
         panel.planner.value, panel.guard.value, panel.mode.value = "ours", "none", "single"
-        panel.status.content = ""
-        click_button(page, "Plan")
-        wait_for_reply(panel, "ours", None, 120.0, "the raw plan")
+        plan_and_wait(page, panel, "ours", None, 120.0, "the raw plan")
         raw = panel.replies["ours"]
         assert not raw.feasible and "under the terrain" in raw.reason and raw.guard == "none"
         wait_for(lambda: "under the terrain" in page.locator("body").inner_text(), 20.0, "the reason in the page")
@@ -390,9 +409,7 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
         screenshot(page, "raw-infeasible")
 
         panel.guard.value, panel.mode.value = "map", "rollout"
-        panel.status.content = ""
-        click_button(page, "Plan")
-        wait_for_reply(panel, "ours", raw, 120.0, "the guarded rollout")
+        plan_and_wait(page, panel, "ours", raw, 120.0, "the guarded rollout")
         guarded = panel.replies["ours"]
         assert guarded.feasible and guarded.reached_goal and guarded.guard == "map", guarded.reason
         assert guarded.repairs.plans_changed >= 1
