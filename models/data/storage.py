@@ -172,15 +172,14 @@ class DatasetReader:
             "rgb_tilted": rgb_input(arrays["rgb_tilted"][row]),
             "log_depth": log_depth(arrays["depth_m"][row], self.config.data.log_depth_scale)[None],
         }
+        for key in VECTOR_KEYS:
+            item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
+        item["quaternion"] = item.pop("quaternion_wxyz")
         if "depth_view_depth_m" in arrays:
             item["depth_view_rgb_forward"] = rgb_input(arrays["depth_view_rgb_forward"][row])
             item["depth_view_rgb_tilted"] = rgb_input(arrays["depth_view_rgb_tilted"][row])
             item["depth_view_log_depth"] = log_depth(arrays["depth_view_depth_m"][row],
                                                      self.config.data.log_depth_scale)[None]
-        for key in VECTOR_KEYS:
-            item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
-        item["quaternion"] = item.pop("quaternion_wxyz")
-        if "depth_view_position" in arrays:
             raised = np.array(arrays["depth_view_position"][row], dtype=np.float32)
             up = np.array([0.0, 0.0, raised[2] - item["position"][2]], dtype=np.float32)  # yaw frame z = world z
             item["depth_view_position"] = raised

@@ -28,6 +28,7 @@ from typing import Literal
 
 import numpy as np
 
+from terrains.camera import CameraConfig, camera_rays
 from terrains.layers import ElevationLayers
 
 Guard = Literal["none", "onboard", "map"]
@@ -124,11 +125,11 @@ class PredictedTerrain:
         roll = pitch = 0 (how the policy's cameras are posed); pixels farther than ``max_range_m``
         (sky, the far clip) are left out."""
         h, w = depth_m.shape
-        focal = (h / 2) / math.tan(math.radians(fov_deg) / 2)
-        cols, rows = np.meshgrid(np.arange(w) + 0.5 - w / 2, np.arange(h) + 0.5 - h / 2)
+        rays = camera_rays(CameraConfig(width=w, height=h, fov_deg=fov_deg))[0]  # (H, W, 3) body frame
         depth = np.asarray(depth_m, dtype=np.float64)
         seen = depth <= max_range_m
-        forward, left, up = depth[seen], -cols[seen] / focal * depth[seen], -rows[seen] / focal * depth[seen]
+        along = rays[seen] * (depth[seen] / rays[seen][:, 0])[:, None]  # planar depth: forward = depth
+        forward, left, up = along[:, 0], along[:, 1], along[:, 2]
         c, s = math.cos(yaw), math.sin(yaw)
         self.add_points(np.column_stack([position[0] + c * forward - s * left,
                                          position[1] + s * forward + c * left, position[2] + up]))

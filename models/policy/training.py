@@ -154,10 +154,9 @@ def augment(batch: dict[str, torch.Tensor], config: TrainConfig, generator: torc
     if config.colour_jitter == 0 and config.pose_noise_rad == 0 and config.depth_view_share == 0:
         return batch
     B = batch["rgb_forward"].shape[0]
-    out = dict(batch)
     if config.depth_view_share > 0:
-        out = from_depth_views(out, torch.rand(B, generator=generator) < config.depth_view_share)
-        batch = out
+        batch = from_depth_views(batch, torch.rand(B, generator=generator) < config.depth_view_share)
+    out = dict(batch)
     if config.colour_jitter > 0:
         a = config.colour_jitter
         gain = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
