@@ -391,3 +391,12 @@ def preset(name: str, **overrides: Any) -> NoeConfig:
     if unknown:
         raise NoeError(f"unknown configuration sections: {', '.join(sorted(unknown))}")
     return replace(PRESETS[name], **overrides)
+
+
+def with_image_size(config: NoeConfig, size: int) -> NoeConfig:
+    """``config`` with square camera images of ``size`` pixels (the lite preset's 64, the paper's 224):
+    the policy's encoders reduce an image 32-fold, so ``size`` must be a multiple of 32, refused here
+    rather than after a collection."""
+    if size < 32 or size % 32:
+        raise NoeError(f"image size must be a positive multiple of 32 (the encoders reduce it 32-fold), got {size}")
+    return replace(config, camera=replace(config.camera, width=size, height=size))

@@ -10,7 +10,9 @@ collected (see ``models.data.collect``). With ``--workers`` > 1 a local Dask clu
 processes collects; with ``--cluster`` a running one does, and the files are written here either way.
 ``--expert-time-s``, ``--expert-iterations`` and ``--sample-step-m`` override the preset's expert
 budget, RRT* iteration count and sample spacing; ``--depth-view-heights -2 4`` renders every sample
-once more, 2 m below to 4 m above its path, for the depth stage (``DataConfig.depth_view_heights_m``).
+once more, 2 m below to 4 m above its path, for the depth stage (``DataConfig.depth_view_heights_m``);
+``--image-size 96`` renders square images of that many pixels (the policy trained on the data takes
+its camera from it).
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(default: the preset's)")
     parser.add_argument("--sample-step-m", type=float, default=None,
                         help="arc length between sample start positions; labels stay d apart (default: the preset's)")
+    parser.add_argument("--image-size", type=int, default=None, metavar="N",
+                        help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
     parser.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
                         help="also render each sample at its height + U(LOW, HIGH) m, the depth stage's views "
                              "(default: the preset's, none)")
@@ -62,13 +66,14 @@ def run_collect(args: argparse.Namespace) -> int:
         raise NoeError("collect needs --terrain and --out (or --inspect DATASET)")
     from tqdm import tqdm
 
-    from models.config import preset
+    from models.config import preset, with_image_size
     from models.data.collect import collect, preset_with
     from terrains.io import load_terrain
 
     config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s,
                          expert_iterations=args.expert_iterations, sample_step_m=args.sample_step_m,
                          depth_view_heights_m=None if args.depth_view_heights is None else tuple(args.depth_view_heights))
+    config = config if args.image_size is None else with_image_size(config, args.image_size)
     wanted = config.data.trajectories if args.trajectories is None else args.trajectories
     if wanted < 1 or args.workers < 1:
         raise NoeError(f"--trajectories and --workers must be at least 1, got {wanted} and {args.workers}")

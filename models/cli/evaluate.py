@@ -66,6 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="arithmetic of the convolutions in training (default: the preset's)")
     rp.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
                     help="stage widths of the depth branch's encoder (default: the preset's widths)")
+    rp.add_argument("--image-size", type=int, default=None, metavar="N",
+                    help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
     rp.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
                     help="collect each sample's depth view at its height + U(LOW, HIGH) m for the depth stage "
                          "(default: the preset's, none)")
@@ -184,7 +186,8 @@ def run_reproduce(args: argparse.Namespace) -> int:
                                  depth_widths=None if args.depth_widths is None else tuple(args.depth_widths),
                                  depth_view_heights_m=None if args.depth_view_heights is None
                                  else tuple(args.depth_view_heights),
-                                 depth_view_share=args.depth_view_share, workers=args.workers,
+                                 depth_view_share=args.depth_view_share, image_size=args.image_size,
+                                 workers=args.workers,
                                  cluster=args.cluster, terrain_seed=args.terrain_seed,
                                  pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
                                  run_seed=args.run_seed, expert_cache=args.expert_cache)

@@ -38,7 +38,7 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
-from ..config import NoeConfig, Precision, preset
+from ..config import NoeConfig, Precision, preset, with_image_size
 
 STEEP_TERRAIN_SEED = 4
 """The steep training terrain's seed at run seed 0 (the study's ``steep4``: 30.6 degrees mean slope)."""
@@ -69,6 +69,8 @@ class ReproduceSettings:
     depth_view_share: float | None = None
     """Share of the joint stage's samples the planner sees from their depth views
     (``TrainConfig.depth_view_share``; needs ``depth_view_heights_m``)."""
+    image_size: int | None = None
+    """Square camera images of this many pixels, a multiple of 32 (``NoeConfig.camera``)."""
     workers: int = 2
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
@@ -88,9 +90,10 @@ class ReproduceSettings:
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
     def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts, depth views and their share,
-        precision, depth widths and seed."""
+        """The preset with this run's trajectory and epoch counts, image size, depth views and their
+        share, precision, depth widths and seed."""
         cfg = preset(self.preset)
+        cfg = cfg if self.image_size is None else with_image_size(cfg, self.image_size)
         data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
         data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
         data = data if self.depth_view_heights_m is None else replace(data, depth_view_heights_m=self.depth_view_heights_m)

@@ -4,6 +4,7 @@
     .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem|coast|dem_relief30]
     .venv/bin/python tests/bench/study_lite.py table                  # the ablation table (markdown) and figure
     .venv/bin/python tests/bench/study_lite.py reproductions          # the lite reproductions per recipe: mean, range
+    .venv/bin/python tests/bench/study_lite.py frontier --set seeds300 # every evaluated row: height lead against safety
 
 Every row trains on one deterministic dataset (``noe collect ... --expert-iterations 2000
 --sample-step-m 2.5``, collected once: ``--data``), seen through a view that keeps its first
@@ -15,7 +16,8 @@ with a depth stage takes it from the row that trained it (``depth_from``): those
 identical by construction (tested in ``tests/models/policy/test_training.py``).
 
 Outputs under ``--root`` (default ``runs/study``): ``ROW/bc.pt``, ``ROW/ours.pt``, ``ROW/train-METHODS.json``
-and ``ROW/eval-SET/results.json``; ``table`` writes ``table.md`` and ``ablation.png`` there.
+and ``ROW/eval-SET/results.json``; ``table`` writes ``table.md`` and ``ablation.png`` there, ``frontier``
+``frontier-SET.png`` (every ``*/eval-SET`` under the root, rows of this file or not).
 """
 
 from __future__ import annotations
@@ -256,11 +258,12 @@ EVAL_SETS = {
     "dem": {"terrain": "runs/jacksboro.tif", "pairs": 20, "seed": 0},
     "coast": {"terrain": "runs/multi/coast.tif", "pairs": 20, "seed": 0},
     "dem_relief30": {"terrain": "runs/jacksboro_relief30.tif", "pairs": 20, "seed": 0},
+    "seeds300": {"terrain": None, "pairs": 300, "seed": 2},
 }
 """Where a row is evaluated: (a) the Table-1 pairs, (b) 100 pairs of another seed, (c) unseen terrains.
 Diagnostics: ``coast`` is the real DEM that row multi3 trained on (its evaluation pairs lie outside the
 training quarter); ``dem_relief30`` is the real DEM rescaled to 30 m of relief, half the slopes, about
-those of the generated terrains."""
+those of the generated terrains. ``seeds300`` tells rows apart that differ by a few pairs of 100."""
 
 
 def evaluate_row(name: str, args: argparse.Namespace) -> None:
@@ -350,6 +353,37 @@ def table(args: argparse.Namespace) -> None:
     fig.savefig(args.root / f"ablation-{args.set}.png", dpi=110, bbox_inches="tight")
 
 
+def frontier(args: argparse.Namespace) -> None:
+    """Ours' lead in planned z (with its 95 % interval) against its one-shot collision-free share, one
+    point per evaluated directory under ``--root``: levers that trade height for safety lie on one
+    curve, a lever that helps lies above it (``frontier-SET.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    found = sorted((p.parent.parent.name, row_summary(json.loads(p.read_text())))
+                   for p in args.root.glob(f"*/eval-{args.set}/results.json"))
+    if not found:
+        raise SystemExit(f"no {args.root}/*/eval-{args.set}/results.json to plot")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, r in found:
+        free = 100.0 * r["free_ours"] / r["pairs"]
+        low, high = r["z_lower_ci"]
+        ax.errorbar(free, r["z_lower_pct"], yerr=[[r["z_lower_pct"] - low], [high - r["z_lower_pct"]]], fmt="o",
+                    color="#d62728", ecolor="0.6", capsize=3)
+        ax.annotate(name, (free, r["z_lower_pct"]), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    ax.axhline(20, color="k", ls="--", lw=1)
+    ax.axvline(95, color="k", ls="--", lw=1)
+    ax.fill_between([95, 100], 20, max(25, ax.get_ylim()[1]), color="0.9", zorder=0, label="issue 18's target")
+    ax.set_xlabel(f"ours one-shot collision-free (% of {found[0][1]['pairs']} pairs, {args.set})")
+    ax.set_ylabel("planned z: ours lower than BC (%), 95 % CI")
+    ax.set_xlim(right=100.5)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.savefig(args.root / f"frontier-{args.set}.png", dpi=110, bbox_inches="tight")
+    print(f"study: {len(found)} rows in {args.root / f'frontier-{args.set}.png'}", file=sys.stderr)
+
+
 REPRODUCTIONS_STEEP = ("steep4_r3", "lite1_steep", "lite2_steep", "lite3_steep")
 """``noe reproduce --preset lite --run-seed N`` for N = 0, 1, 2, 3: the preset since 2026-12-21 (+ the steep
 terrain, the clearance radius). Run seed 0 was trained by this study from the same stages (steep4's
@@ -396,7 +430,7 @@ def _reproduction_table(root: Path, names: tuple[str, ...], set_name: str, spec:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("train", "evaluate", "table", "reproductions"))
+    parser.add_argument("command", choices=("train", "evaluate", "table", "reproductions", "frontier"))
     parser.add_argument("rows", nargs="*", help=f"rows: {', '.join(ROWS)}")
     parser.add_argument("--data", type=Path, default=Path("runs/data600"))
     parser.add_argument("--root", type=Path, default=Path("runs/study"))
@@ -414,8 +448,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
-    if args.command in ("table", "reproductions"):
-        (table if args.command == "table" else reproductions)(args)
+    if args.command in ("table", "reproductions", "frontier"):
+        {"table": table, "reproductions": reproductions, "frontier": frontier}[args.command](args)
         return
     for name in args.rows:
         (train_row if args.command == "train" else evaluate_row)(name, args)

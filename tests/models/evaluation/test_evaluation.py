@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from models.config import ExpertConfig
+from models.config import ExpertConfig, preset
 from models.evaluation.metrics import (
     EvaluationPair,
     depth_metrics,
@@ -504,5 +504,9 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     assert shared.train.depth_view_share == 0.5
     with pytest.raises(NoeError, match="--depth-view-share needs depth views"):
         ReproduceSettings(depth_view_share=0.5).config()
+    assert ReproduceSettings().config().camera.width == 64
+    assert (ReproduceSettings(image_size=96).config().camera.height, preset("lite").camera.height) == (96, 64)
+    with pytest.raises(NoeError, match="positive multiple of 32"):
+        ReproduceSettings(image_size=100).config()
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)

@@ -422,8 +422,9 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
 
 
 def test_noe_collect_and_train_with_depth_views(tmp_path, capsys):
-    """``noe collect --depth-view-heights``, then ``noe train`` on it: the depth stage trains on the
-    depth views (its first epoch's loss is the depth branch's on them), the joint stage runs."""
+    """``noe collect --depth-view-heights --image-size 96``, then ``noe train`` on it: the depth stage
+    trains on the depth views (its first epoch's loss is the depth branch's on them), the joint stage
+    runs, and the policy takes the data's 96 x 96 camera."""
     import noe
     from models.data.dataset import NoeDataset
     from models.policy.losses import depth_objective
@@ -432,16 +433,22 @@ def test_noe_collect_and_train_with_depth_views(tmp_path, capsys):
     # 240 m: the training quarter is 120 m, room for pairs 50 m apart inside the 30 m edge margin.
     terrain = save_terrain(generate_terrain(seed=5, size_m=240.0, relief_m=30.0, resolution_m=2.0), tmp_path / "t.npz")
     data, out = tmp_path / "views", tmp_path / "bc.pt"
+    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(tmp_path / "odd"), "--image-size", "80"]) == 2
+    assert "image size must be a positive multiple of 32" in capsys.readouterr().err
+    assert not (tmp_path / "odd").exists()
     assert noe.main(["collect", "--terrain", str(terrain), "--out", str(data), "--trajectories", "2",
-                     "--expert-time-s", "0.5", "--depth-view-heights", "-2", "4"]) == 0
+                     "--expert-time-s", "0.5", "--depth-view-heights", "-2", "4", "--image-size", "96"]) == 0
     dataset = NoeDataset(data)
     assert dataset.config.data.depth_view_heights_m == (-2.0, 4.0)
+    assert (dataset.config.camera.width, dataset.config.camera.height) == (96, 96)
+    assert dataset[0]["rgb_forward"].shape == dataset[0]["depth_view_rgb_forward"].shape == (3, 96, 96)
     capsys.readouterr()
     assert noe.main(["train", "--data", str(data), "--method", "bc", "--out", str(out), "--epochs", "1",
                      "--depth-epochs", "1", "--quiet"]) == 0
     assert "the depth stage on the data's depth views" in capsys.readouterr().err
     ckpt = load_checkpoint(out)
     config = ckpt["config"]
+    assert config.camera.width == 96
     model = build_policy(config)
     model.load_state_dict(ckpt["model"])
     model.eval()
