@@ -40,14 +40,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(default: the preset's)")
     parser.add_argument("--sample-step-m", type=float, default=None,
                         help="arc length between sample start positions; labels stay d apart (default: the preset's)")
-    parser.add_argument("--image-size", type=int, default=None, metavar="N",
-                        help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
+    add_image_size_argument(parser)
     parser.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
                         help="also render each sample at its height + U(LOW, HIGH) m, the depth stage's views "
                              "(default: the preset's, none)")
     parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")
     parser.add_argument("--sheet", type=Path, default=None, help="contact sheet path (default DATASET/contact_sheet.png)")
     parser.set_defaults(func=run_collect)
+
+
+def add_image_size_argument(parser: argparse.ArgumentParser) -> None:
+    """``--image-size N``, for every command that collects (``models.config.with_image_size``)."""
+    parser.add_argument("--image-size", type=int, default=None, metavar="N",
+                        help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
 
 
 def add_cluster_argument(parser: argparse.ArgumentParser) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 from terrains.errors import NoeError
 
 from ..config import PRECISIONS
-from .collect import add_cluster_argument
+from .collect import add_cluster_argument, add_image_size_argument
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -66,8 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="arithmetic of the convolutions in training (default: the preset's)")
     rp.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
                     help="stage widths of the depth branch's encoder (default: the preset's widths)")
-    rp.add_argument("--image-size", type=int, default=None, metavar="N",
-                    help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
+    add_image_size_argument(rp)
     rp.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
                     help="collect each sample's depth view at its height + U(LOW, HIGH) m for the depth stage "
                          "(default: the preset's, none)")

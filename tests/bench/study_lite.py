@@ -356,7 +356,7 @@ def table(args: argparse.Namespace) -> None:
 def frontier(args: argparse.Namespace) -> None:
     """Ours' lead in planned z (with its 95 % interval) against its one-shot collision-free share, one
     point per evaluated directory under ``--root``: levers that trade height for safety lie on one
-    curve, a lever that helps lies above it (``frontier-SET.png``)."""
+    curve, a lever that helps lies above or to the right of it (``frontier-SET.png``)."""
     import matplotlib
 
     matplotlib.use("Agg")
