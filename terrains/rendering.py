@@ -5,7 +5,7 @@ the elevation map (:mod:`terrains.render_scene`) and render offscreen (``MUJOCO_
 :class:`TerrainRenderer` holds one model and one GL context and is reused for every pose, because
 building the scene and uploading the heightfields costs far more than a frame.
 
-Choices (also in README, "Method"):
+Choices (also in docs/method.md):
 
 - The terrain is the elevation map itself as heightfield tiles, at full resolution near the
   camera and coarser only where a cell would look smaller than ``LOD_PIXELS`` pixel, so rendered

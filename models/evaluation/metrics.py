@@ -1,6 +1,6 @@
 """Evaluation metrics (paper Section 4.6): what Table 1 measures of one planner's answer to one pair.
 
-Choices the paper leaves open (also in README):
+Choices the paper leaves open (also in docs/method.md):
 
 - *Average path elevation* is the arc-length mean of the planned z (``models.path.path_metrics``),
   absolute as in the paper; the mean height above terrain is reported beside it because absolute z

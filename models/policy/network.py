@@ -20,7 +20,7 @@ A pure ``nn.Module``: no I/O, no losses, no terrain. It reads in build order:
    scaled heading go through an MLP; both are concatenated and an MLP produces, for each of M
    modes, N_T waypoints, a collision cost and a terrain elevation per waypoint.
 
-Output frames (README "Method"):
+Output frames (docs/method.md):
 
 - Waypoints are in the vehicle's *yaw frame* (origin at the vehicle, x along its yaw, y left,
   z up, metres); ``world = position + Rz(yaw) @ waypoint``. The network predicts *offsets*
