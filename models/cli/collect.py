@@ -1,18 +1,19 @@
 """``noe collect``: expert paths on the training quarter, rendered into a training dataset.
 
-    noe collect --terrain T.tif --trajectories 200 --out data/lite --workers 2 --preset lite
-    noe collect --terrain T.tif --trajectories 1200 --out data/paper --preset paper --seed 1 \
+    noe collect --terrain T.tif --out data/lite --workers 2 --preset lite --set data.trajectories=200
+    noe collect --terrain T.tif --out data/paper --preset paper --seed 1 \
         --cluster tcp://HEAD:8786                # on a running Dask cluster (docs/scaling.md)
+    noe collect --terrain T.tif --out data/v96 --set camera.width=96 --set camera.height=96
     noe collect --inspect data/lite              # counts (JSON on stdout) and data/lite/contact_sheet.png
 
 Running the same command again resumes: complete trajectories are kept, the missing ones are
-collected (see ``models.data.collect``). With ``--workers`` > 1 a local Dask cluster of that many
-processes collects; with ``--cluster`` a running one does, and the files are written here either way.
-``--expert-time-s``, ``--expert-iterations`` and ``--sample-step-m`` override the preset's expert
-budget, RRT* iteration count and sample spacing; ``--depth-view-heights -2 4`` renders every sample
-once more, 2 m below to 4 m above its path, for the depth stage (``DataConfig.depth_view_heights_m``);
-``--image-size 96`` renders square images of that many pixels (the policy trained on the data takes
-its camera from it).
+collected (see ``models.data.collect``); a larger ``data.trajectories`` grows the dataset. With
+``--workers`` > 1 a local Dask cluster of that many processes collects; with ``--cluster`` a running
+one does, and the files are written here either way. ``--set`` and ``--config`` change the preset's
+camera, expert and data sections (``models.config_overrides``): the expert's budget
+(``data.expert_time_s``, ``data.expert_iterations``), the sample spacing (``data.sample_step_m``),
+the image size (``camera.width``, ``camera.height``; the policy trained on the data takes its camera
+from it).
 """
 
 from __future__ import annotations
@@ -22,37 +23,27 @@ import json
 import sys
 from pathlib import Path
 
+from ..config_overrides import add_config_arguments
+
+SECTIONS = ("camera", "expert", "data")
+"""What a collection depends on (``models.data.storage.COLLECTION_SECTIONS``); the network and its
+training are ``noe train``'s."""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("collect", help="collect expert paths and camera images into a dataset",
                                    description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--terrain", type=Path, help="terrain file (.tif, .npy, .npz)")
     parser.add_argument("--out", type=Path, help="dataset directory to create or resume")
-    parser.add_argument("--trajectories", type=int, default=None, help="feasible paths wanted (default: the preset's)")
     parser.add_argument("--workers", type=int, default=1,
                         help="local worker processes, each planning and rendering (default 1: this process)")
     add_cluster_argument(parser)
     parser.add_argument("--preset", choices=("lite", "paper"), default="lite", help="configuration preset (default lite)")
+    add_config_arguments(parser, SECTIONS)
     parser.add_argument("--seed", type=int, default=0, help="seed of the start/goal pairs and the expert (default 0)")
-    parser.add_argument("--expert-time-s", type=float, default=None, help="expert budget per path (default: the preset's)")
-    parser.add_argument("--expert-iterations", type=int, default=None,
-                        help="RRT* iterations per path, for a dataset independent of the machine's load "
-                             "(default: the preset's)")
-    parser.add_argument("--sample-step-m", type=float, default=None,
-                        help="arc length between sample start positions; labels stay d apart (default: the preset's)")
-    add_image_size_argument(parser)
-    parser.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
-                        help="also render each sample at its height + U(LOW, HIGH) m, the depth stage's views "
-                             "(default: the preset's, none)")
     parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")
     parser.add_argument("--sheet", type=Path, default=None, help="contact sheet path (default DATASET/contact_sheet.png)")
     parser.set_defaults(func=run_collect)
-
-
-def add_image_size_argument(parser: argparse.ArgumentParser) -> None:
-    """``--image-size N``, for every command that collects (``models.config.with_image_size``)."""
-    parser.add_argument("--image-size", type=int, default=None, metavar="N",
-                        help="square images of N pixels, a multiple of 32 (default: the preset's, 64 lite, 224 paper)")
 
 
 def add_cluster_argument(parser: argparse.ArgumentParser) -> None:
@@ -71,17 +62,16 @@ def run_collect(args: argparse.Namespace) -> int:
         raise NoeError("collect needs --terrain and --out (or --inspect DATASET)")
     from tqdm import tqdm
 
-    from models.config import preset, with_image_size
-    from models.data.collect import collect, preset_with
+    from models.config import check_policy_camera, preset
+    from models.config_overrides import overrides, updated
+    from models.data.collect import collect
     from terrains.io import load_terrain
 
-    config = preset_with(preset(args.preset), expert_time_s=args.expert_time_s,
-                         expert_iterations=args.expert_iterations, sample_step_m=args.sample_step_m,
-                         depth_view_heights_m=None if args.depth_view_heights is None else tuple(args.depth_view_heights))
-    config = config if args.image_size is None else with_image_size(config, args.image_size)
-    wanted = config.data.trajectories if args.trajectories is None else args.trajectories
-    if wanted < 1 or args.workers < 1:
-        raise NoeError(f"--trajectories and --workers must be at least 1, got {wanted} and {args.workers}")
+    config = updated(preset(args.preset), overrides(args, SECTIONS, "collect"))
+    check_policy_camera(config.camera)
+    wanted = config.data.trajectories
+    if args.workers < 1:
+        raise NoeError(f"--workers must be at least 1, got {args.workers}")
     emap = load_terrain(args.terrain)
     where = f"the Dask cluster at {args.cluster}" if args.cluster else f"{args.workers} workers"
     print(f"noe collect: {wanted} trajectories on {args.terrain} ({args.preset}, {where}) into {args.out}",
@@ -105,7 +95,8 @@ def run_collect(args: argparse.Namespace) -> int:
           f"{summary.samples_written} samples written, {summary.skipped} pairs infeasible) in "
           f"{summary.seconds:.0f} s", file=sys.stderr)
     if summary.feasible < wanted:
-        raise NoeError(f"only {summary.feasible} of {wanted} pairs were feasible: raise --expert-time-s")
+        raise NoeError(f"only {summary.feasible} of {wanted} pairs were feasible: raise the expert's budget "
+                       "(--set data.expert_time_s=S or data.expert_iterations=N)")
     return 0
 
 

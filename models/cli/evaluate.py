@@ -1,15 +1,21 @@
 """``noe evaluate`` and ``noe reproduce``: the paper's Table 1, and the whole pipeline that makes it.
 
     noe evaluate --terrain T.tif --policy bc=models/checkpoints/bc.pt --policy ours=models/checkpoints/ours.pt \\
-        --pairs 20 --seed 0 --expert-time-s 45 --out runs/eval
+        --pairs 20 --seed 0 --out runs/eval      # the expert 10 s a pair, on every core
     noe evaluate ... --receding-horizon          # add the closed-loop table: every guard (none, onboard, map)
     noe evaluate ... --guard map,onboard         # the closed-loop table with these guards only
     noe evaluate ... --min-distance-m 100 --max-distance-m 400   # longer pairs than the paper's 50-100 m
     noe evaluate ... --policy-backend torch      # the checkpoints on torch (default: onnxruntime, as served)
-    noe evaluate ... --workers 2                 # the expert's pairs on 2 local processes
+    noe evaluate ... --workers 1 --expert-time-s 45   # the expert in this process, 45 s a pair
+    noe evaluate ... --set expert.algorithm=rrtconnect  # another expert than the checkpoints' own
     noe evaluate ... --cluster tcp://HEAD:8786   # or on a running Dask cluster (docs/scaling.md)
     noe evaluate ... --expert-cache runs/expert.json   # plan the expert once for many evaluations
     noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
+    noe reproduce --out runs/small --set data.trajectories=300 --config recipe.toml
+
+``--set`` and ``--config`` (``models.config_overrides``) change the expert of ``noe evaluate``
+(whose policies keep their checkpoints' configuration; its expert is the first checkpoint's) and any
+section of ``noe reproduce``'s preset.
 """
 
 from __future__ import annotations
@@ -20,8 +26,15 @@ from pathlib import Path
 
 from terrains.errors import NoeError
 
-from ..config import PRECISIONS
-from .collect import add_cluster_argument, add_image_size_argument
+from ..config import ExpertConfig
+from ..config_overrides import add_config_arguments
+from .collect import add_cluster_argument
+
+EVALUATE_SECTIONS = ("expert",)
+"""The policies plan with their checkpoints' configuration; the expert's may change."""
+REPRODUCE_SECTIONS = ("camera", "expert", "data", "policy", "train")
+TABLE_1_EXPERT_TIME_S = 10.0
+"""The expert's budget per pair of README's Table 1: RRT* on a 50-100 m pair has converged by then."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,8 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--policy", action="append", default=[], metavar="NAME=CKPT",
                     help="a policy checkpoint under a name (repeatable), e.g. ours=models/checkpoints/ours.pt")
     _add_common(ev)
-    ev.add_argument("--workers", type=int, default=1,
-                    help="local processes planning the expert's pairs (default 1: this process)")
+    add_config_arguments(ev, EVALUATE_SECTIONS)
     ev.add_argument("--expert-cache", type=Path, default=None, metavar="FILE",
                     help="reuse the expert's answers from FILE when it holds these pairs, configuration, budget "
                          "and seed, else plan and store them there (for studies of many policies)")
@@ -55,30 +67,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                            "exists, so an interrupted run resumes where it stopped.")
     rp.add_argument("--preset", default="lite", choices=("lite", "paper"))
     rp.add_argument("--out", required=True, type=Path, help="run directory")
-    rp.add_argument("--trajectories", type=int, default=None, help="expert trajectories (default: the preset's)")
-    rp.add_argument("--steep-trajectories", type=int, default=None,
-                    help="expert trajectories on the second, steep generated terrain, 0 for none (default: the "
-                         "preset's)")
-    rp.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
-    rp.add_argument("--depth-epochs", type=int, default=None,
-                    help="epochs of the depth stage before them, 0 for none (default: the preset's)")
-    rp.add_argument("--precision", choices=PRECISIONS, default=None,
-                    help="arithmetic of the convolutions in training (default: the preset's)")
-    rp.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
-                    help="stage widths of the depth branch's encoder (default: the preset's widths)")
-    add_image_size_argument(rp)
-    rp.add_argument("--depth-view-heights", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"),
-                    help="collect each sample's depth view at its height + U(LOW, HIGH) m for the depth stage "
-                         "(default: the preset's, none)")
-    rp.add_argument("--depth-view-share", type=float, default=None, metavar="P",
-                    help="with --depth-view-heights: the share of the joint stage's samples the planner sees from "
-                         "their depth view (default: the preset's, 0)")
-    rp.add_argument("--workers", type=int, default=2,
-                    help="local processes collecting and planning the expert's evaluation pairs (default 2)")
+    add_config_arguments(rp, REPRODUCE_SECTIONS)
     rp.add_argument("--terrain-seed", type=int, default=None,
                     help="generate a terrain with this seed (default: the embedded default terrain)")
     rp.add_argument("--run-seed", type=int, default=0,
-                    help="seed of the collection and the training (default 0): another seed is an "
+                    help="seed of the collection and the training (train.seed; default 0): another seed is an "
                          "independent reproduction")
     rp.add_argument("--expert-cache", type=Path, default=None, metavar="FILE",
                     help="reuse the evaluation expert's answers from FILE (see noe evaluate)")
@@ -87,10 +80,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=None,
+                   help="local processes that plan the expert's pairs (and collect, for reproduce; default: "
+                        "this machine's cores, 1 plans in this process)")
     add_cluster_argument(p)
     p.add_argument("--pairs", type=int, default=20, help="start/goal pairs (paper: 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of the pairs")
-    p.add_argument("--expert-time-s", type=float, default=45.0, help="expert planning budget per pair")
+    p.add_argument("--expert-time-s", type=float, default=TABLE_1_EXPERT_TIME_S,
+                   help=f"expert planning budget per pair (default {TABLE_1_EXPERT_TIME_S:g}, README's Table 1)")
 
 
 def parse_policies(specs: list[str]) -> dict[str, Path]:
@@ -122,8 +119,8 @@ def parse_guards(spec: str | None, receding: bool) -> tuple[str, ...]:
     return guards
 
 
-def check_budget(pairs: int, expert_time_s: float, workers: int) -> None:
-    if workers < 1:
+def check_budget(pairs: int, expert_time_s: float, workers: int | None) -> None:
+    if workers is not None and workers < 1:
         raise NoeError(f"--workers must be at least 1, got {workers}")
     if pairs < 1:
         raise NoeError(f"--pairs must be at least 1, got {pairs}")
@@ -134,21 +131,41 @@ def check_budget(pairs: int, expert_time_s: float, workers: int) -> None:
 def run_evaluate(args: argparse.Namespace) -> int:
     from terrains import load_terrain
 
+    from ..config_overrides import overrides
     from ..evaluation.results import evaluate_to_dir
+    from ..evaluation.runs import machine_cores
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
     guards = parse_guards(args.guard, args.receding_horizon)
     if not 0 < args.min_distance_m <= args.max_distance_m:
         raise NoeError(f"need 0 < --min-distance-m <= --max-distance-m, got {args.min_distance_m:g} "
                        f"and {args.max_distance_m:g}")
+    table = overrides(args, EVALUATE_SECTIONS, "evaluate")
     policies = parse_policies(args.policy)
+    expert = evaluation_expert(policies, table.get("expert"), args.policy_backend)
+    workers = min(machine_cores(), args.pairs) if args.workers is None else args.workers
     emap = load_terrain(args.terrain)
     doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
-                          expert_time_s=args.expert_time_s, workers=args.workers, cluster=args.cluster,
+                          expert_time_s=args.expert_time_s, workers=workers, cluster=args.cluster,
                           guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
-                          policy_backend=args.policy_backend, expert_cache=args.expert_cache)
+                          policy_backend=args.policy_backend, expert_cache=args.expert_cache, expert_config=expert)
     print_summary(doc, args.out)
     return 0
+
+
+def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: str) -> ExpertConfig | None:
+    """The expert with ``--set``/``--config``'s ``expert`` table put in, over the first checkpoint's
+    (the defaults without one); None without a table: ``evaluate_to_dir`` takes the first checkpoint's."""
+    from ..config_overrides import updated
+
+    if not table:
+        return None
+    if not policies:
+        return updated(ExpertConfig(), table, "expert")
+    from ..policy.inference import PolicyPlanner
+
+    first = PolicyPlanner.load(next(iter(policies.values())), backend=backend)  # type: ignore[arg-type]  # a --policy-backend choice
+    return updated(first.config.expert, table, "expert")
 
 
 def print_summary(doc: dict, out: Path) -> None:
@@ -176,20 +193,17 @@ def _share(value: float | None) -> str:
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
+    from ..config import preset
+    from ..config_overrides import overrides, updated
     from ..evaluation.reproduce import ReproduceSettings, reproduce
+    from ..evaluation.runs import machine_cores
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
-    settings = ReproduceSettings(preset=args.preset, out=args.out, trajectories=args.trajectories,
-                                 steep_trajectories=args.steep_trajectories, epochs=args.epochs,
-                                 depth_epochs=args.depth_epochs, precision=args.precision,
-                                 depth_widths=None if args.depth_widths is None else tuple(args.depth_widths),
-                                 depth_view_heights_m=None if args.depth_view_heights is None
-                                 else tuple(args.depth_view_heights),
-                                 depth_view_share=args.depth_view_share, image_size=args.image_size,
-                                 workers=args.workers,
-                                 cluster=args.cluster, terrain_seed=args.terrain_seed,
-                                 pairs=args.pairs, seed=args.seed, expert_time_s=args.expert_time_s,
-                                 run_seed=args.run_seed, expert_cache=args.expert_cache)
+    config = updated(preset(args.preset), overrides(args, REPRODUCE_SECTIONS, "reproduce"))
+    settings = ReproduceSettings(config=config, out=args.out, workers=args.workers or machine_cores(),
+                                 cluster=args.cluster, terrain_seed=args.terrain_seed, pairs=args.pairs,
+                                 seed=args.seed, expert_time_s=args.expert_time_s, run_seed=args.run_seed,
+                                 expert_cache=args.expert_cache)
     doc = reproduce(settings)
     print_summary(doc, args.out / "eval")
     return 0

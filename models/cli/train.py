@@ -1,8 +1,8 @@
 """``noe train``, ``noe export-onnx`` and ``noe ship-checkpoint``: train a student policy, export it for
 onnxruntime, copy it without its training state for shipping.
 
-    noe train --data DATASET --method ours --out ours.pt [--preset lite|paper] [--epochs E] [--resume]
-    noe train --data DATASET --method bc --out bc.pt
+    noe train --data DATASET --method ours --out ours.pt [--preset lite|paper] [--resume]
+    noe train --data DATASET --method bc --out bc.pt --set train.epochs=40 --set train.dz_des_m=3
     noe export-onnx                                  # re-export the shipped bc.pt and ours.pt beside them
     noe export-onnx --checkpoint ours.pt [--out ours.onnx]
     noe train --data DATASET --method ours --out ours.pt --depth-from bc.pt   # share bc's depth stage
@@ -10,7 +10,8 @@ onnxruntime, copy it without its training state for shipping.
 
 ``train`` writes the checkpoint after every epoch, and beside it ``ours.losses.csv`` and
 ``ours.losses.png``; ``--resume`` continues the checkpoint at ``--out``. The preset defaults to
-the dataset's. ``export-onnx`` writes ``X.onnx`` beside ``X.pt`` unless ``--out`` says otherwise;
+the dataset's; ``--set`` and ``--config`` change its policy and train sections
+(``models.config_overrides``; the camera, expert and data sections are the dataset's). ``export-onnx`` writes ``X.onnx`` beside ``X.pt`` unless ``--out`` says otherwise;
 after retraining the shipped checkpoints, run it with no arguments so that a torch-free server
 serves the new ones (``models.policy.onnx_cache``). On a machine shared with other jobs, ``--threads 1`` avoids OpenMP threads
 waiting on each other (measured at load 4 on 2 cores: 102 samples/s with one thread, 6 with two). Multi-GPU: ``torchrun --standalone --nproc_per_node=N -m noe train ...``
@@ -22,7 +23,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..config import PRECISIONS
+from ..config_overrides import add_config_arguments
+
+SECTIONS = ("policy", "train")
+"""What a training run may change; the rest of its configuration is the dataset's."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,19 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
     train.add_argument("--preset", choices=("lite", "paper"), default=None,
                        help="network and optimiser preset (default: the dataset's)")
-    train.add_argument("--epochs", type=int, default=None, help="joint training epochs (default: the preset's)")
-    train.add_argument("--depth-epochs", type=int, default=None,
-                       help="epochs of the depth stage before them, 0 for none (default: the preset's)")
-    train.add_argument("--precision", choices=PRECISIONS, default=None,
-                       help="arithmetic of the convolutions (default: the preset's); bfloat16 is faster on CPUs "
-                            "with AMX or AVX512-BF16 and on GPUs, slower elsewhere")
-    train.add_argument("--depth-widths", type=int, nargs=4, default=None, metavar="W",
-                       help="stage widths of the depth branch's encoder (default: the preset's widths); wider "
-                            "costs in the depth stage only")
-    train.add_argument("--depth-view-share", type=float, default=None, metavar="P",
-                       help="on data with depth views: the share of the joint stage's samples the planner sees "
-                            "from their depth view, so it learns its height from the images (default: the "
-                            "preset's, 0)")
+    add_config_arguments(train, SECTIONS)
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")
     train.add_argument("--depth-from", default=None, metavar="CKPT",
                        help="take the depth stage (TrainConfig.depth_epochs) from this checkpoint of the same "
@@ -75,17 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     import os
-    from dataclasses import replace
     from pathlib import Path
 
+    from models.config_overrides import overrides, updated
     from models.data.dataset import training_dataset
     from models.policy.training import fit, loss_files, training_config
     from terrains.errors import NoeError
 
-    if args.epochs is not None and args.epochs < 1:
-        raise NoeError(f"--epochs must be at least 1, got {args.epochs}")
-    if args.depth_epochs is not None and args.depth_epochs < 0:
-        raise NoeError(f"--depth-epochs must be at least 0, got {args.depth_epochs}")
+    table = overrides(args, SECTIONS, "train")
     if args.threads is not None and args.threads < 1:
         raise NoeError(f"--threads must be at least 1, got {args.threads}")
     if args.resume and not Path(args.out).is_file():
@@ -95,23 +84,12 @@ def run_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
     dataset = training_dataset(args.data)
-    config = training_config(dataset.config, args.preset, args.epochs, args.depth_epochs, args.precision,
-                             None if args.depth_widths is None else tuple(args.depth_widths))
-    if args.depth_view_share is not None:
-        config = replace(config, train=replace(config.train, depth_view_share=args.depth_view_share))
+    config = updated(training_config(dataset.config, args.preset), table)
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports
     if main_process:
-        views, share = "", config.train.depth_view_share
-        if config.data.depth_view_heights_m is not None:
-            planner = f"the planner on them for {100 * share:.0f} % of its samples" if share else ""
-            if config.train.depth_epochs:
-                views = ", the depth stage on the data's depth views" + (f", {planner}" if share else "")
-            else:
-                views = f", {planner} (no depth stage)" if share else \
-                    "; the data's depth views go unused without a depth stage"
         print(f"noe train: {args.method} on {len(dataset)} samples from {' '.join(args.data)}, preset {config.preset}, "
-              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}"
-              f"{views}", file=sys.stderr)
+              f"{config.train.depth_epochs} depth and {config.train.epochs} joint epochs in {config.train.precision}",
+              file=sys.stderr)
     ckpt = fit(dataset, config, method=args.method, out=args.out, resume=args.resume, progress=not args.quiet,
                depth_from=args.depth_from)
     if not main_process:

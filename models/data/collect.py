@@ -8,9 +8,7 @@ the elevation layers; the expert plans with ``DataConfig.expert_iterations`` RRT
 only caps it) or, without a count, for ``expert_time_s``; a feasible path becomes samples every
 ``sample_every_m``
 (:mod:`models.data.samples`), each rendered into its three images, with the ground truth the losses
-need (terrain elevation and collision cost under the labels), and with
-``DataConfig.depth_view_heights_m`` rendered once more from a randomly raised pose for the depth
-stage (:meth:`TrajectoryCollector.depth_view_arrays`); the trajectory is written as one
+need (terrain elevation and collision cost under the labels); the trajectory is written as one
 atomic HDF5 file (:mod:`models.data.storage`). An infeasible pair leaves a ``.skip`` marker and the next
 pair is tried, so ``trajectories`` counts feasible paths (at most ``MAX_ATTEMPTS_PER_PATH`` times
 as many pairs are tried).
@@ -29,7 +27,7 @@ import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -51,11 +49,6 @@ MAX_ATTEMPTS_PER_PATH = 4
 """Pairs tried per wanted feasible path before collection gives up."""
 PAIR_SEED_STREAM = 7_041
 """Separates the pair-drawing random stream from others seeded with the same user seed."""
-DEPTH_VIEW_SEED_STREAM = 7_043
-"""Separates the depth views' height draws (``DataConfig.depth_view_heights_m``) likewise."""
-DEPTH_VIEW_MIN_CLEARANCE_M = 1.5
-"""A depth view is rendered at least this far above the ground under it (below, the near plane
-and the terrain's own relief fill the image)."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +115,7 @@ class TrajectoryCollector:
             mark_skipped(trajectory_file(self.root, pair, ".skip"), path.reason)
             return TrajectoryResult(pair, False, 0, path.planning_time_s, 0.0)
         t0 = time.perf_counter()
-        arrays = self.sample_arrays(path.positions, path.quaternions_wxyz, pair)
+        arrays = self.sample_arrays(path.positions, path.quaternions_wxyz)
         rendering_s = time.perf_counter() - t0
         attrs: dict[str, Any] = {"pair": pair, "start": start, "goal": goal, "planning_time_s": path.planning_time_s,
                                  "expert_iterations": int(path.extras["iterations"] or 0),
@@ -130,9 +123,8 @@ class TrajectoryCollector:
         write_trajectory(trajectory_file(self.root, pair), arrays, attrs)
         return TrajectoryResult(pair, True, attrs["n_samples"], path.planning_time_s, rendering_s)
 
-    def sample_arrays(self, positions: np.ndarray, quaternions: np.ndarray, pair: int) -> dict[str, np.ndarray]:
-        """The stored arrays of pair ``pair``'s expert path: samples, their images and ground truth,
-        and with ``DataConfig.depth_view_heights_m`` each sample's depth view."""
+    def sample_arrays(self, positions: np.ndarray, quaternions: np.ndarray) -> dict[str, np.ndarray]:
+        """The stored arrays of an expert path: its samples, their images and ground truth."""
         samples = samples_of_path(positions, quaternions, self.config.data)
         images = [self.renderer.render(s.position, s.quaternion_wxyz) for s in samples]
         label_world = np.stack([s.label_world for s in samples])
@@ -151,27 +143,7 @@ class TrajectoryCollector:
             "label_collision_cost": self.collision.cost(label_world),
             "path": np.asarray(positions, dtype=np.float64),
         }
-        heights = self.config.data.depth_view_heights_m
-        if heights is not None:
-            arrays |= self.depth_view_arrays(arrays["position"], arrays["quaternion_wxyz"], heights, pair)
         return arrays
-
-    def depth_view_arrays(self, positions: np.ndarray, quaternions: np.ndarray, heights: tuple[float, float],
-                          pair: int) -> dict[str, np.ndarray]:
-        """Each sample's depth view: its pose raised by U(low, high) m (drawn from the collection's
-        seed and ``pair``), kept ``DEPTH_VIEW_MIN_CLEARANCE_M`` above the ground, rendered."""
-        rng = np.random.default_rng([DEPTH_VIEW_SEED_STREAM, self.seed, pair])
-        raised = np.array(positions, dtype=np.float64)
-        ground = np.asarray(self.emap.elevation(raised[:, 0], raised[:, 1]), dtype=np.float64)
-        raised[:, 2] = np.maximum(raised[:, 2] + rng.uniform(*heights, size=len(raised)),
-                                  ground + DEPTH_VIEW_MIN_CLEARANCE_M)
-        images = [self.renderer.render(p, q) for p, q in zip(raised, quaternions, strict=True)]
-        return {
-            "depth_view_rgb_forward": np.stack([im.rgb_forward for im in images]),
-            "depth_view_rgb_tilted": np.stack([im.rgb_tilted for im in images]),
-            "depth_view_depth_m": np.stack([im.depth_m for im in images]),
-            "depth_view_position": raised,
-        }
 
     def close(self) -> None:
         self.renderer.close()
@@ -268,9 +240,3 @@ def _collect_on_cluster(emap: ElevationMap, config: NoeConfig, root: Path, seed:
             atomic_write_bytes(trajectory_file(root, result.pair, ".h5" if result.feasible else ".skip"), data)
             account(result)
 
-
-def preset_with(config: NoeConfig, **data_overrides: Any) -> NoeConfig:
-    """``config`` with the collection overrides of the command line (``DataConfig`` fields) applied;
-    a ``None`` override keeps the preset's value."""
-    given = {k: v for k, v in data_overrides.items() if v is not None}
-    return replace(config, data=replace(config.data, **given)) if given else config

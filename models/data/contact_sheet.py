@@ -31,7 +31,6 @@ def dataset_counts(dataset: DatasetReader) -> dict[str, Any]:
         "samples_per_trajectory": ({"mean": float(per_path.mean()), "min": int(per_path.min()),
                                     "max": int(per_path.max())} if len(per_path) else None),
         "image": [cam.height, cam.width],
-        "depth_view_heights_m": dataset.config.data.depth_view_heights_m,
         "preset": dataset.config.preset,
         "terrain_id": meta["terrain"]["id"],
         "dataset_id": dataset.dataset_id,

@@ -4,8 +4,7 @@ The layout on disk, writing and the torch-free reading are in :mod:`models.data.
 this module is what training adds on top, and the only part of ``models.data`` that imports torch.
 
 One dataset holds one terrain; :class:`MultiTerrainDataset` trains on several (``noe train --data A
-B C``), so that a terrain the policy never saw looks less new (issue 18: trained on one generated
-terrain, the policies did worst on a real DEM).
+B C``), so that a terrain the policy never saw looks less new.
 """
 
 from __future__ import annotations
@@ -13,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -22,8 +21,7 @@ from torch.utils.data import Dataset
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
-from ..config import DataConfig
-from .storage import DatasetReader
+from .storage import DatasetReader, collection_key
 
 
 class NoeDataset(DatasetReader, Dataset):
@@ -60,8 +58,7 @@ class MultiTerrainDataset(Dataset):
         self.parts = [NoeDataset(path) for path in paths]
         first = self.parts[0].config
         for path, part in zip(paths[1:], self.parts[1:], strict=True):
-            if (part.config.preset, part.config.camera, part.config.expert, _sampling(part.config.data)) != (
-                    first.preset, first.camera, first.expert, _sampling(first.data)):
+            if collection_key(part.config) != collection_key(first):
                 raise NoeError(f"{path} was collected with another camera, expert or sampling than {paths[0]}: "
                                "datasets trained together must share them (the path counts may differ)")
         self.config = replace(first, data=replace(first.data, trajectories=sum(p.config.data.trajectories
@@ -87,15 +84,6 @@ class MultiTerrainDataset(Dataset):
         item = self.parts[k][index - int(self._starts[k])]
         item["terrain_index"] = torch.tensor(k)
         return item
-
-
-COUNTS = ("trajectories", "steep_trajectories", "steep_relief_m")
-"""Data fields that say how many paths to collect, and where, not how a sample looks."""
-
-
-def _sampling(data: DataConfig) -> dict[str, object]:
-    """The data section without the path counts: what decides how a sample looks."""
-    return {k: v for k, v in asdict(data).items() if k not in COUNTS}
 
 
 def training_dataset(paths: Sequence[str | os.PathLike]) -> NoeDataset | MultiTerrainDataset:

@@ -13,10 +13,7 @@ random read touches one chunk): ``rgb_forward``/``rgb_tilted`` (n, H, W, 3) uint
 (n, 2), ``heading`` (n, 3) yaw frame / heading_scale, ``label`` (n, N_T, 3) yaw frame,
 ``label_world`` (n, N_T, 3), ``label_terrain_z`` (n, N_T) = Elevation(x, y) under each label,
 ``label_collision_cost`` (n, N_T) from ``terrains.CollisionCost``, and the raw expert ``path``
-(T, 3); attributes ``pair``, ``start``, ``goal``, ``planning_time_s``, ``n_samples``. A dataset
-collected with ``DataConfig.depth_view_heights_m`` also holds each sample's depth view, the depth
-stage's input and target: ``depth_view_rgb_forward``/``depth_view_rgb_tilted``,
-``depth_view_depth_m`` and ``depth_view_position`` (n, 3), the raised pose they were rendered at.
+(T, 3); attributes ``pair``, ``start``, ``goal``, ``planning_time_s``, ``expert_iterations``, ``n_samples``.
 
 Files are written to ``*.tmp`` (:mod:`terrains.atomic`) and renamed, so a file that exists is complete: a killed
 collection loses only the trajectories in flight, and a restart collects only the missing ones.
@@ -48,11 +45,13 @@ FORMAT = "noe-dataset"
 VERSION = 1
 META = "meta.json"
 TERRAIN = "terrain.npy"
-IMAGE_KEYS = ("rgb_forward", "rgb_tilted", "depth_m", "depth_view_rgb_forward", "depth_view_rgb_tilted",
-              "depth_view_depth_m")
-"""Per-sample image datasets (the depth views' where collected); the rest are small vectors."""
+IMAGE_KEYS = ("rgb_forward", "rgb_tilted", "depth_m")
+"""Per-sample image datasets; the rest are small vectors."""
 COLLECTION_SECTIONS = ("preset", "camera", "expert", "data")
 """The parts of the configuration a collection depends on; the network and training may change."""
+COUNTS = ("trajectories", "steep_trajectories", "steep_relief_m")
+"""Data fields that say how many paths to collect, and where, not how a sample looks: a dataset may
+grow by another count."""
 VECTOR_KEYS = ("position", "quaternion_wxyz", "yaw", "attitude", "heading", "label", "label_world",
                "label_terrain_z", "label_collision_cost")
 
@@ -72,14 +71,24 @@ def write_meta(root: Path, config: NoeConfig, emap: ElevationMap) -> None:
         if old["terrain"]["id"] != meta["terrain"]["id"]:
             raise NoeError(f"{root} holds data of terrain {old['terrain']['id']}, not {meta['terrain']['id']}: "
                            "use another --out")
-        new = json.loads(json.dumps(meta["config"]))
-        before = json.loads(json.dumps(NoeConfig.from_dict(old["config"]).to_dict()))  # fields added since: defaults
-        if any(before[k] != new[k] for k in COLLECTION_SECTIONS):
-            raise NoeError(f"{root} was collected with another configuration: use the same preset or another --out")
-        return
-    with atomic_path(root / TERRAIN) as tmp, open(tmp, "wb") as f:
-        np.save(f, emap.elevations)
+        before = NoeConfig.from_dict(old["config"])  # fields added since: their defaults
+        if collection_key(before) != collection_key(config):
+            raise NoeError(f"{root} was collected with another configuration: use the same preset and settings "
+                           "or another --out")
+        if all(getattr(before.data, k) == getattr(config.data, k) for k in COUNTS):
+            return  # the same collection: the meta (and so the dataset's id) stays as written
+    else:
+        with atomic_path(root / TERRAIN) as tmp, open(tmp, "wb") as f:
+            np.save(f, emap.elevations)
     atomic_write_bytes(root / META, json.dumps(meta, indent=1).encode())
+
+
+def collection_key(config: NoeConfig) -> dict[str, Any]:
+    """What decides how a collection's samples look: :data:`COLLECTION_SECTIONS` without the
+    :data:`COUNTS`, as plain JSON types."""
+    raw = json.loads(json.dumps(config.to_dict()))
+    raw["data"] = {k: v for k, v in raw["data"].items() if k not in COUNTS}
+    return {k: raw[k] for k in COLLECTION_SECTIONS}
 
 
 def read_meta(root: Path) -> dict[str, Any]:
@@ -158,11 +167,7 @@ class DatasetReader:
 
     def sample(self, index: int) -> dict[str, np.ndarray]:
         """Sample ``index``: ``rgb_forward``/``rgb_tilted`` (3, H, W) in [0, 1], ``log_depth`` (1, H, W),
-        the vectors of :data:`VECTOR_KEYS` as float32 (``quaternion_wxyz`` renamed ``quaternion``),
-        and where the data has depth views, ``depth_view_rgb_forward``/``depth_view_rgb_tilted`` and
-        ``depth_view_log_depth`` processed alike, with the planner's inputs and labels from the raised
-        pose: ``depth_view_position``, ``depth_view_label`` and ``depth_view_heading`` (the same
-        horizontal position, yaw and attitude, so only their z moves)."""
+        and the vectors of :data:`VECTOR_KEYS` as float32 (``quaternion_wxyz`` renamed ``quaternion``)."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"sample {index} of a dataset of {len(self)}")
         k, row = self.locate(int(index) % len(self))
@@ -175,16 +180,6 @@ class DatasetReader:
         for key in VECTOR_KEYS:
             item[key] = np.array(arrays[key][row], dtype=np.float32)  # a copy: the cache stays as read
         item["quaternion"] = item.pop("quaternion_wxyz")
-        if "depth_view_depth_m" in arrays:
-            item["depth_view_rgb_forward"] = rgb_input(arrays["depth_view_rgb_forward"][row])
-            item["depth_view_rgb_tilted"] = rgb_input(arrays["depth_view_rgb_tilted"][row])
-            item["depth_view_log_depth"] = log_depth(arrays["depth_view_depth_m"][row],
-                                                     self.config.data.log_depth_scale)[None]
-            raised = np.array(arrays["depth_view_position"][row], dtype=np.float32)
-            up = np.array([0.0, 0.0, raised[2] - item["position"][2]], dtype=np.float32)  # yaw frame z = world z
-            item["depth_view_position"] = raised
-            item["depth_view_label"] = item["label"] - up
-            item["depth_view_heading"] = item["heading"] - up / np.float32(self.config.data.heading_scale)
         return item
 
     def locate(self, index: int) -> tuple[int, int]:

@@ -1,7 +1,7 @@
 """``noe reproduce``: terrain -> collect -> train bc and ours -> evaluate, end to end and resumable.
 
     noe reproduce --preset lite --out runs/lite
-    noe reproduce --preset lite --out runs/lite --trajectories 80 --epochs 12 --pairs 20 --expert-time-s 10
+    noe reproduce --preset lite --out runs/small --set data.trajectories=80 --set train.epochs=12 --pairs 20
     noe reproduce --preset lite --out runs/lite-seed1 --run-seed 1    # an independent reproduction
 
 The run directory holds one output per stage — ``terrain.tif``, ``dataset/``, with the preset's
@@ -13,7 +13,8 @@ that parallelise — collection (a trajectory per task) and the expert's evaluat
 per task) — run on ``--workers`` local processes or on the Dask cluster at ``--cluster``;
 training runs here (across machines: ``torchrun``, see ``models.policy.training``). Each stage
 calls the same library functions as its command (``noe terrain generate``, ``noe collect``,
-``noe train``, ``noe evaluate``). Stage and total wall times go to stderr and ``reproduce.json``.
+``noe train``, ``noe evaluate``). Stage and total wall times go to stderr and ``reproduce.json``,
+with the settings and the run's whole configuration.
 
 The terrain is the embedded default one (``terrains.default_terrain``) unless a seed is given, so
 the shipped checkpoints and ``noe evaluate`` on the default terrain agree. The steep terrain is
@@ -30,7 +31,7 @@ import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,8 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
-from ..config import NoeConfig, Precision, preset, with_image_size
+from ..config import NoeConfig, check_policy_camera, preset
+from .runs import machine_cores
 
 STEEP_TERRAIN_SEED = 4
 """The steep training terrain's seed at run seed 0 (the study's ``steep4``: 30.6 degrees mean slope)."""
@@ -46,32 +48,14 @@ STEEP_TERRAIN_SEED = 4
 
 @dataclass(frozen=True)
 class ReproduceSettings:
-    """What one reproduction runs; ``None`` takes the preset's value."""
+    """What one reproduction runs: a configuration, and where and how its stages run."""
 
-    preset: str = "lite"
-    """Configuration preset, ``lite`` (CPU) or ``paper`` (GPU)."""
+    config: NoeConfig = field(default_factory=lambda: preset("lite"))
+    """The run's configuration: a preset, ``lite`` (CPU) or ``paper`` (GPU), with any ``--config`` /
+    ``--set`` put in (``models.config_overrides``); ``run_seed`` sets its training seed."""
     out: Path = Path("runs/lite")
     """Run directory; stage outputs inside it."""
-    trajectories: int | None = None
-    """Expert trajectories to collect."""
-    steep_trajectories: int | None = None
-    """Expert trajectories to collect on the second, steep generated terrain (0: none)."""
-    epochs: int | None = None
-    """Joint training epochs of each policy."""
-    depth_epochs: int | None = None
-    """Epochs of the depth stage before them (0: none)."""
-    precision: Precision | None = None
-    """Arithmetic of the convolutions in training, ``float32`` or ``bfloat16`` (``TrainConfig.precision``)."""
-    depth_widths: tuple[int, int, int, int] | None = None
-    """Stage widths of the depth branch's encoder (``PolicyConfig.depth_widths``)."""
-    depth_view_heights_m: tuple[float, float] | None = None
-    """Heights of each sample's depth view above its path (``DataConfig.depth_view_heights_m``)."""
-    depth_view_share: float | None = None
-    """Share of the joint stage's samples the planner sees from their depth views
-    (``TrainConfig.depth_view_share``; needs ``depth_view_heights_m``)."""
-    image_size: int | None = None
-    """Square camera images of this many pixels, a multiple of 32 (``NoeConfig.camera``)."""
-    workers: int = 2
+    workers: int = field(default_factory=machine_cores)
     """Local processes that collect, and that plan the expert's evaluation pairs."""
     cluster: str | None = None
     """A running Dask scheduler's address: collection and the expert's pairs run there instead."""
@@ -81,30 +65,25 @@ class ReproduceSettings:
     """Evaluation start/goal pairs."""
     seed: int = 0
     """Seed of the evaluation pairs."""
-    expert_time_s: float = 45.0
-    """Expert budget per evaluation pair."""
+    expert_time_s: float = 10.0
+    """Expert budget per evaluation pair (README's Table 1's)."""
     run_seed: int = 0
     """Seed of the reproduction itself: the collection's pairs and expert, and the training's
     split, initialisation and shuffling. Different seeds are independent reproductions."""
     expert_cache: Path | None = None
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
 
-    def config(self) -> NoeConfig:
-        """The preset with this run's trajectory and epoch counts, image size, depth views and their
-        share, precision, depth widths and seed."""
-        cfg = preset(self.preset)
-        cfg = cfg if self.image_size is None else with_image_size(cfg, self.image_size)
-        data = cfg.data if self.trajectories is None else replace(cfg.data, trajectories=self.trajectories)
-        data = data if self.steep_trajectories is None else replace(data, steep_trajectories=self.steep_trajectories)
-        data = data if self.depth_view_heights_m is None else replace(data, depth_view_heights_m=self.depth_view_heights_m)
-        train = cfg.train if self.epochs is None else replace(cfg.train, epochs=self.epochs)
-        train = train if self.depth_epochs is None else replace(train, depth_epochs=self.depth_epochs)
-        train = train if self.precision is None else replace(train, precision=self.precision)
-        train = train if self.depth_view_share is None else replace(train, depth_view_share=self.depth_view_share)
-        if train.depth_view_share > 0 and data.depth_view_heights_m is None:  # refused before the collection, not after
-            raise NoeError("--depth-view-share needs depth views: give --depth-view-heights LOW HIGH too")
-        policy = cfg.policy if self.depth_widths is None else replace(cfg.policy, depth_widths=self.depth_widths)
-        return replace(cfg, data=data, policy=policy, train=replace(train, seed=self.run_seed))
+    def run_config(self) -> NoeConfig:
+        """The configuration every stage uses: :attr:`config` trained with the run seed."""
+        return replace(self.config, train=replace(self.config.train, seed=self.run_seed))
+
+    def log(self) -> dict[str, Any]:
+        """The settings as ``reproduce.json`` records them, the whole run configuration included."""
+        return {"out": str(self.out), "workers": self.workers, "cluster": self.cluster,
+                "terrain_seed": self.terrain_seed, "pairs": self.pairs, "seed": self.seed,
+                "expert_time_s": self.expert_time_s, "run_seed": self.run_seed,
+                "expert_cache": None if self.expert_cache is None else str(self.expert_cache),
+                "config": self.run_config().to_dict()}
 
 
 def cpu_seconds() -> float:
@@ -245,8 +224,9 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     from .results import evaluate_to_dir
 
     out = settings.out
+    config = settings.run_config()
+    check_policy_camera(config.camera)  # refused before the collection, not after it
     out.mkdir(parents=True, exist_ok=True)
-    config = settings.config()
     timings: dict[str, float] = {}
     cpu: dict[str, float] = {}
     t0, load0 = time.perf_counter(), os.getloadavg()
@@ -281,8 +261,7 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
                                    workers=settings.workers, cluster=settings.cluster),
            timings, cpu)
     total = time.perf_counter() - t0
-    log = {"settings": {**settings.__dict__, "out": str(out), "expert_cache": str(settings.expert_cache)},
-           "stage_seconds": timings, "total_seconds": total, "stage_cpu_seconds": cpu,
+    log = {"settings": settings.log(), "stage_seconds": timings, "total_seconds": total, "stage_cpu_seconds": cpu,
            "total_cpu_seconds": sum(cpu.values()), "load_average_start": load0, "load_average_end": os.getloadavg()}
     atomic_write_bytes(out / "reproduce.json", (json.dumps(log, indent=2) + "\n").encode())
     print(f"noe reproduce: total wall time {total / 60:.1f} min, CPU {sum(cpu.values()) / 60:.1f} min, "

@@ -15,6 +15,7 @@ Protocol, as the paper describes it (docs/evaluation.md):
 
 from __future__ import annotations
 
+import os
 import uuid
 from collections.abc import Callable
 from functools import partial
@@ -77,6 +78,15 @@ def sample_pairs(emap: ElevationMap, n: int, seed: int, *, min_distance_m: float
     sx, sy = emap.size_m
     raise NoeError(f"could only place {len(pairs)} of {n} pairs {min_distance_m:g}-{max_distance_m:g} m apart "
                    f"in the unseen part of a {sx:g} x {sy:g} m terrain; use a larger terrain")
+
+
+def machine_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one): the default number
+    of processes for the expert's pairs, which are independent and take their whole budget each."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
 
 
 def run_expert(emap: ElevationMap, pairs: list[EvaluationPair], config: ExpertConfig, *, time_s: float,

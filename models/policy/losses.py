@@ -12,9 +12,7 @@
 - ``l_depth`` (L_depth): MSE of the scaled log depth image.
 - ``l_terrain`` (L_terrain): ``ReLU(Elevation(x, y) - z)``, mean over every waypoint of every mode
   (and, with ``TrainConfig.terrain_samples_per_segment``, over points inside the path's segments).
-- ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean; with
-  ``TrainConfig.elevation_below_weight`` w the waypoints below ``dz_des`` count w times (an expectile
-  loss: under uncertainty a waypoint aims above ``dz_des`` by as much as it is unsure).
+- ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean.
 
 With ``TrainConfig.clearance_radius_m`` r > 0 the last two measure height above the terrain
 dilated by a disc of radius r (``LossTerrain.floor``): the highest ground within r, so the
@@ -99,11 +97,9 @@ def l_terrain(z: Tensor, ground: Tensor) -> Tensor:
     return torch.relu(ground - z).mean()
 
 
-def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float, below_weight: float = 1.0) -> Tensor:
-    """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground;
-    a waypoint below that height weighs ``below_weight`` times as much as one above it."""
-    error = z - (dz_des_m + ground)
-    return (torch.where(error < 0, below_weight, 1.0) * error.square()).mean()
+def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float) -> Tensor:
+    """Mean ``(z - (dz_des + Elevation(x, y)))^2``: pulls each waypoint to ``dz_des`` above ground."""
+    return (z - (dz_des_m + ground)).square().mean()
 
 
 def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
@@ -212,16 +208,14 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
         "depth": l_depth(out.log_depth, batch["log_depth"]),
     }
     if method == "ours":
-        stop_elevation = config.stop_gradient_xy
-        stop_terrain = config.stop_gradient_xy and not config.terrain_moves_xy
+        stop = config.stop_gradient_xy
         floor = ground if terrain.floors is None else terrain.floor(world, on)  # (B, M, N) the height to clear
-        terms["elevation"] = l_elevation(world[..., 2], floor.detach() if stop_elevation else floor, config.dz_des_m,
-                                         config.elevation_below_weight)
+        terms["elevation"] = l_elevation(world[..., 2], floor.detach() if stop else floor, config.dz_des_m)
         z, under = world[..., 2], floor
         if config.terrain_samples_per_segment:
             inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)
             z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([floor, terrain.floor(inside, on)], dim=-1)
-        terms["terrain"] = l_terrain(z, under.detach() if stop_terrain else under)
+        terms["terrain"] = l_terrain(z, under.detach() if stop else under)
     weights = config.loss_weights
     terms["total"] = cast(Tensor, sum(getattr(weights, name) * value for name, value in terms.items()))
     return terms

@@ -11,12 +11,10 @@ A pure ``nn.Module``: no I/O, no losses, no terrain. It reads in build order:
    (fused features 1–4). A decoder of five blocks (2x2 transposed convolution, ReLU, 3x3
    convolution, ReLU) starts from fused feature 4 and concatenates fused features 3, 2, 1 as it
    goes up; a 3x3 convolution reads out the forward log depth, scaled like the dataset
-   (``log(depth_m) / 10``). With ``PolicyConfig.depth_ray_elevation`` each image comes with a
-   fourth channel, the sine of every pixel's ray elevation under the given roll and pitch.
+   (``log(depth_m) / 10``).
 2. **Planning branch.** A second ResNet (its own weights) takes 7 channels — both RGB images
    and the estimated log depth — and is global-average-pooled (the fully connected layer
-   removed), or with ``PolicyConfig.planner_pool_grid`` g > 1 averaged over a g x g grid and
-   flattened, which keeps where in the image each feature lies. Attitude (roll, pitch) and the
+   removed). Attitude (roll, pitch) and the
    scaled heading go through an MLP; both are concatenated and an MLP produces, for each of M
    modes, N_T waypoints, a collision cost and a terrain elevation per waypoint.
 
@@ -51,7 +49,7 @@ import torchvision  # noqa: E402
 from torch import Tensor, nn  # noqa: E402
 from torchvision.models.resnet import BasicBlock, conv1x1  # noqa: E402
 
-from terrains.camera import CameraConfig, camera_rays  # noqa: E402
+from terrains.camera import CameraConfig  # noqa: E402
 from terrains.errors import NoeError  # noqa: E402
 
 from ..config import NoeConfig, PolicyConfig  # noqa: E402
@@ -74,7 +72,7 @@ def _narrow_stage(in_channels: int, out_channels: int, blocks: int, stride: int)
 class ResNetEncoder(nn.Module):
     """A ResNet trunk that returns the outputs of its four stages (strides 4, 8, 16, 32)."""
 
-    def __init__(self, in_channels: int, config: PolicyConfig, widths: tuple[int, int, int, int]) -> None:
+    def __init__(self, in_channels: int, config: PolicyConfig) -> None:
         super().__init__()
         if config.encoder == "resnet50":
             net = torchvision.models.resnet50(weights=None)
@@ -84,7 +82,7 @@ class ResNetEncoder(nn.Module):
             self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
             self.channels: tuple[int, ...] = RESNET50_CHANNELS
         else:
-            w = widths
+            w = config.widths
             self.stem = nn.Sequential(
                 nn.Conv2d(in_channels, w[0], kernel_size=7, stride=2, padding=3, bias=False),
                 nn.BatchNorm2d(w[0]),
@@ -118,30 +116,12 @@ class DecoderBlock(nn.Sequential):
         )
 
 
-def ray_elevation_sines(rays: Tensor, attitude: Tensor) -> Tensor:
-    """(B, C, H, W) world z of body-frame unit rays (C, H, W, 3) under each (roll, pitch) of
-    ``attitude`` (B, 2): the third row of ``Ry(-pitch) @ Rx(roll)`` (``terrains.camera``'s
-    convention; yaw does not change a ray's elevation)."""
-    roll, pitch = attitude[:, 0], attitude[:, 1]
-    row = torch.stack([torch.sin(pitch), torch.cos(pitch) * torch.sin(roll), torch.cos(pitch) * torch.cos(roll)],
-                      dim=1)  # (B, 3)
-    return (row[:, None, None, None, :] * rays).sum(dim=-1)
-
-
 class DepthBranch(nn.Module):
-    """Two RGB images (and optionally their rays' elevation) to the forward log depth, through
-    fused multi-scale features."""
+    """Two RGB images to the forward log depth, through fused multi-scale features."""
 
-    rays: Tensor
-    """(2, H, W, 3) the forward and tilted cameras' body-frame pixel rays (with ``depth_ray_elevation``)."""
-
-    def __init__(self, config: PolicyConfig, camera: CameraConfig) -> None:
+    def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
-        self.ray_elevation = config.depth_ray_elevation
-        if self.ray_elevation:
-            rays = torch.from_numpy(camera_rays(camera)).float()  # (2, H, W, 3) forward, tilted
-            self.register_buffer("rays", rays, persistent=False)
-        self.encoder = ResNetEncoder(4 if self.ray_elevation else 3, config, config.depth_branch_widths)
+        self.encoder = ResNetEncoder(3, config)
         c1, c2, c3, c4 = self.encoder.channels
         self.fuse = nn.ModuleList(nn.Conv2d(2 * c, c, kernel_size=1) for c in self.encoder.channels)
         c5 = max(c1 // 2, 8)
@@ -152,12 +132,8 @@ class DepthBranch(nn.Module):
         )
         self.readout = nn.Conv2d(c6, 1, kernel_size=3, padding=1)
 
-    def forward(self, rgb_forward: Tensor, rgb_tilted: Tensor, attitude: Tensor) -> Tensor:
+    def forward(self, rgb_forward: Tensor, rgb_tilted: Tensor) -> Tensor:
         B = rgb_forward.shape[0]
-        if self.ray_elevation:
-            sines = ray_elevation_sines(self.rays, attitude).to(rgb_forward.dtype)  # (B, 2, H, W)
-            rgb_forward = torch.cat([rgb_forward, sines[:, :1]], dim=1)
-            rgb_tilted = torch.cat([rgb_tilted, sines[:, 1:]], dim=1)
         features = self.encoder(torch.cat([rgb_forward, rgb_tilted], dim=0))  # shared weights, (2B, ...)
         fused = [fuse(torch.cat([f[:B], f[B:]], dim=1)) for fuse, f in zip(self.fuse, features, strict=True)]
         x = self.decoder[0](fused[3])  # (B, C3, H/16, W/16)
@@ -177,22 +153,18 @@ class StudentPolicy(nn.Module):
         super().__init__()
         if camera.height % 32 or camera.width % 32:
             raise NoeError(f"image size {camera.width}x{camera.height} must be a multiple of 32 both ways")
-        g = config.planner_pool_grid
-        if (camera.height // 32) % g or (camera.width // 32) % g:
-            raise NoeError(f"planner_pool_grid {g} must divide the planning branch's {camera.width // 32}x"
-                           f"{camera.height // 32} feature map (the image / 32)")
         self.config = config
         self.n_waypoints = n_waypoints
         self.spacing_m = float(spacing_m)
         M, N, h = config.n_modes, n_waypoints, config.mlp_hidden
-        self.depth = DepthBranch(config, camera)
-        self.planner_encoder = ResNetEncoder(7, config, config.widths)
-        self.planner_pool = nn.AdaptiveAvgPool2d(g)
+        self.depth = DepthBranch(config)
+        self.planner_encoder = ResNetEncoder(7, config)
+        self.planner_pool = nn.AdaptiveAvgPool2d(1)
         self.pose_mlp = nn.Sequential(
             nn.Linear(config.attitude_dim + 3, h), nn.ReLU(inplace=True), nn.Linear(h, h), nn.ReLU(inplace=True)
         )
         self.head = nn.Sequential(
-            nn.Linear(self.planner_encoder.channels[-1] * g * g + h, h), nn.ReLU(inplace=True),
+            nn.Linear(self.planner_encoder.channels[-1] + h, h), nn.ReLU(inplace=True),
             nn.Linear(h, M * (3 * N + 1 + N)),
         )
         steps = torch.arange(1, N + 1, dtype=torch.float32) * self.spacing_m
@@ -207,9 +179,9 @@ class StudentPolicy(nn.Module):
         branch's prediction, which the training loop computes once per sample)."""
         B, M, N = rgb_forward.shape[0], self.config.n_modes, self.n_waypoints
         if log_depth is None:
-            log_depth = self.depth(rgb_forward, rgb_tilted, attitude)  # (B, 1, H, W)
+            log_depth = self.depth(rgb_forward, rgb_tilted)  # (B, 1, H, W)
         x = torch.cat([rgb_forward, rgb_tilted, log_depth], dim=1)  # (B, 7, H, W)
-        visual = self.planner_pool(self.planner_encoder(x)[-1].float()).flatten(1)  # (B, C4 g^2)
+        visual = self.planner_pool(self.planner_encoder(x)[-1].float()).flatten(1)  # (B, C4)
         with torch.autocast(x.device.type, enabled=False):  # metres of waypoints: float32 under any autocast
             pose = self.pose_mlp(torch.cat([attitude, heading], dim=1))  # (B, h)
             raw = self.head(torch.cat([visual, pose], dim=1)).view(B, M, 3 * N + 1 + N)

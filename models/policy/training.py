@@ -40,7 +40,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from terrains.errors import NoeError
 
-from ..config import Method, NoeConfig, Precision, TrainConfig, preset
+from ..config import Method, NoeConfig, TrainConfig, preset
 from .checkpoint import load_checkpoint, save_checkpoint
 from .losses import LOSS_TERMS, LossTerrain, depth_objective, objective
 from .network import build_policy
@@ -62,21 +62,19 @@ def split_indices(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[l
     return np.flatnonzero(~is_val).tolist(), np.flatnonzero(is_val).tolist()
 
 
-def lr_factor(step: int, stage_steps: tuple[int, int], schedule: str) -> float:
-    """Learning-rate multiplier at optimizer step ``step``: decayed to zero over the depth stage's
-    steps, then again from 1 over the joint training's (``stage_steps`` = (depth, joint))."""
+def lr_factor(step: int, stage_steps: tuple[int, int]) -> float:
+    """Learning-rate multiplier at optimizer step ``step``: decayed linearly to zero over the depth
+    stage's steps, then again from 1 over the joint training's (``stage_steps`` = (depth, joint))."""
     depth, joint = stage_steps
     t = step / max(depth, 1) if step < depth else (step - depth) / max(joint, 1)
-    t = min(max(t, 0.0), 1.0)
-    return 0.5 * (1.0 + math.cos(math.pi * t)) if schedule == "cosine" else 1.0 - t
+    return 1.0 - min(max(t, 0.0), 1.0)
 
 
 def make_optimizer(model: nn.Module, config: TrainConfig, stage_steps: tuple[int, int]
                    ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
     """Adam with weight decay, and the learning rate decayed to zero over each stage (:func:`lr_factor`)."""
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: lr_factor(step, stage_steps, config.lr_schedule))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(step, stage_steps))
     return optimizer, scheduler
 
 
@@ -96,84 +94,33 @@ def _forward(model: nn.Module, batch: dict[str, torch.Tensor], config: TrainConf
 
 
 class WithDepth(Dataset):
-    """The items of ``dataset`` with a frozen depth branch's predictions attached: ``pred_log_depth``,
-    and ``depth_view_pred_log_depth`` where the planner also sees the depth views."""
+    """The items of ``dataset`` with a frozen depth branch's prediction attached as ``pred_log_depth``."""
 
-    def __init__(self, dataset: Dataset, predicted: dict[str, torch.Tensor]) -> None:
+    def __init__(self, dataset: Dataset, predicted: torch.Tensor) -> None:
         self.dataset, self.predicted = dataset, predicted
 
     def __len__(self) -> int:
-        return len(self.predicted["pred_log_depth"])
+        return len(self.predicted)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return {**self.dataset[i], **{key: values[i] for key, values in self.predicted.items()}}
+        return {**self.dataset[i], "pred_log_depth": self.predicted[i]}
 
 
 @torch.no_grad()
-def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, device: torch.device
-                  ) -> dict[str, torch.Tensor]:
-    """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode, under
-    ``pred_log_depth``; with ``TrainConfig.depth_view_share`` also for its depth view, under
-    ``depth_view_pred_log_depth``.
+def predict_depth(model: nn.Module, dataset: Dataset, config: TrainConfig, device: torch.device) -> torch.Tensor:
+    """(N, 1, H, W) the depth branch's prediction for every sample, in eval mode.
 
-    A frozen branch without colour jitter gives every sample the same depth in every epoch, so
-    the joint training computes it once: an epoch then runs the planning branch alone (about a
-    third of the network's work).
+    A frozen branch gives every sample the same depth in every epoch, so the joint training
+    computes it once: an epoch then runs the planning branch alone (about a third of the
+    network's work).
     """
     depth = _depth_branch(model)
     depth.eval()
-    prefixes = ("", "depth_view_") if config.depth_view_share > 0 else ("",)
-    out: dict[str, list[torch.Tensor]] = {f"{prefix}pred_log_depth": [] for prefix in prefixes}
+    out = []
     for batch in DataLoader(dataset, batch_size=2 * config.batch_size):
-        for prefix in prefixes:
-            with autocast(config, device):
-                out[f"{prefix}pred_log_depth"].append(depth(batch[f"{prefix}rgb_forward"].to(device),
-                                                            batch[f"{prefix}rgb_tilted"].to(device),
-                                                            batch["attitude"].to(device)).cpu())
-    return {key: torch.cat(values) for key, values in out.items()}
-
-
-PLANNER_VIEW_KEYS = ("rgb_forward", "rgb_tilted", "log_depth", "pred_log_depth", "position", "label", "heading")
-"""What changes when a sample reaches the planner from its depth view (``depth_view_`` + key)."""
-
-
-def from_depth_views(batch: dict[str, torch.Tensor], chosen: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``batch`` with the samples where ``chosen`` (B,) is true seen from their depth views."""
-    out = dict(batch)
-    for key in PLANNER_VIEW_KEYS:
-        if key in batch:
-            view = batch[f"depth_view_{key}"]
-            out[key] = torch.where(chosen.view(-1, *[1] * (view.ndim - 1)).to(view.device), view, batch[key])
-    return out
-
-
-def augment(batch: dict[str, torch.Tensor], config: TrainConfig, generator: torch.Generator
-            ) -> dict[str, torch.Tensor]:
-    """Depth views for a share of the samples, colour jitter of both images and noise on the pose
-    inputs (``TrainConfig``); labels move only with a depth view's pose."""
-    if config.colour_jitter == 0 and config.pose_noise_rad == 0 and config.depth_view_share == 0:
-        return batch
-    B = batch["rgb_forward"].shape[0]
-    if config.depth_view_share > 0:
-        batch = from_depth_views(batch, torch.rand(B, generator=generator) < config.depth_view_share)
-    out = dict(batch)
-    if config.colour_jitter > 0:
-        a = config.colour_jitter
-        gain = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
-        contrast = 1 + a * (2 * torch.rand(B, 1, 1, 1, generator=generator) - 1)
-        for key in ("rgb_forward", "rgb_tilted"):
-            image = batch[key]
-            mean = image.mean(dim=(1, 2, 3), keepdim=True)
-            out[key] = (((image - mean) * contrast.to(image) + mean) * gain.to(image)).clamp(0.0, 1.0)
-    if config.pose_noise_rad > 0:
-        sigma = config.pose_noise_rad
-        out["attitude"] = batch["attitude"] + sigma * torch.randn(batch["attitude"].shape, generator=generator).to(
-            batch["attitude"])
-        turn = sigma * torch.randn(B, generator=generator).to(batch["heading"])
-        c, s = torch.cos(turn), torch.sin(turn)
-        h = batch["heading"]
-        out["heading"] = torch.stack([c * h[:, 0] - s * h[:, 1], s * h[:, 0] + c * h[:, 1], h[:, 2]], dim=1)
-    return out
+        with autocast(config, device):
+            out.append(depth(batch["rgb_forward"].to(device), batch["rgb_tilted"].to(device)).cpu())
+    return torch.cat(out)
 
 
 def set_depth_frozen(model: nn.Module, frozen: bool) -> None:
@@ -202,23 +149,13 @@ def _depth_branch(model: nn.Module) -> nn.Module:
     return cast(nn.Module, _unwrap(model).depth)
 
 
-def depth_stage_views(batch: dict[str, torch.Tensor]
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(forward, tilted, attitude, log depth) the depth stage learns from: the depth views where the
-    data has them (``DataConfig.depth_view_heights_m``; rendered at the path's attitude), else the
-    path's own."""
-    prefix = "depth_view_" if "depth_view_log_depth" in batch else ""
-    return batch[f"{prefix}rgb_forward"], batch[f"{prefix}rgb_tilted"], batch["attitude"], batch[f"{prefix}log_depth"]
-
-
 def _terms(model: nn.Module, batch: dict[str, torch.Tensor], terrain: LossTerrain, method: Method,
            config: TrainConfig, depth_stage: bool) -> dict[str, torch.Tensor]:
     """The loss terms of one batch: the depth stage runs the depth branch only."""
     if depth_stage:
-        forward, tilted, attitude, target = depth_stage_views(batch)
-        with autocast(config, forward.device):
-            log_depth = _depth_branch(model)(forward, tilted, attitude)
-        return depth_objective(log_depth, target, config)
+        with autocast(config, batch["rgb_forward"].device):
+            log_depth = _depth_branch(model)(batch["rgb_forward"], batch["rgb_tilted"])
+        return depth_objective(log_depth, batch["log_depth"], config)
     return objective(_forward(model, batch, config), batch, terrain, method, config)
 
 
@@ -242,17 +179,13 @@ def train_step(model: nn.Module, batch: dict[str, torch.Tensor], optimizer: torc
 def train_epoch(model: nn.Module, batches: Any, optimizer: torch.optim.Optimizer,
                 scheduler: torch.optim.lr_scheduler.LRScheduler, terrain: LossTerrain, method: Method,
                 config: TrainConfig, device: torch.device, *, depth_stage: bool = False,
-                depth_frozen: bool = False, generator: torch.Generator | None = None) -> dict[str, float]:
+                depth_frozen: bool = False) -> dict[str, float]:
     """One pass of :func:`train_step` over ``batches`` (a tqdm bar over a DataLoader, which shows
-    the running losses), augmented with ``generator`` outside the depth stage; returns the mean of
-    each term over the batches."""
+    the running losses); returns the mean of each term over the batches."""
     sums: dict[str, float] = {}
     count = 0
-    generator = generator or torch.Generator().manual_seed(config.seed)
     for batch in batches:
         batch = _to(batch, device)
-        if not depth_stage:  # the depth stage learns depth from the images as rendered
-            batch = augment(batch, config, generator)
         terms = train_step(model, batch, optimizer, scheduler, terrain, method, config,
                            depth_stage=depth_stage, depth_frozen=depth_frozen)
         for k, v in terms.items():
@@ -279,17 +212,11 @@ def validate(model: nn.Module, loader: Iterable[dict[str, torch.Tensor]], terrai
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def training_config(data_config: NoeConfig, preset_name: str | None, epochs: int | None,
-                    depth_epochs: int | None = None, precision: Precision | None = None,
-                    depth_widths: tuple[int, int, int, int] | None = None) -> NoeConfig:
-    """The run's configuration: the dataset's camera and data, the preset's policy and training
-    (its joint and depth-stage epochs, precision and depth branch's widths replaced when given)."""
+def training_config(data_config: NoeConfig, preset_name: str | None = None) -> NoeConfig:
+    """The run's configuration before overrides: the dataset's camera, expert and data, the preset's
+    (default: the dataset's) policy and training."""
     chosen = preset(preset_name or data_config.preset)
-    train = chosen.train if epochs is None else replace(chosen.train, epochs=epochs)
-    train = train if depth_epochs is None else replace(train, depth_epochs=depth_epochs)
-    train = train if precision is None else replace(train, precision=precision)
-    policy = chosen.policy if depth_widths is None else replace(chosen.policy, depth_widths=depth_widths)
-    return replace(data_config, preset=chosen.preset, policy=policy, train=train)
+    return replace(data_config, preset=chosen.preset, policy=chosen.policy, train=chosen.train)
 
 
 def loss_files(out: str | Path) -> tuple[Path, Path]:
@@ -361,7 +288,7 @@ def _depth_branch_config(config: NoeConfig) -> tuple[Any, ...]:
     """What the depth branch and its stage depend on: the camera and the branch's own layers (it is
     built first and trained alone, so the planning branch's layout does not change it)."""
     policy = config.policy
-    return config.camera, policy.encoder, policy.depth_branch_widths, policy.blocks, policy.depth_ray_elevation
+    return config.camera, policy.encoder, policy.widths, policy.blocks
 
 
 def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_id: str) -> dict[str, Any]:
@@ -369,9 +296,8 @@ def _depth_stage_from(source: Path, config: NoeConfig, terrain_id: str, dataset_
     ckpt = load_checkpoint(source, preset=config.preset)
     tc, other = config.train, ckpt["config"].train
     same = (_depth_branch_config(ckpt["config"]) == _depth_branch_config(config)
-            and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.lr_schedule, other.val_fraction,
-                 other.precision)
-            == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.lr_schedule, tc.val_fraction, tc.precision))
+            and (other.depth_epochs, other.seed, other.batch_size, other.lr, other.val_fraction, other.precision)
+            == (tc.depth_epochs, tc.seed, tc.batch_size, tc.lr, tc.val_fraction, tc.precision))
     if not same or (ckpt["terrain_id"], ckpt["dataset_id"]) != (terrain_id, dataset_id):
         raise NoeError(f"cannot take the depth stage of {source}: it was trained on other data or with another "
                        "depth branch or depth stage")
@@ -399,8 +325,6 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
 
     if method not in METHODS:
         raise NoeError(f"unknown method {method!r}: choose ours or bc")
-    if config.train.depth_view_share > 0 and config.data.depth_view_heights_m is None:
-        raise NoeError("depth_view_share needs data with depth views (noe collect --depth-view-heights LOW HIGH)")
     out = Path(out)
     rank, world, device = _distributed()
     tc = config.train
@@ -440,7 +364,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
             # DDP registers the parameters that require gradients when it is built: built again once
             # the depth branch is frozen, so that its parameters are left out of the all-reduce.
             net, wrapped_frozen = nn.parallel.DistributedDataParallel(model), frozen
-        if frozen and tc.colour_jitter == 0 and not isinstance(train_set.dataset, WithDepth):
+        if frozen and not isinstance(train_set.dataset, WithDepth):
             with_depth = WithDepth(dataset, predict_depth(model, dataset, tc, device))
             train_set, val_set = Subset(with_depth, train_idx), Subset(with_depth, val_idx)
             val_loader = DataLoader(val_set, batch_size=tc.batch_size)
@@ -455,7 +379,7 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tc.total_epochs}", disable=not progress or rank != 0,
                    leave=False, unit="batch")
         train = train_epoch(net, bar, optimizer, scheduler, terrain, method, tc, device, depth_stage=depth_stage,
-                            depth_frozen=frozen, generator=torch.Generator().manual_seed(1_000_003 * tc.seed + epoch))
+                            depth_frozen=frozen)
         if rank == 0:
             val = validate(model, val_loader, terrain, method, tc, device, depth_stage=depth_stage)
             row: dict[str, float] = {"epoch": epoch + 1, "lr": float(scheduler.get_last_lr()[0]),

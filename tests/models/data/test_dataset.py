@@ -210,66 +210,30 @@ def test_items_are_bit_identical_to_the_pipeline_before_the_processing_module(co
             assert np.ascontiguousarray(arrays[key]).tobytes() == want.numpy().tobytes(), key
 
 
-def test_depth_views_are_rendered_from_raised_poses_and_leave_the_planners_data_alone(
-        small_terrain: ElevationMap, tmp_path: Path):
-    """``DataConfig.depth_view_heights_m``: each sample is rendered once more, 2 m below to 4 m above
-    its path but never within 1.5 m of the ground, and read as the depth stage's views; every array
-    the planner trains on is the one a collection without depth views writes."""
-    import h5py
-
-    from models.data.collect import DEPTH_VIEW_MIN_CLEARANCE_M
-    from terrains.rendering import TerrainRenderer
-
-    fixed = replace(tiny_config(), data=replace(tiny_config().data, expert_iterations=300, expert_time_s=20.0))
-    views = replace(fixed, data=replace(fixed.data, depth_view_heights_m=(-2.0, 4.0)))
-    assert collect(small_terrain, fixed, tmp_path / "plain", trajectories=1, seed=0).feasible == 1
-    assert collect(small_terrain, views, tmp_path / "views", trajectories=1, seed=0).feasible == 1
-    (plain_file,), (views_file,) = (sorted((tmp_path / d).glob("traj_*.h5")) for d in ("plain", "views"))
-    with h5py.File(plain_file, "r") as plain, h5py.File(views_file, "r") as f:
-        assert set(f) - set(plain) == {"depth_view_rgb_forward", "depth_view_rgb_tilted", "depth_view_depth_m",
-                                       "depth_view_position"}
-        for key in plain:
-            np.testing.assert_array_equal(plain[key][()], f[key][()], err_msg=key)
-        position, raised = f["position"][()], f["depth_view_position"][()]
-        quaternions, depth = f["quaternion_wxyz"][()], f["depth_view_depth_m"][()]
-        rgb = f["depth_view_rgb_forward"][()]
-    np.testing.assert_array_equal(raised[:, :2], position[:, :2])
-    ground = small_terrain.elevation(position[:, 0], position[:, 1])
-    lift = raised[:, 2] - position[:, 2]
-    assert np.all(raised[:, 2] >= ground + DEPTH_VIEW_MIN_CLEARANCE_M - 1e-9)
-    at_floor = np.isclose(raised[:, 2], ground + DEPTH_VIEW_MIN_CLEARANCE_M)
-    assert np.all(((lift >= -2.0) & (lift <= 4.0)) | at_floor) and lift.std() > 0.5
-    renderer = TerrainRenderer(small_terrain, fixed.camera)
-    try:
-        image = renderer.render(raised[-1], quaternions[-1])
-    finally:
-        renderer.close()
-    np.testing.assert_array_equal(image.rgb_forward, rgb[-1])
-    np.testing.assert_allclose(image.depth_m, depth[-1])
-    item = NoeDataset(tmp_path / "views")[len(position) // 2]
-    for key, shape in (("depth_view_rgb_forward", (3, 12, 16)), ("depth_view_rgb_tilted", (3, 12, 16)),
-                       ("depth_view_log_depth", (1, 12, 16))):
-        assert item[key].shape == shape and item[key].dtype == torch.float32, key
-    assert not torch.equal(item["depth_view_log_depth"], item["log_depth"])
-    # the planner's inputs from the raised pose: the same world labels, heading and place, z moved
-    np.testing.assert_allclose(item["depth_view_position"], raised[len(position) // 2], atol=1e-4)
-    np.testing.assert_allclose(yaw_frame_to_world(item["depth_view_label"].double().numpy(),
-                                                  item["depth_view_position"].double().numpy(), float(item["yaw"])),
-                               item["label_world"].double().numpy(), atol=1e-3)
-    rise = float(item["depth_view_position"][2] - item["position"][2])
-    assert rise != 0 and torch.allclose(item["depth_view_heading"] - item["heading"],
-                                        torch.tensor([0.0, 0.0, -rise / views.data.heading_scale]), atol=1e-6)
-    assert "depth_view_log_depth" not in NoeDataset(tmp_path / "plain")[0]
+def test_a_dataset_grows_by_another_count_and_older_metas_load(small_terrain: ElevationMap, tmp_path: Path):
+    """A larger ``data.trajectories`` adds paths to a dataset (and its meta says so); another sampling
+    is refused; a meta written before a lever was removed loads while the lever was off, and is
+    refused in one line where it was used."""
+    config = tiny_config()
+    one = replace(config, data=replace(config.data, trajectories=1))
+    root = tmp_path / "data"
+    assert collect(small_terrain, one, root, trajectories=1, seed=0).feasible == 1
+    two = replace(config, data=replace(config.data, trajectories=2))
+    summary = collect(small_terrain, two, root, trajectories=2, seed=0)
+    assert (summary.resumed, summary.feasible) == (1, 2)
+    assert NoeDataset(root).config == two
+    denser = replace(two, data=replace(two.data, sample_step_m=2.5))
     with pytest.raises(NoeError, match="another configuration"):
-        collect(small_terrain, views, tmp_path / "plain", trajectories=1, seed=0)
-    meta = json.loads((tmp_path / "plain" / "meta.json").read_text())  # a dataset written before the field
-    del meta["config"]["data"]["depth_view_heights_m"]
-    (tmp_path / "plain" / "meta.json").write_text(json.dumps(meta))
-    assert collect(small_terrain, fixed, tmp_path / "plain", trajectories=1, seed=0).resumed == 1
-    for bad in ((4.0, -2.0), (float("nan"), 1.0), (1.0,)):
-        with pytest.raises(NoeError, match="depth_view_heights_m"):
-            DataConfig(depth_view_heights_m=bad)
-    assert NoeConfig.from_dict(views.to_dict()) == views
+        collect(small_terrain, denser, root, trajectories=2, seed=0)
+    meta_path = root / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["config"]["data"]["depth_view_heights_m"] = None  # a dataset of the last version that had the lever
+    meta_path.write_text(json.dumps(meta))
+    assert NoeDataset(root).config == two
+    meta["config"]["data"]["depth_view_heights_m"] = [-2.0, 4.0]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(NoeError, match=r"data.depth_view_heights_m = \[-2.0, 4.0\] is a lever noe no longer has"):
+        NoeDataset(root)
 
 
 def test_a_trajectory_is_read_once_kept_and_no_file_stays_open(collected: Path, tmp_path: Path):
@@ -317,7 +281,7 @@ def test_a_killed_collection_resumes_without_corrupt_files(tmp_path: Path):
     terrain = save_terrain(generate_terrain(seed=5, size_m=240.0, relief_m=30.0, resolution_m=2.0), tmp_path / "t.npz")
     out = tmp_path / "data"
     command = [sys.executable, "-m", "noe", "collect", "--terrain", str(terrain), "--out", str(out),
-               "--trajectories", "4", "--expert-time-s", "0.5", "--workers", "2"]
+               "--set", "data.trajectories=4", "--set", "data.expert_time_s=0.5", "--workers", "2"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     try:
@@ -351,8 +315,11 @@ def test_inspect_prints_counts_and_writes_a_contact_sheet(collected: Path, tmp_p
     (["--inspect", "/nonexistent/data"], "not a noe dataset"),
     (["--terrain", "/nonexistent.tif", "--out", "x"], "nonexistent"),
     (["--out", "x"], "needs --terrain"),
-    (["--terrain", "/nonexistent.tif", "--out", "x", "--trajectories", "0"], "at least 1"),
-    (["--terrain", "/nonexistent.tif", "--out", "x", "--depth-view-heights", "4", "-2"], "low <= high"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--set", "data.trajectories=0"], "trajectories must be positive"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--set", "data.trajectories=two"], "expects an integer"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--set", "data.nope=1"], "unknown configuration field data.nope"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--set", "train.epochs=1"], "sections camera, expert, data, not train"),
+    (["--terrain", "/nonexistent.tif", "--out", "x", "--workers", "0"], "--workers must be at least 1"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, capsys):
     assert noe.main(["collect", *args]) == 2

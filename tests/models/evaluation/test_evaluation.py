@@ -7,7 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from models.config import ExpertConfig, preset
+from models.config import ExpertConfig, NoeConfig, preset
+from models.config_overrides import updated
 from models.evaluation.metrics import (
     EvaluationPair,
     depth_metrics,
@@ -317,7 +318,8 @@ def test_cached_expert_gives_the_full_runs_rows_without_planning(tiny_run, monke
     import noe
     from models.evaluation import runs
 
-    common = ["evaluate", "--terrain", str(tiny_run / "t.tif"), "--pairs", "2", "--seed", "4", "--expert-time-s", "1"]
+    common = ["evaluate", "--terrain", str(tiny_run / "t.tif"), "--workers", "1", "--pairs", "2", "--seed", "4",
+              "--expert-time-s", "1"]
     policies = ["--policy", f"bc={tiny_run / 'bc.pt'}", "--policy", f"ours={tiny_run / 'ours.pt'}"]
     cache = tiny_run / "expert_cache.json"
     assert noe.main([*common, *policies, "--out", str(tiny_run / "full"), "--expert-cache", str(cache)]) == 0
@@ -384,7 +386,8 @@ def test_evaluate_writes_the_closed_loop_table(tiny_run) -> None:
 
     out = tiny_run / "eval-closed"
     rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
-                   "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5", "--guard", "none,map", "--out", str(out)])
+                   "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5", "--guard", "none,map", "--workers", "1",
+                   "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["closed_loop"]["guards"] == ["none", "map"]
@@ -455,8 +458,9 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
     from terrains import generate_terrain, load_terrain, save_terrain, terrain_id
 
     save_terrain(wide_terrain, tmp_path / "terrain.tif")
-    settings = ReproduceSettings(out=tmp_path, trajectories=2, steep_trajectories=2, epochs=1, depth_epochs=1,
-                                 workers=1, pairs=2, expert_time_s=1.0, run_seed=1)
+    small = updated(preset("lite"), {"data": {"trajectories": 2, "steep_trajectories": 2},
+                                     "train": {"epochs": 1, "depth_epochs": 1}})
+    settings = ReproduceSettings(config=small, out=tmp_path, workers=1, pairs=2, expert_time_s=1.0, run_seed=1)
     doc = reproduce(settings)
     steep = load_terrain(tmp_path / "steep_terrain.tif")
     assert terrain_id(steep) == terrain_id(generate_terrain(STEEP_TERRAIN_SEED + 1, relief_m=140.0))
@@ -464,6 +468,7 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
     assert len(both.terrains) == 2
     assert list(doc["planners"]) == ["expert", "bc", "ours"]
     log = json.loads((tmp_path / "reproduce.json").read_text())
+    assert NoeConfig.from_dict(log["settings"]["config"]) == settings.run_config()  # the run records it whole
     assert log["stage_cpu_seconds"]["train bc and ours"] > 0  # bc and ours side by side, ours on bc's depth stage
     from models.policy.checkpoint import load_checkpoint
 
@@ -489,24 +494,52 @@ def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to()
     from models.config import DataConfig
     from models.evaluation.reproduce import ReproduceSettings
 
-    assert ReproduceSettings().config().data.steep_trajectories == 600
-    assert ReproduceSettings(steep_trajectories=0).config().data.steep_trajectories == 0
-    assert ReproduceSettings(preset="paper").config().data.steep_trajectories == 0
-    assert ReproduceSettings().config().train.precision == "float32"
-    assert ReproduceSettings(precision="bfloat16", run_seed=3).config().train.precision == "bfloat16"
-    assert ReproduceSettings().config().policy.depth_widths is None
-    wide = ReproduceSettings(depth_widths=(32, 64, 128, 256)).config().policy
-    assert (wide.depth_widths, wide.widths) == ((32, 64, 128, 256), (16, 32, 64, 128))
-    assert ReproduceSettings().config().data.depth_view_heights_m is None
-    assert ReproduceSettings(depth_view_heights_m=(-2.0, 4.0)).config().data.depth_view_heights_m == (-2.0, 4.0)
-    assert ReproduceSettings().config().train.depth_view_share == 0.0
-    shared = ReproduceSettings(depth_view_heights_m=(-2.0, 4.0), depth_view_share=0.5).config()
-    assert shared.train.depth_view_share == 0.5
-    with pytest.raises(NoeError, match="--depth-view-share needs depth views"):
-        ReproduceSettings(depth_view_share=0.5).config()
-    assert ReproduceSettings().config().camera.width == 64
-    assert (ReproduceSettings(image_size=96).config().camera.height, preset("lite").camera.height) == (96, 64)
-    with pytest.raises(NoeError, match="positive multiple of 32"):
-        ReproduceSettings(image_size=100).config()
+    assert ReproduceSettings().run_config().data.steep_trajectories == 600
+    flat_only = updated(preset("lite"), {"data": {"steep_trajectories": 0}})
+    assert ReproduceSettings(config=flat_only).run_config().data.steep_trajectories == 0
+    assert ReproduceSettings(config=preset("paper")).run_config().data.steep_trajectories == 0
+    seeded = ReproduceSettings(run_seed=3).run_config()
+    assert seeded.train.seed == 3 and replace(seeded, train=preset("lite").train) == preset("lite")
     with pytest.raises(NoeError, match="steep_trajectories"):
         DataConfig(steep_trajectories=-1)
+
+
+def test_reproduce_takes_config_and_set_and_refuses_a_bad_one_before_any_stage(tmp_path, capsys) -> None:
+    import noe
+    from noe import build_parser
+
+    args = build_parser().parse_args(["reproduce", "--out", str(tmp_path / "run")])
+    assert (args.workers, args.expert_time_s) == (None, 10.0)  # the machine's cores, README's Table 1 budget
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text("[camera]\nwidth = 100\n")
+    for extra, message in ((["--set", "data.nope=1"], "unknown configuration field data.nope"),
+                           (["--set", "train.epochs=-1"], "TrainConfig.epochs must be positive"),
+                           (["--config", str(recipe)], "must be multiples of 32"),
+                           (["--config", str(tmp_path / "missing.toml")], "cannot read configuration")):
+        assert noe.main(["reproduce", "--out", str(tmp_path / "run"), *extra]) == 2, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (extra, err)
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluate_defaults_to_every_core_and_the_table_1_budget_and_sets_the_expert_alone(tiny_run, capsys) -> None:
+    import os
+
+    import noe
+    from models.cli.evaluate import evaluation_expert
+    from models.evaluation.runs import machine_cores
+    from models.policy.checkpoint import load_checkpoint
+    from noe import build_parser
+
+    args = build_parser().parse_args(["evaluate", "--terrain", "t.tif", "--out", "o"])
+    assert (args.workers, args.expert_time_s) == (None, 10.0)
+    assert machine_cores() == len(os.sched_getaffinity(0)) >= 1
+    policies = {"ours": tiny_run / "ours.pt"}
+    own = load_checkpoint(tiny_run / "ours.pt")["config"].expert
+    assert evaluation_expert(policies, None, "torch") is None  # evaluate_to_dir takes the checkpoint's own
+    changed = evaluation_expert(policies, {"algorithm": "rrtconnect"}, "torch")
+    assert changed == replace(own, algorithm="rrtconnect")
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                   "--set", "train.epochs=3", "--out", str(tiny_run / "bad")])
+    assert rc == 2
+    assert "noe evaluate takes the configuration sections expert, not train" in capsys.readouterr().err

@@ -133,10 +133,6 @@ def test_stop_gradient_lets_the_terrain_terms_move_z_and_not_x_y(small_terrain, 
         assert (planar == 0.0) == stop_gradient, name  # x, y only through the terrain's slope
     base = objective(out, _batch(), terrain, "ours", TrainConfig())
     assert all(torch.equal(terms[k], base[k]) for k in terms)  # the values are the same either way
-    mixed = objective(out, _batch(), terrain, "ours", TrainConfig(stop_gradient_xy=True, terrain_moves_xy=True))
-    (g_terrain,) = torch.autograd.grad(mixed["terrain"], [out.waypoints], retain_graph=True)
-    (g_elevation,) = torch.autograd.grad(mixed["elevation"], [out.waypoints], retain_graph=True)
-    assert g_terrain[..., :2].abs().sum() > 0 and g_elevation[..., :2].abs().sum() == 0
 
 
 def test_segment_points_lie_on_the_flown_segments():
@@ -162,21 +158,14 @@ def test_terrain_term_sees_a_ridge_between_waypoints(small_terrain):
     assert (grad[0, 0, :, 2] < 0).all() and grad[..., :2].abs().sum() == 0  # up, and not sideways
 
 
-def test_elevation_below_weight_counts_the_low_waypoints_more():
-    """Hand computation: errors -2 (below dz_des) and +1 (above); w = 4 gives (4 * 4 + 1) / 2, and
-    the optimum of a constant z over two equally likely grounds moves from their mean to the
-    w / (1 + w) expectile: above the mean, towards the higher ground."""
+def test_elevation_is_the_squared_error_to_dz_des_above_the_ground():
+    """Hand computation: errors -2 (below dz_des) and +1 (above) count alike, (4 + 1) / 2, and the
+    best constant z over two equally likely grounds is dz_des above their mean."""
     ground = torch.tensor([0.0, 3.0])
-    z = torch.tensor([2.0, 8.0])  # dz_des 4: errors -2 and +1
-    assert l_elevation(z, ground, 4.0).item() == pytest.approx((4 + 1) / 2)
-    assert l_elevation(z, ground, 4.0, below_weight=4.0).item() == pytest.approx((4 * 4 + 1) / 2)
+    assert l_elevation(torch.tensor([2.0, 8.0]), ground, 4.0).item() == pytest.approx((4 + 1) / 2)
     heights = torch.linspace(0.0, 10.0, 1001)
-    best = [heights[torch.stack([l_elevation(h.expand(2), ground, 4.0, w) for h in heights]).argmin()].item()
-            for w in (1.0, 4.0)]
-    assert best[0] == pytest.approx(4.0 + 1.5, abs=6e-3)  # the mean of 4 and 7
-    assert best[1] == pytest.approx(4.0 + 3 * 4 / 5, abs=6e-3)  # expectile 0.8 of {4, 7}: 4 + 3 w / (1 + w)
-    with pytest.raises(NoeError, match="elevation_below_weight must be positive"):
-        TrainConfig(elevation_below_weight=0.0)
+    best = heights[torch.stack([l_elevation(h.expand(2), ground, 4.0) for h in heights]).argmin()].item()
+    assert best == pytest.approx(4.0 + 1.5, abs=6e-3)
 
 
 def test_total_is_the_weighted_sum(small_terrain):

@@ -15,7 +15,6 @@ from models.policy.checkpoint import load_checkpoint, save_checkpoint, save_untr
 from models.policy.losses import LossTerrain
 from models.policy.network import build_policy
 from models.policy.training import (
-    augment,
     fit,
     loss_files,
     lr_factor,
@@ -205,79 +204,9 @@ def test_depth_stage_trains_depth_alone_then_freezes_it_and_can_be_shared(tiny_d
     for key in depth_keys:
         assert torch.equal(own["model"][key], bc["model"][key]) and torch.equal(taken["model"][key], bc["model"][key]), key
     for other in (replace(config, train=replace(config.train, depth_epochs=2)),
-                  replace(config, policy=replace(config.policy, depth_widths=(8, 16, 32, 32)))):
+                  replace(config, policy=replace(config.policy, widths=(8, 16, 32, 32)))):
         with pytest.raises(NoeError, match="another depth branch or depth stage"):
             fit(tiny_data, other, method="ours", out=tmp_path / "x.pt", progress=False, depth_from=tmp_path / "bc.pt")
-
-
-def test_the_depth_stage_learns_from_the_depth_views_where_the_data_has_them(tiny_data):
-    """With depth views (``DataConfig.depth_view_heights_m``) the depth stage's loss is the depth
-    branch on those views against their depth; the joint stage reads the path's views alone."""
-    from models.policy.losses import depth_objective
-
-    config = tiny_config()
-    model = build_policy(config).eval()
-    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(4)])
-    views = {**batch, "depth_view_rgb_forward": batch["rgb_tilted"], "depth_view_rgb_tilted": batch["rgb_forward"],
-             "depth_view_log_depth": batch["log_depth"] + 0.1}
-    terrain = LossTerrain.of(tiny_data.terrains, "cpu", config.train.clearance_radius_m)
-    with_views = validate(model, [views], terrain, "ours", config.train, depth_stage=True)
-    without = validate(model, [batch], terrain, "ours", config.train, depth_stage=True)
-    with torch.no_grad():
-        want = depth_objective(model.depth(batch["rgb_tilted"], batch["rgb_forward"], batch["attitude"]),
-                               batch["log_depth"] + 0.1, config.train)
-    assert with_views["depth"] == pytest.approx(float(want["depth"]), rel=1e-6)
-    assert with_views["depth"] != pytest.approx(without["depth"], rel=1e-3)
-    assert validate(model, [views], terrain, "ours", config.train) == validate(model, [batch], terrain, "ours",
-                                                                                config.train)
-
-
-class TinyDatasetWithViews(TinyDataset):
-    """:class:`TinyDataset` collected with depth views: each sample also seen 2 m higher."""
-
-    def __init__(self, emap: ElevationMap, config: NoeConfig) -> None:
-        config = replace(config, data=replace(config.data, depth_view_heights_m=(-2.0, 4.0)))
-        super().__init__(emap, config)
-        up = torch.tensor([0.0, 0.0, 2.0])
-        for item in self.items:
-            item |= {"depth_view_rgb_forward": 0.8 * item["rgb_forward"], "depth_view_rgb_tilted": 0.8 * item["rgb_tilted"],
-                     "depth_view_log_depth": item["log_depth"] + 0.05, "depth_view_position": item["position"] + up,
-                     "depth_view_label": item["label"] - up,
-                     "depth_view_heading": item["heading"] - up / config.data.heading_scale}
-
-
-def test_the_planner_sees_a_share_of_the_samples_from_their_depth_views(tiny_data, small_terrain, tmp_path):
-    from models.policy.training import PLANNER_VIEW_KEYS, predict_depth
-
-    config = tiny_config(epochs=1)
-    data = TinyDatasetWithViews(small_terrain, config)
-    batch = torch.utils.data.default_collate([data[i] for i in range(len(data))])
-    assert augment(batch, config.train, torch.Generator().manual_seed(0)) is batch  # share 0: the path's views
-    every = augment(batch, replace(config.train, depth_view_share=1.0), torch.Generator().manual_seed(0))
-    for key in ("rgb_forward", "rgb_tilted", "log_depth", "position", "label", "heading"):
-        assert key in PLANNER_VIEW_KEYS and torch.equal(every[key], batch[f"depth_view_{key}"]), key
-    for key in ("attitude", "yaw"):  # the same attitude and heading direction: untouched
-        assert torch.equal(every[key], batch[key]), key
-    half = replace(config.train, depth_view_share=0.5)
-    some = augment(batch, half, torch.Generator().manual_seed(0))
-    chosen = (some["position"] != batch["position"]).any(dim=1)
-    assert 0 < int(chosen.sum()) < len(chosen)
-    assert torch.equal(some["label"][chosen], batch["depth_view_label"][chosen])
-    assert torch.equal(some["rgb_forward"][~chosen], batch["rgb_forward"][~chosen])
-    assert torch.equal(augment(batch, half, torch.Generator().manual_seed(0))["position"], some["position"])
-
-    model = build_policy(config).eval()
-    predicted = predict_depth(model, data, replace(half, batch_size=4), torch.device("cpu"))
-    with torch.no_grad():
-        live = model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"], batch["attitude"])
-    torch.testing.assert_close(predicted["depth_view_pred_log_depth"], live, rtol=1e-5, atol=1e-6)
-    assert set(predicted) == {"pred_log_depth", "depth_view_pred_log_depth"}
-
-    staged = replace(data.config, train=replace(half, depth_epochs=1))  # the joint stage reads the views' frozen depth
-    ckpt = fit(data, staged, method="ours", out=tmp_path / "ours.pt", progress=False)
-    assert ckpt["epoch"] == 2 and np.isfinite(ckpt["history"][-1]["train_total"])
-    with pytest.raises(NoeError, match="depth_view_share needs data with depth views"):
-        fit(tiny_data, replace(config, train=half), method="ours", out=tmp_path / "x.pt", progress=False)
 
 
 def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
@@ -297,23 +226,8 @@ def test_frozen_depth_is_computed_once_and_equals_the_live_branch(tiny_data):
 
 
 def test_learning_rate_decays_over_each_stage():
-    assert [lr_factor(s, (4, 8), "linear") for s in (0, 2, 4, 8, 12)] == [1.0, 0.5, 1.0, 0.5, 0.0]
-    assert lr_factor(2, (0, 4), "cosine") == pytest.approx(0.5)
-    assert lr_factor(0, (0, 4), "cosine") == 1.0 and lr_factor(4, (0, 4), "cosine") == pytest.approx(0.0)
-
-
-def test_augmentation_jitters_images_and_pose_inputs_only(tiny_data):
-    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(4)])
-    cfg = replace(tiny_config().train, colour_jitter=0.3, pose_noise_rad=0.05)
-    out = augment(batch, cfg, torch.Generator().manual_seed(0))
-    again = augment(batch, cfg, torch.Generator().manual_seed(0))
-    for key in ("rgb_forward", "rgb_tilted", "attitude", "heading"):
-        assert not torch.equal(out[key], batch[key]) and torch.equal(out[key], again[key]), key
-    for key in ("label", "log_depth", "position", "yaw"):
-        assert out[key] is batch[key], key
-    assert torch.allclose(out["heading"].norm(dim=1), batch["heading"].norm(dim=1))  # turned, not stretched
-    assert 0.0 <= out["rgb_forward"].min() and out["rgb_forward"].max() <= 1.0
-    assert augment(batch, tiny_config().train, torch.Generator()) is batch  # off by default
+    assert [lr_factor(s, (4, 8)) for s in (0, 2, 4, 8, 12)] == [1.0, 0.5, 1.0, 0.5, 0.0]
+    assert lr_factor(2, (0, 4)) == 0.5 and lr_factor(9, (0, 4)) == 0.0
 
 
 def test_resume_refuses_other_data_method_or_preset(tiny_data, small_terrain, flat_terrain, tmp_path):
@@ -384,10 +298,10 @@ def test_a_shipped_checkpoint_drops_adams_state_and_refuses_resume(tiny_data, tm
 
 def test_training_config_takes_the_presets_network_and_the_datasets_camera():
     data_config = tiny_config()
-    config = training_config(data_config, None, epochs=7)
+    config = training_config(data_config)
     assert config.camera == data_config.camera and config.data == data_config.data
-    assert config.train.epochs == 7 and config.policy == preset("lite").policy
-    assert training_config(data_config, "paper", None).policy.encoder == "resnet50"
+    assert (config.train, config.policy) == (preset("lite").train, preset("lite").policy)
+    assert training_config(data_config, "paper").policy.encoder == "resnet50"
 
 
 @pytest.fixture(scope="module")
@@ -408,8 +322,8 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
     from models.policy.inference import PolicyPlanner
 
     out = tmp_path / "ours.pt"
-    assert noe.main(["train", "--data", str(real_data), "--method", "ours", "--out", str(out), "--epochs", "1",
-                     "--depth-epochs", "1", "--quiet"]) == 0
+    assert noe.main(["train", "--data", str(real_data), "--method", "ours", "--out", str(out), "--set", "train.epochs=1",
+                     "--set", "train.depth_epochs=1", "--quiet"]) == 0
     assert load_checkpoint(out)["epoch"] == 2  # the depth stage, then one joint epoch
     assert "wrote" in capsys.readouterr().err
     planner = PolicyPlanner.load(out)
@@ -419,62 +333,45 @@ def test_noe_train_on_a_tiny_real_dataset(real_data, tmp_path, capsys):
     assert "method 'ours', not 'bc'" in capsys.readouterr().err
     assert noe.main(["train", "--data", str(real_data), "--method", "bc", "--out", str(out), "--threads", "0"]) == 2
     assert "--threads must be at least 1" in capsys.readouterr().err
+    assert noe.main(["train", "--data", str(real_data), "--method", "bc", "--out", str(out), "--set", "train.epochs=0"]) == 2
+    assert "TrainConfig.epochs must be positive, got 0" in capsys.readouterr().err
 
 
-def test_noe_collect_and_train_with_depth_views(tmp_path, capsys):
-    """``noe collect --depth-view-heights --image-size 96``, then ``noe train`` on it: the depth stage
-    trains on the depth views (its first epoch's loss is the depth branch's on them), the joint stage
-    runs, and the policy takes the data's 96 x 96 camera."""
+def test_noe_collect_and_train_at_another_image_size(tmp_path, capsys):
+    """``noe collect`` with a ``--config`` file of 96 x 96 images and a ``--set`` over it, then
+    ``noe train`` on the data: the policy takes the data's camera. A size the encoders cannot take
+    is refused before any collection, a section training does not own in one line."""
     import noe
-    from models.data.dataset import NoeDataset
-    from models.policy.losses import depth_objective
     from terrains import generate_terrain, save_terrain
 
     # 240 m: the training quarter is 120 m, room for pairs 50 m apart inside the 30 m edge margin.
     terrain = save_terrain(generate_terrain(seed=5, size_m=240.0, relief_m=30.0, resolution_m=2.0), tmp_path / "t.npz")
-    data, out = tmp_path / "views", tmp_path / "bc.pt"
-    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(tmp_path / "odd"), "--image-size", "80"]) == 2
-    assert "image size must be a positive multiple of 32" in capsys.readouterr().err
+    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(tmp_path / "odd"), "--set", "camera.width=80"]) == 2
+    assert "must be multiples of 32" in capsys.readouterr().err
     assert not (tmp_path / "odd").exists()
-    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(data), "--trajectories", "2",
-                     "--expert-time-s", "0.5", "--depth-view-heights", "-2", "4", "--image-size", "96"]) == 0
+    recipe = tmp_path / "v96.toml"
+    recipe.write_text("[camera]\nwidth = 96\nheight = 96\n\n[data]\ntrajectories = 2\nexpert_time_s = 9.0\n")
+    data, out = tmp_path / "v96", tmp_path / "bc.pt"
+    assert noe.main(["collect", "--terrain", str(terrain), "--out", str(data), "--config", str(recipe),
+                     "--set", "data.expert_time_s=0.5"]) == 0
     dataset = NoeDataset(data)
-    assert dataset.config.data.depth_view_heights_m == (-2.0, 4.0)
     assert (dataset.config.camera.width, dataset.config.camera.height) == (96, 96)
-    assert dataset[0]["rgb_forward"].shape == dataset[0]["depth_view_rgb_forward"].shape == (3, 96, 96)
-    capsys.readouterr()
-    assert noe.main(["train", "--data", str(data), "--method", "bc", "--out", str(out), "--epochs", "1",
-                     "--depth-epochs", "1", "--quiet"]) == 0
-    assert "the depth stage on the data's depth views" in capsys.readouterr().err
+    assert (len(dataset.files), dataset.config.data.expert_time_s) == (2, 0.5)  # --set over --config
+    assert dataset[0]["rgb_forward"].shape == (3, 96, 96)
+    assert noe.main(["train", "--data", str(data), "--method", "bc", "--out", str(out), "--set", "train.epochs=1",
+                     "--set", "train.depth_epochs=1", "--quiet"]) == 0
     ckpt = load_checkpoint(out)
-    config = ckpt["config"]
-    assert config.camera.width == 96
-    model = build_policy(config)
-    model.load_state_dict(ckpt["model"])
-    model.eval()
-    _, val_idx = split_indices(dataset.sample_trajectories, config.train.val_fraction, config.train.seed)
-    batch = torch.utils.data.default_collate([dataset[i] for i in val_idx])
-    with torch.no_grad():
-        on_views = depth_objective(model.depth(batch["depth_view_rgb_forward"], batch["depth_view_rgb_tilted"],
-                                               batch["attitude"]),
-                                   batch["depth_view_log_depth"], config.train)["depth"]
-    # the checkpoint's depth branch is the depth stage's (frozen after it): its validation loss was on the views
-    assert ckpt["history"][0]["val_depth"] == pytest.approx(float(on_views), rel=1e-4)
-
-    shared = tmp_path / "ours.pt"  # the planner on the views too, for half of its samples
-    assert noe.main(["train", "--data", str(data), "--method", "ours", "--out", str(shared), "--epochs", "1",
-                     "--depth-epochs", "1", "--depth-from", str(out), "--depth-view-share", "0.5", "--quiet"]) == 0
-    assert "the planner on them for 50 % of its samples" in capsys.readouterr().err
-    assert load_checkpoint(shared)["config"].train.depth_view_share == 0.5
-    assert noe.main(["train", "--data", str(data), "--method", "ours", "--out", str(tmp_path / "x.pt"),
-                     "--depth-view-share", "1.5", "--quiet"]) == 2
-    assert "depth_view_share must be in [0, 1]" in capsys.readouterr().err
+    assert (ckpt["config"].camera.width, ckpt["config"].train.epochs, ckpt["epoch"]) == (96, 1, 2)
+    build_policy(ckpt["config"]).load_state_dict(ckpt["model"])
+    capsys.readouterr()
+    assert noe.main(["train", "--data", str(data), "--method", "bc", "--out", str(tmp_path / "x.pt"),
+                     "--set", "data.trajectories=4", "--quiet"]) == 2
+    assert "noe train takes the configuration sections policy, train, not data" in capsys.readouterr().err
 
 
 def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path, capsys):
     """``noe train --data A B``: one run over both, the losses of each sample on its own terrain
-    (``LossTerrain``); the checkpoint names both terrains. In bfloat16 and with a wider depth branch,
-    which the checkpoint records."""
+    (``LossTerrain``); the checkpoint names both terrains. In bfloat16, which the checkpoint records."""
     import noe
     from models.data.collect import collect
     from models.data.dataset import MultiTerrainDataset
@@ -483,20 +380,15 @@ def test_noe_train_on_datasets_of_two_terrains(real_data, flat_terrain, tmp_path
     assert collect(flat_terrain, NoeDataset(real_data).config, flat, trajectories=2, seed=0).feasible == 2
     out = tmp_path / "ours.pt"
     assert noe.main(["train", "--data", str(real_data), str(flat), "--method", "ours", "--out", str(out),
-                     "--epochs", "1", "--depth-epochs", "0", "--precision", "bfloat16", "--depth-widths", "32", "64", "128",
-                     "256", "--quiet"]) == 0
+                     "--set", "train.epochs=1", "--set", "train.depth_epochs=0", "--set", "train.precision=bfloat16",
+                     "--quiet"]) == 0
     both = MultiTerrainDataset([real_data, flat])
     ckpt = load_checkpoint(out)
     assert ckpt["terrain_id"] == both.terrain_id and "+" in both.terrain_id
     assert ckpt["config"].train.precision == "bfloat16"
-    assert ckpt["config"].policy.depth_widths == (32, 64, 128, 256)
-    assert ckpt["model"]["depth.encoder.stem.0.weight"].shape[0] == 32  # the wider branch, trained
     assert all(v.dtype != torch.bfloat16 for v in ckpt["model"].values())
     err = capsys.readouterr().err
     assert f"on {len(both)} samples" in err and "in bfloat16" in err
-    assert noe.main(["train", "--data", str(real_data), "--method", "ours", "--out", str(tmp_path / "x.pt"),
-                     "--depth-widths", "32", "0", "128", "256", "--quiet"]) == 2
-    assert "depth widths" in capsys.readouterr().err
 
 
 def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
@@ -510,8 +402,8 @@ def test_a_killed_noe_train_resumes_where_it_stopped(real_data, tmp_path):
 
     import noe
 
-    args = ["train", "--data", str(real_data), "--method", "ours", "--depth-epochs", "1", "--epochs", "2", "--threads", "1",
-            "--quiet"]  # killed after the depth stage: the joint stage resumes from it
+    args = ["train", "--data", str(real_data), "--method", "ours", "--set", "train.depth_epochs=1", "--set", "train.epochs=2",
+            "--threads", "1", "--quiet"]  # killed after the depth stage: the joint stage resumes from it
     straight = tmp_path / "straight.pt"
     assert noe.main([*args, "--out", str(straight)]) == 0
     out = tmp_path / "killed.pt"
@@ -546,7 +438,7 @@ def test_torchrun_trains_with_distributed_data_parallel(real_data, tmp_path):
     out = tmp_path / "ddp.pt"
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2"]
     result = subprocess.run([*torchrun, "-m", "noe", "train", "--data", str(real_data), "--method", "bc",
-                             "--out", str(out), "--epochs", "1", "--depth-epochs", "1", "--quiet"], capture_output=True, text=True,
+                             "--out", str(out), "--set", "train.epochs=1", "--set", "train.depth_epochs=1", "--quiet"], capture_output=True, text=True,
                             timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stderr.count("noe train: wrote") == 1  # only rank 0 reports and writes
