@@ -1,16 +1,13 @@
 """Training speed in float32 against bfloat16 (``TrainConfig.precision``), per stage and image size.
 
     .venv/bin/python tests/bench/bench_precision.py [--sizes 64 96 128] [--steps 8] [--threads N]
-    .venv/bin/python tests/bench/bench_precision.py --sizes 64 --depth-widths 32 64 128 256
 
 Times :func:`models.policy.training.train_step` of the lite network on batches of the preset's size
 (synthetic images over the embedded default terrain, as ``bench_policy.py``): the *depth stage* (the
 depth branch alone, L_depth) and the *joint* step as ``fit`` runs it (the frozen branch's depth given,
 the full "ours" objective with the clearance radius). Both precisions start from the same weights; the
 ratio of their medians is measured in the same run. The first step's total loss of each shows what
-bfloat16 changes in the numbers. ``--depth-widths`` adds the depth stage of a wider depth branch
-(``PolicyConfig.depth_widths``; the joint step does not run that branch) with its slow-down against
-the lite float32 depth stage of the same run. Prints a markdown table. Run it on an otherwise idle machine.
+bfloat16 changes in the numbers. Prints a markdown table. Run it on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -53,7 +50,6 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 96, 128], help="image sizes (square)")
     parser.add_argument("--steps", type=int, default=8, help="training steps timed per cell")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default torch's)")
-    parser.add_argument("--depth-widths", type=int, nargs=4, metavar="W", help="also time a depth branch this wide")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -63,7 +59,6 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {lite.train.batch_size}\n")
     print("| image | stage | float32 samples/s | bfloat16 samples/s | speed-up | first loss float32 / bfloat16 |")
     print("| --- | --- | ---: | ---: | ---: | --- |")
-    wide_rows = []
     for size in args.sizes:
         config = replace(lite, camera=replace(lite.camera, width=size, height=size))
         full = synthetic_batch(config, emap, config.train.batch_size)
@@ -75,16 +70,6 @@ def main() -> None:
             (t32, l32), (t16, l16) = cells["float32"], cells["bfloat16"]
             print(f"| {size}x{size} | {stage} | {n / t32:.0f} | {n / t16:.0f} | {t32 / t16:.2f} | {l32:.5g} / {l16:.5g} |",
                   flush=True)
-            if depth_stage and args.depth_widths:
-                wide = replace(config, policy=replace(config.policy, depth_widths=tuple(args.depth_widths)))
-                w32, w16 = (step_seconds(replace(wide, train=replace(wide.train, precision=p)), batch, terrain,
-                                         True, args.steps)[0] for p in PRECISIONS)
-                wide_rows.append(f"| {size}x{size} | {n / w32:.0f} | {w32 / t32:.2f} | {n / w16:.0f} | {w16 / t32:.2f} |")
-    if wide_rows:
-        print(f"\nDepth stage with depth widths {'-'.join(map(str, args.depth_widths))}, against the lite widths' "
-              "float32 depth stage above:\n\n| image | float32 samples/s | slow-down | bfloat16 samples/s | slow-down |\n"
-              "| --- | ---: | ---: | ---: | ---: |")
-        print("\n".join(wide_rows))
 
 
 if __name__ == "__main__":

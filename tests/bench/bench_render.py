@@ -1,7 +1,6 @@
 """Rendering and collection timings on the default 820 m terrain, against baselines from the same run.
 
     .venv/bin/python tests/bench/bench_render.py [--poses 40] [--trajectories 10] [--workers 2]
-    .venv/bin/python tests/bench/bench_render.py --trajectories 20 --depth-views -2 4   # + the same with depth views
 
 Prints a markdown table of medians:
 
@@ -10,9 +9,7 @@ Prints a markdown table of medians:
   three images in three passes (RGB, depth, RGB) on the same model;
 - expert paths per minute (the ``lite`` budget per path, one process);
 - a measured ``lite`` collection of ``--trajectories`` paths with ``--workers`` processes, and the
-  1200-trajectory cost projected from it (trajectory time scales linearly: pairs are independent);
-  with ``--depth-views LOW HIGH`` the same collection again with ``DataConfig.depth_view_heights_m``
-  (one more render per sample), against the first.
+  1200-trajectory cost projected from it (trajectory time scales linearly: pairs are independent).
 
 The machine is shared by several engineers: read the numbers as upper bounds on the cost.
 """
@@ -133,12 +130,12 @@ def bench_expert(emap, n: int) -> tuple[str, str, str]:
             f"{per:.2f} s ({60 / per:.1f} paths/min)", f"{feasible}/{n} feasible")
 
 
-def bench_collection(emap, trajectories: int, workers: int, cfg=None) -> tuple[list[tuple[str, str, str]], float]:
-    """The collection's rows and its wall seconds."""
+def bench_collection(emap, trajectories: int, workers: int) -> list[tuple[str, str, str]]:
+    """The collection's rows."""
     from models.config import PRESETS
     from models.data.collect import collect
 
-    cfg = cfg or PRESETS["lite"]
+    cfg = PRESETS["lite"]
     root = tempfile.mkdtemp(prefix="noe-bench-collect-")
     t0, finished = time.perf_counter(), []
     try:
@@ -157,7 +154,7 @@ def bench_collection(emap, trajectories: int, workers: int, cfg=None) -> tuple[l
          f"{summary.skipped} pairs infeasible"),
         ("projected 1200-trajectory lite collection", f"{projected_h:.2f} h",
          f"startup + 1199 x {per:.1f} s, {workers} workers"),
-    ], summary.seconds
+    ]
 
 
 def main() -> None:
@@ -166,8 +163,6 @@ def main() -> None:
     parser.add_argument("--expert-pairs", type=int, default=4, help="pairs for the expert timing")
     parser.add_argument("--trajectories", type=int, default=10, help="trajectories of the measured collection")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--depth-views", type=float, nargs=2, metavar=("LOW", "HIGH"),
-                        help="also collect with depth views this far below/above the path")
     args = parser.parse_args()
 
     from terrains.io import default_terrain
@@ -178,19 +173,7 @@ def main() -> None:
     print("expert ...", file=sys.stderr)
     rows.append(bench_expert(emap, args.expert_pairs))
     print("collection ...", file=sys.stderr)
-    plain, plain_s = bench_collection(emap, args.trajectories, args.workers)
-    rows += plain
-    if args.depth_views:
-        from dataclasses import replace
-
-        from models.config import PRESETS
-
-        lite = PRESETS["lite"]
-        views = replace(lite, data=replace(lite.data, depth_view_heights_m=tuple(args.depth_views)))
-        print("collection with depth views ...", file=sys.stderr)
-        ((what, took, note), _), views_s = bench_collection(emap, args.trajectories, args.workers, views)
-        rows.append((f"{what}, depth views at {args.depth_views[0]:g}..{args.depth_views[1]:g} m", took,
-                     f"**{views_s / plain_s:.2f}x** the collection without them; {note}"))
+    rows += bench_collection(emap, args.trajectories, args.workers)
     print(f"Default terrain {emap.shape[1]}x{emap.shape[0]} nodes at {emap.resolution_m:g} m; "
           f"{os.cpu_count()} cores (shared).\n")
     print("| what | median | baseline / note |")

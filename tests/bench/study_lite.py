@@ -1,4 +1,4 @@
-"""The lite training study (issue 18): which lever makes ``ours`` fly lower than BC, measured alike.
+"""The lite training study: which lever makes ``ours`` fly lower than BC, measured alike.
 
     .venv/bin/python tests/bench/study_lite.py train ROW [ROW ...] [--method bc|ours]   # train a row's policies
     .venv/bin/python tests/bench/study_lite.py evaluate ROW [--set table1|seeds100|terrain7|dem|coast|dem_relief30]
@@ -6,8 +6,9 @@
     .venv/bin/python tests/bench/study_lite.py reproductions          # the lite reproductions per recipe: mean, range
     .venv/bin/python tests/bench/study_lite.py frontier --set seeds300 # every evaluated row: height lead against safety
 
-Every row trains on one deterministic dataset (``noe collect ... --expert-iterations 2000
---sample-step-m 2.5``, collected once: ``--data``), seen through a view that keeps its first
+The rows are data, ``tests/bench/recipes/*.toml`` (the format: ``recipes/levers.toml``'s header).
+Every row trains on one deterministic dataset (``noe collect ... --set data.expert_iterations=2000
+--set data.sample_step_m=2.5``, collected once: ``--data``), seen through a view that keeps its first
 ``trajectories`` paths and every ``thin``-th sample of each (thin 4 = the paper's one sample every
 10 m), and is evaluated by ``noe evaluate``'s library function on the same pairs with the
 expert's answers cached (``--expert-cache``), so a row costs only its training and the policies'
@@ -36,12 +37,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from models.config import NoeConfig, TrainConfig, preset  # noqa: E402
+from models.config_overrides import merged, read_table, updated  # noqa: E402
 from models.policy import network  # noqa: E402,F401  torchvision before any GL context
+
+RECIPES = Path(__file__).resolve().with_name("recipes")
+"""The study's rows as data: ``base.toml`` under every row, then one file per chapter of the study."""
+RECIPE_FILES = ("levers", "expectile", "paths", "terrains")
+"""In the order the tables list the rows."""
 
 
 @dataclass(frozen=True)
 class Row:
-    """One variant of the study."""
+    """One variant of the study (a table of ``recipes/*.toml``)."""
 
     label: str
     """What changes against its parent, as the table shows it."""
@@ -49,10 +56,8 @@ class Row:
     """Expert paths of the dataset used (its first ones)."""
     thin: int = 2
     """Keep every thin-th sample of a path (the dataset has one every 2.5 m: 2 = every 5 m)."""
-    train: dict[str, Any] = field(default_factory=dict)
-    """TrainConfig fields changed from the lite preset."""
-    policy: dict[str, Any] = field(default_factory=dict)
-    """PolicyConfig fields changed from the lite preset."""
+    tables: dict[str, Any] = field(default_factory=dict)
+    """Its ``train`` and ``policy`` tables, put over ``base.toml`` (``models.config_overrides``)."""
     bc_from: str | None = None
     """Row whose BC this row shares (its change concerns ours only)."""
     depth_from: str | None = None
@@ -63,115 +68,27 @@ class Row:
     """A whole dataset to train on as it is (a reproduction's, so that its BC and depth stage can be
     shared), or several of other terrains trained as one; None: the study dataset's view
     (``trajectories``, ``thin``)."""
+    trained_at: str | None = None
+    """The last commit that can train the row, when its lever has left noe since (evaluating and
+    tabulating its checkpoints still work here)."""
 
 
-BASE_TRAIN = TrainConfig(epochs=30, lr=1e-3)
-"""The lite training configuration before this study; every row changes it explicitly."""
-JOINT = {"epochs": 10}
-STAGED = {"depth_epochs": 15, "epochs": 10, "stop_gradient_xy": True}
-ROWS: dict[str, Row] = {
-    "shipped": Row("shipped before this study (200 paths on a time budget, 10 m samples, 30 epochs joint)",
-                   checkpoints="runs/shipped-8ab3c70"),  # git show 8ab3c70:models/checkpoints/{bc,ours}.pt
-    "probe_depth": Row("probe: depth stage alone on 120 paths", trajectories=120, train={"depth_epochs": 6, "epochs": 1}),
-    "joint": Row("paper's lite recipe: joint training, terrain lookup moves x, y, dz_des 6 m", train=JOINT),
-    "sg": Row("+ stop-gradient on x, y in L_elevation, L_terrain", train={**JOINT, "stop_gradient_xy": True},
-              bc_from="joint"),
-    "depth": Row("+ depth stage (15 epochs of L_depth), then frozen", train=STAGED),
-    "depth_nosg": Row("depth stage, without the stop-gradient", train={**STAGED, "stop_gradient_xy": False},
-                      bc_from="depth", depth_from="depth"),
-    "dz4": Row("+ dz_des 4 m", train={**STAGED, "dz_des_m": 4.0}, bc_from="depth", depth_from="depth"),
-    "dz3": Row("+ dz_des 3 m", train={**STAGED, "dz_des_m": 3.0}, bc_from="depth", depth_from="depth"),
-    "seg4": Row("+ L_terrain inside the segments (4 points each), dz_des 4 m",
-                train={**STAGED, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}, bc_from="depth",
-                depth_from="depth"),
-    "seg3": Row("+ L_terrain inside the segments (4 points each), dz_des 3 m",
-                train={**STAGED, "dz_des_m": 3.0, "terrain_samples_per_segment": 4}, bc_from="depth",
-                depth_from="depth"),
-    "seg4_txy": Row("seg4, but L_terrain may move x, y (L_elevation still z only)",
-                    train={**STAGED, "dz_des_m": 4.0, "terrain_samples_per_segment": 4, "terrain_moves_xy": True},
-                    bc_from="depth", depth_from="depth"),
-    "ep20": Row("seg4 + 20 joint epochs (bc too)", train={**STAGED, "dz_des_m": 4.0,
-                                                           "terrain_samples_per_segment": 4, "epochs": 20},
-                depth_from="depth"),
-    "aug": Row("+ colour jitter 0.2, pose noise 0.02 rad", train={**STAGED, "colour_jitter": 0.2,
-                                                                   "pose_noise_rad": 0.02}, depth_from="depth"),
-}
+def load_rows() -> dict[str, Row]:
+    """Every row of the recipe files, in their order."""
+    rows: dict[str, Row] = {}
+    for name in RECIPE_FILES:
+        for row, raw in read_table(RECIPES / f"{name}.toml").items():
+            tables = {section: raw.pop(section) for section in ("train", "policy") if section in raw}
+            data = raw.pop("data", None)
+            rows[row] = Row(**raw, tables=tables, data=tuple(data) if isinstance(data, list) else data)
+    return rows
+
+
+ROWS = load_rows()
 REPRODUCTIONS = ("lite0", "lite1", "lite2")
-"""``noe reproduce --preset lite --trajectories 300 --run-seed N --out runs/repro/seedN`` for N = 0, 1, 2:
-the recipe of 2026-12-18 (300 paths; the preset has 1,200 since 2026-12-20), three independent runs
-(collection and training seeded by N)."""
-ROWS |= {name: Row(f"noe reproduce --preset lite --trajectories 300 --run-seed {n}", checkpoints=f"runs/repro/seed{n}")
-         for n, name in enumerate(REPRODUCTIONS)}
-LITE = {"epochs": 20, "depth_epochs": 15, "stop_gradient_xy": True, "dz_des_m": 4.0, "terrain_samples_per_segment": 4}
-"""The lite preset's training until 2026-12-21, as a row's change from ``BASE_TRAIN`` (the rows that
-use it keep meaning what they measured; the preset now is steep4_r3's: ``LITE`` + the radius)."""
-REPRO_DATA = "runs/repro/seed0/dataset"
-"""Run seed 0's dataset (``noe reproduce --preset lite --trajectories 300 --run-seed 0``: 300 paths, a sample every 5 m)."""
-STEEP4_DATA = ("runs/repro/t1200full/dataset", "runs/steep/data_steep4")
-"""The shipped run's 1,200 paths and 600 on the steep generated terrain (docs/evaluation.md)."""
-
-
-def on_steep4(label: str, **train: Any) -> Row:
-    """A row that changes only ours' loss on steep4's data: steep4's BC and depth stage."""
-    return Row(f"{label} (ours only; steep4's BC and depth stage)", train={**LITE, **train}, data=STEEP4_DATA,
-               bc_from="steep4", depth_from="steep4")
-
-
-ROWS |= {
-    "lite0b": Row("the lite recipe trained again on run seed 0's dataset (the baseline of the rows below)",
-                  train=LITE, data=REPRO_DATA),
-    "below4": Row("lite0b + L_elevation counts waypoints below dz_des 4x (expectile 0.8)",
-                  train={**LITE, "elevation_below_weight": 4.0}, data=REPRO_DATA, bc_from="lite0b",
-                  depth_from="lite0b"),
-    "below4_dz25": Row("lite0b + below 4x, dz_des 2.5 m", train={**LITE, "elevation_below_weight": 4.0, "dz_des_m": 2.5},
-                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
-    "below4_dz15": Row("lite0b + below 4x, dz_des 1.5 m", train={**LITE, "elevation_below_weight": 4.0, "dz_des_m": 1.5},
-                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
-    "below9_dz15": Row("lite0b + below 9x (expectile 0.9), dz_des 1.5 m",
-                       train={**LITE, "elevation_below_weight": 9.0, "dz_des_m": 1.5},
-                       data=REPRO_DATA, bc_from="lite0b", depth_from="lite0b"),
-    "lite0_quadtree": Row("the shipped checkpoints (lite0) on images of the quadtree scene (issue 13)",
-                          checkpoints="runs/repro/seed0"),
-    "traj1200": Row("noe reproduce --preset lite --trajectories 1200 --depth-epochs 4 --epochs 5 "
-                    "(4x the paths at the lite preset's training steps)", checkpoints="runs/repro/traj1200"),
-    "traj1200_full": Row("noe reproduce --preset lite --trajectories 1200 (traj1200's paths, the preset's 15 + 20 "
-                         "epochs)", checkpoints="runs/repro/t1200full"),
-    "traj1200_dz3": Row("traj1200_full + dz_des 3 m (ours only; its BC and depth stage)", train={**LITE, "dz_des_m": 3.0},
-                        data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
-    "lite1_1200": Row("noe reproduce --preset lite --run-seed 1 (the 1,200-path preset, an independent run)",
-                      checkpoints="runs/repro/seed1_1200"),
-    "lite2_1200": Row("noe reproduce --preset lite --run-seed 2 (the 1,200-path preset, a third independent run)",
-                      checkpoints="runs/repro/seed2_1200"),
-    "lite1_steep": Row("noe reproduce --preset lite --run-seed 1 (the preset since 2026-12-21: + 600 paths on a steep "
-                       "terrain, clearance radius 3 m, dz_des 2.5 m; run seed 0 is steep4_r3)",
-                       checkpoints="runs/repro/seed1_steep"),
-    "lite2_steep": Row("noe reproduce --preset lite --run-seed 2 (the preset since 2026-12-21, a third independent run)",
-                       checkpoints="runs/repro/seed2_steep"),
-    "lite3_steep": Row("noe reproduce --preset lite --run-seed 3 (the preset since 2026-12-21, a fourth run, timed in "
-                       "one piece from an empty run directory)", checkpoints="runs/repro/seed3_steep"),
-    "multi3": Row("traj1200_full's paths + 400 on generated terrain seed 3 + 400 on a real coast DEM, trained as one",
-                  train=LITE, data=("runs/repro/t1200full/dataset", "runs/multi/data_terrain3", "runs/multi/data_coast")),
-    "steep4": Row("traj1200_full's paths + 600 on a steep generated terrain (seed 4, 140 m relief, mean slope 30.6 deg "
-                  "like the real DEM's 31.4), trained as one", train=LITE, data=STEEP4_DATA),
-    "steep4_r5": on_steep4("steep4 + clearance radius 5 m, dz_des 2.5 m: L_elevation, L_terrain clear the highest "
-                           "ground within 5 m (on the default terrain 1.6 m above the ground under the waypoint on "
-                           "average, on the DEM 3.1 m)", clearance_radius_m=5.0, dz_des_m=2.5),
-    "steep4_r5_dz15": on_steep4("steep4_r5 at dz_des 1.5 m", clearance_radius_m=5.0, dz_des_m=1.5),
-    "steep4_r3": on_steep4("steep4_r5 with a clearance radius of 3 m", clearance_radius_m=3.0, dz_des_m=2.5),
-    "steep4_wd": Row("steep4_r3's recipe with a depth branch of twice the widths (32-256) and training in bfloat16 "
-                     "(its own BC and depth stage)", train={**LITE, "clearance_radius_m": 3.0, "dz_des_m": 2.5,
-                                                           "precision": "bfloat16"},
-                     policy={"depth_widths": (32, 64, 128, 256)}, data=STEEP4_DATA),
-    "steep4_wd_dz15": Row("steep4_wd at dz_des 1.5 m (ours only; steep4_wd's BC and depth stage)",
-                          train={**LITE, "clearance_radius_m": 3.0, "dz_des_m": 1.5, "precision": "bfloat16"},
-                          policy={"depth_widths": (32, 64, 128, 256)}, data=STEEP4_DATA, bc_from="steep4_wd",
-                          depth_from="steep4_wd"),
-    "steep4_r4_dz2": on_steep4("steep4 + clearance radius 4 m, dz_des 2 m (between steep4_r3 and steep4_r5_dz15)",
-                               clearance_radius_m=4.0, dz_des_m=2.0),
-    "r5": Row("traj1200_full + clearance radius 5 m, dz_des 2.5 m (the default terrain's paths only; ours only, "
-              "traj1200_full's BC and depth stage)", train={**LITE, "clearance_radius_m": 5.0, "dz_des_m": 2.5},
-              data="runs/repro/t1200full/dataset", bc_from="traj1200_full", depth_from="traj1200_full"),
-}
+"""``noe reproduce --preset lite --set data.trajectories=300 --run-seed N --out runs/repro/seedN`` for
+N = 0, 1, 2: the recipe of 2026-12-18 (300 paths; the preset has 1,200 since 2026-12-20), three
+independent runs (collection and training seeded by N)."""
 
 
 def data_view(root: Path, trajectories: int, thin: int):
@@ -207,8 +124,10 @@ def data_view(root: Path, trajectories: int, thin: int):
 
 
 def row_config(view, row: Row) -> NoeConfig:
-    return replace(view.config, preset="lite", policy=replace(preset("lite").policy, **row.policy),
-                   train=replace(BASE_TRAIN, **row.train))
+    """The dataset's camera, expert and data; the lite network and the default training, with
+    ``base.toml`` and the row's tables put in."""
+    start = replace(view.config, preset="lite", policy=preset("lite").policy, train=TrainConfig())
+    return updated(start, merged([read_table(RECIPES / "base.toml"), row.tables]))
 
 
 def bc_checkpoint(name: str, args: argparse.Namespace) -> Path:
@@ -223,6 +142,8 @@ def train_row(name: str, args: argparse.Namespace) -> None:
     from models.policy.training import fit
 
     row = ROWS[name]
+    if row.trained_at:
+        raise SystemExit(f"row {name} uses a lever noe no longer has: train it at commit {row.trained_at}")
     data = (row.data,) if isinstance(row.data, str) else row.data
     view = training_dataset(data) if data else data_view(args.data, row.trajectories, row.thin)
     config = row_config(view, row)
