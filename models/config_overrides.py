@@ -114,7 +114,7 @@ def describe(kind: Any) -> str:
         return "one of " + ", ".join(repr(a) for a in args)
     if origin is tuple:
         count = "any number of" if args[-1:] == (Ellipsis,) else str(len(args))
-        return f"{count} values, each {describe(args[0])} (e.g. 1,2,3)"
+        return f"{count} comma-separated values, each {describe(args[0])}"
     return {bool: "true or false", int: "an integer", float: "a finite number", str: "a string"}.get(kind, repr(kind))
 
 

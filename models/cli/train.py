@@ -11,11 +11,13 @@ onnxruntime, copy it without its training state for shipping.
 ``train`` writes the checkpoint after every epoch, and beside it ``ours.losses.csv`` and
 ``ours.losses.png``; ``--resume`` continues the checkpoint at ``--out``. The preset defaults to
 the dataset's; ``--set`` and ``--config`` change its policy and train sections
-(``models.config_overrides``; the camera, expert and data sections are the dataset's). ``export-onnx`` writes ``X.onnx`` beside ``X.pt`` unless ``--out`` says otherwise;
-after retraining the shipped checkpoints, run it with no arguments so that a torch-free server
-serves the new ones (``models.policy.onnx_cache``). On a machine shared with other jobs, ``--threads 1`` avoids OpenMP threads
-waiting on each other (measured at load 4 on 2 cores: 102 samples/s with one thread, 6 with two). Multi-GPU: ``torchrun --standalone --nproc_per_node=N -m noe train ...``
-(see ``models.policy.training``).
+(``models.config_overrides``; the camera, expert and data sections are the dataset's).
+``export-onnx`` writes ``X.onnx`` beside ``X.pt`` unless ``--out`` says otherwise; after retraining
+the shipped checkpoints, run it with no arguments so that a torch-free server serves the new ones
+(``models.policy.onnx_cache``). On a machine shared with other jobs, ``--threads 1`` avoids OpenMP
+threads waiting on each other (measured at load 4 on 2 cores: 102 samples/s with one thread, 6
+with two). Multi-GPU: ``torchrun --standalone --nproc_per_node=N -m noe train ...`` (see
+``models.policy.training``).
 """
 
 from __future__ import annotations

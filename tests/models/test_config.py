@@ -81,7 +81,7 @@ def test_set_types_each_value_by_its_field(assignment, where, value):
     ("train.stop_gradient_xy=yes", "train.stop_gradient_xy expects true or false, got 'yes'"),
     ("train.dz_des_m=nan", "train.dz_des_m expects a finite number, got nan"),
     ("train.precision=float16", "train.precision expects one of 'float32', 'bfloat16', got 'float16'"),
-    ("policy.widths=8,16,32", "policy.widths expects 4 values, each an integer"),
+    ("policy.widths=8,16,32", "policy.widths expects 4 comma-separated values, each an integer"),
     ("data.sample_step_m=fast", "data.sample_step_m expects a finite number or none, got 'fast'"),
     ("train.loss_weights=3", "train.loss_weights is a section"),
     ("train.epoch=3", "unknown configuration field train.epoch: TrainConfig has epochs, batch_size"),
