@@ -330,6 +330,9 @@ def load_preset(name: str) -> NoeConfig:
     return updated(base, table)
 
 
+TABLE_1_EXPERT_TIME_S = 10.0
+"""The expert's budget a pair that README's Table 1 was made with: ``noe evaluate``'s default."""
+
 PRESETS: dict[str, NoeConfig] = {name: load_preset(name) for name in get_args(PresetName)}
 """The presets by name, read once at import."""
 

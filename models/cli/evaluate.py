@@ -26,15 +26,13 @@ from pathlib import Path
 
 from terrains.errors import NoeError
 
-from ..config import ExpertConfig
+from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..config_overrides import add_config_arguments
 from .collect import add_cluster_argument
 
 EVALUATE_SECTIONS = ("expert",)
 """The policies plan with their checkpoints' configuration; the expert's may change."""
 REPRODUCE_SECTIONS = ("camera", "expert", "data", "policy", "train")
-TABLE_1_EXPERT_TIME_S = 10.0
-"""The expert's budget per pair of README's Table 1: RRT* on a 50-100 m pair has converged by then."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 
-from ..config import ExpertConfig
+from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..flight import RolloutConfig
 from ..path import json_safe
 from .exposure import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
@@ -301,7 +301,7 @@ def write_results(out_dir: Path, doc: dict[str, Any]) -> tuple[Path, Path]:
 
 
 def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path, *, pairs: int = 20,
-                    seed: int = 0, expert_time_s: float = 45.0, guards: tuple[str, ...] = (),
+                    seed: int = 0, expert_time_s: float = TABLE_1_EXPERT_TIME_S, guards: tuple[str, ...] = (),
                     rollout: RolloutConfig | None = None, expert_config: ExpertConfig | None = None,
                     distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
