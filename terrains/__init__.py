@@ -12,6 +12,7 @@ from .collision import CollisionCost as CollisionCost
 from .elevation_map import ElevationMap as ElevationMap
 from .elevation_map import TerrainError as TerrainError
 from .errors import NoeError as NoeError
+from .errors import Refusal as Refusal
 from .exposure import Exposure as Exposure
 from .exposure import path_exposure as path_exposure
 from .generation import DEFAULT_SEED as DEFAULT_SEED

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from terrains.atomic import atomic_write_bytes
-from terrains.errors import NoeError
+from terrains.errors import NoeError, Refusal
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -103,8 +103,8 @@ def check_request(planner: Any, start: Any, goal: Any) -> None:
     """Refuse at once what no budget can fix: an end outside the map, under the terrain or outside
     the layers (:meth:`ExpertPlanner.resolve`), or start and goal closer than the goal tolerance."""
     resolved = planner.resolve(start, goal)
-    if isinstance(resolved, str):
-        raise NoeError(resolved)
+    if isinstance(resolved, Refusal):
+        raise resolved.error()
     (sx, sy, *_), (gx, gy, *_) = resolved
     apart = math.hypot(gx - sx, gy - sy)
     if apart < planner.config.goal_tolerance_m:

@@ -37,7 +37,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from terrains.elevation_map import ElevationMap
-from terrains.errors import NoeError
+from terrains.errors import NoeError, Refusal
 from terrains.layers import ElevationLayers
 from terrains.observers import Observer, check_observers
 
@@ -105,7 +105,7 @@ class ExpertPlanner:
 
     # -- requests ---------------------------------------------------------------------------
 
-    def resolve(self, start: PoseLike, goal: PoseLike) -> tuple[State, State] | str:
+    def resolve(self, start: PoseLike, goal: PoseLike) -> tuple[State, State] | Refusal:
         """Full start and goal states, or the reason the request cannot be flown."""
         sx, sy = _number(start.x, "start x"), _number(start.y, "start y")
         gx, gy = _number(goal.x, "goal x"), _number(goal.y, "goal y")
@@ -114,16 +114,16 @@ class ExpertPlanner:
         for what, pose, x, y in (("start", start, sx, sy), ("goal", goal, gx, gy)):
             if not self.emap.contains(x, y):
                 w, h = self.emap.size_m
-                return f"{what} ({x:.1f}, {y:.1f}) is outside the map (0..{w:.0f} m, 0..{h:.0f} m)"
+                return Refusal(f"{what} ({x:.1f}, {y:.1f}) is outside the map (0..{w:.0f} m, 0..{h:.0f} m)")
             lo, hi = float(self.layers.lower.elevation(x, y)), float(self.layers.upper.elevation(x, y))
             z = 0.5 * (lo + hi) if getattr(pose, "z", None) is None else _number(pose.z, f"{what} z")
             yaw = toward if getattr(pose, "yaw", None) is None else _number(pose.yaw, f"{what} yaw")
             ground = float(self.emap.elevation(x, y))
             if z < ground:
-                return f"{what} z = {z:.1f} m is under the terrain ({ground:.1f} m) at ({x:.1f}, {y:.1f})"
+                return Refusal(f"{what} z = {z:.1f} m is under the terrain ({ground:.1f} m) at ({x:.1f}, {y:.1f})")
             if not lo + PLANNING_MARGIN_M <= z <= hi - PLANNING_MARGIN_M:
-                return (f"{what} z = {z:.1f} m is outside the elevation layers "
-                        f"({lo:.1f}..{hi:.1f} m) at ({x:.1f}, {y:.1f})")
+                return Refusal(f"{what} z = {z:.1f} m is outside the elevation layers "
+                               f"({lo:.1f}..{hi:.1f} m) at ({x:.1f}, {y:.1f})")
             states.append((x, y, z, yaw))
         return states[0], states[1]
 
@@ -154,8 +154,8 @@ class ExpertPlanner:
         observers = check_observers(self.emap, observers)
         t0 = time.perf_counter()
         resolved = self.resolve(start, goal)
-        if isinstance(resolved, str):
-            return PlannedPath.infeasible(self.name, resolved, time.perf_counter() - t0)
+        if isinstance(resolved, Refusal):
+            return PlannedPath.infeasible(self.name, resolved.reason, time.perf_counter() - t0)
         _seed_ompl(seed)
         problem = self._problem(*resolved, observers)
         setup, planner = problem.setup, problem.planner

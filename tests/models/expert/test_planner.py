@@ -13,7 +13,7 @@ from models.expert.objective import noe_path_cost
 from models.expert.planner import ExpertPlanner
 from models.expert.verification import verify_path
 from models.path import Waypoint
-from terrains import ElevationMap, NoeError
+from terrains import ElevationMap, NoeError, Refusal
 from terrains.camera import euler_from_quaternion
 
 BUDGET_S = 20.0
@@ -125,9 +125,18 @@ def test_a_cliff_too_steep_to_climb_is_infeasible() -> None:
     (Waypoint(10, 10, 3.0), Waypoint(50, 50), "start z = 3.0 m is outside the elevation layers"),
 ])
 def test_requests_that_cannot_be_flown_say_why(hills_planner, start, goal, words) -> None:
+    refusal = hills_planner.resolve(start, goal)
+    assert isinstance(refusal, Refusal) and words in refusal.reason
+    assert isinstance(refusal.error(), NoeError) and str(refusal.error()) == refusal.reason
     path = hills_planner.plan(start, goal, time_s=1.0)
     assert not path.feasible
-    assert words in path.reason
+    assert path.reason == refusal.reason
+
+
+def test_a_request_that_can_be_flown_resolves_to_states(hills_planner) -> None:
+    start, goal = hills_planner.resolve(Waypoint(10, 10), Waypoint(50, 50, yaw=0.5))
+    assert start[:2] == (10, 10) and start[2] == pytest.approx(float(hills_planner.layers.middle(10, 10)))
+    assert start[3] == pytest.approx(math.pi / 4) and goal[3] == 0.5  # toward the goal unless given
 
 
 class _Pose:
