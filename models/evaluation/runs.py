@@ -33,7 +33,7 @@ from .metrics import EvaluationPair, PairResult, depth_metrics, result_for
 if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
 
-    from ..flight import Guard, RolloutConfig
+    from ..flight import GuardName, RolloutConfig
     from ..policy.inference import PolicyPlan, PolicyPlanner
 
 
@@ -166,7 +166,7 @@ def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap
 
 
 def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
-                    pairs: list[EvaluationPair], expert: ExpertConfig, guard: Guard, *,
+                    pairs: list[EvaluationPair], expert: ExpertConfig, guard: GuardName, *,
                     config: RolloutConfig | None = None,
                     progress: Callable[[], object] | None = None) -> list[PairResult]:
     """A policy flown closed loop on every pair: the receding-horizon rollout of ``models.flight``

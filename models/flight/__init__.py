@@ -2,8 +2,9 @@
 
 - ``rollout`` — :class:`Rollout`: plan, guard, make flyable, commit part, verify, re-plan, until
   the goal; the one routine behind server plans, server flights and ``noe evaluate --receding-horizon``;
-- ``guard`` — the ``onboard`` (map-free: the policy's predicted terrain and costs) and ``map``
-  (the expert's band) guards, and :class:`Repairs`, what they changed;
+- ``guard`` — the ``none``, ``onboard`` (map-free: the policy's predicted terrain and costs) and
+  ``map`` (the expert's band) guards (:func:`make_guard` by name), and :class:`Repairs`, what they
+  changed; ``predicted_terrain`` — what the onboard guard knows of the ground on one flight;
 - ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's,
   and the holding circle a flight falls back on.
 
@@ -15,7 +16,12 @@ from .flyable import flyable_path as flyable_path
 from .flyable import holding_circle as holding_circle
 from .guard import GUARDS as GUARDS
 from .guard import Guard as Guard
+from .guard import GuardName as GuardName
+from .guard import MapGuard as MapGuard
+from .guard import OnboardGuard as OnboardGuard
 from .guard import Repairs as Repairs
+from .guard import make_guard as make_guard
+from .predicted_terrain import PredictedTerrain as PredictedTerrain
 from .rollout import PlanAt as PlanAt
 from .rollout import Rollout as Rollout
 from .rollout import RolloutConfig as RolloutConfig

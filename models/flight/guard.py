@@ -1,17 +1,20 @@
 """The guard around a learned plan: lift (or lower) it where it would fly too low, before it is flown.
 
-Two layers, chosen per request (``Guard``), after the shape PEERS.md describes for gatekeeper and
-FaSTrack: keep the fast planner, check its plan, repair it, or fall back.
+Three strategies, chosen per request by name (:data:`GuardName`, :func:`make_guard`), each owning
+its mode choice, its floor and ceiling, and whether it repairs the plan at all. The shape is that
+of gatekeeper (Agrawal and Panagou, arXiv 2211.14361) and FaSTrack (Herbert et al., arXiv
+1703.07373): keep the fast planner, check its plan, repair it, or fall back.
 
-- ``onboard`` — what a vehicle without a map can do, from the policy's own outputs: among the
-  modes the policy predicts clear of its own predicted ground, fly the one with the lowest predicted
-  collision cost (the policy's own rule otherwise); lift every waypoint, and every point between
-  two waypoints, to at least ``clearance_m`` above the *predicted* terrain elevation. Between two
-  waypoints the floor is the higher of their two predictions: the terrain between them is unknown.
-- ``map`` — the server holds the map: keep every waypoint, and every 0.15 m sample of the flyable
-  path between them, inside the expert's band ``[Elevation_min, Elevation_max]`` (``margin_m``
-  inside it), as the expert itself flies.
-- ``none`` — the policy's waypoints as they are.
+- ``onboard`` (:class:`OnboardGuard`) — what a vehicle without a map can do, from the policy's own
+  outputs: among the modes the policy predicts clear of its own predicted ground, fly the one with
+  the lowest predicted collision cost (the policy's own rule otherwise); lift every waypoint, and
+  every point between two waypoints, to at least ``clearance_m`` above the *predicted* terrain
+  elevation. Between two waypoints the floor is the higher of their two predictions: the terrain
+  between them is unknown.
+- ``map`` (:class:`MapGuard`) — the server holds the map: keep every waypoint, and every 0.15 m
+  sample of the flyable path between them, inside the expert's band ``[Elevation_min,
+  Elevation_max]`` (``margin_m`` inside it), as the expert itself flies.
+- ``none`` (:class:`Guard`) — the policy's waypoints as they are.
 
 Lifting keeps the Dubins airplane's climb limit: :func:`fit_profile` returns the smallest change of
 the altitude profile that puts it above the floor (and, where possible, under the ceiling) with a
@@ -21,19 +24,25 @@ the goal) pinned. The horizontal curve is untouched, so its turn radius is too.
 
 from __future__ import annotations
 
-import math
 import typing
 from dataclasses import dataclass, fields
-from typing import Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 
-from terrains.camera import CameraConfig, camera_rays
+from terrains.elevation_map import ElevationMap
+from terrains.errors import NoeError, Refusal
 from terrains.layers import ElevationLayers
 
-Guard = Literal["none", "onboard", "map"]
+from .predicted_terrain import PredictedTerrain
+
+if TYPE_CHECKING:
+    from ..policy.inference import PolicyPlan
+    from .flyable import FlyablePath
+
+GuardName = Literal["none", "onboard", "map"]
 """Which guard runs around a policy's plan."""
-GUARDS: tuple[str, ...] = typing.get_args(Guard)
+GUARDS: tuple[GuardName, ...] = typing.get_args(GuardName)
 
 CHANGE_EPS_M = 0.01
 """A plan whose flown part moved by more than this anywhere counts as changed by the guard."""
@@ -77,6 +86,146 @@ class Repairs:
         return self.height_added_m2 / self.flown_m if self.flown_m > 0 else 0.0
 
 
+Band = tuple[np.ndarray, np.ndarray]
+"""(floor, ceiling) altitudes at a set of points."""
+
+
+class Guard:
+    """The ``none`` guard, and what every guard answers: which mode is flown, whether the plan is
+    repaired, and the band (floor and ceiling) a repaired plan is fitted into. One instance serves
+    every flight of a rollout; what a guard learns on one flight lives in that flight's
+    :class:`PredictedTerrain`."""
+
+    name: ClassVar[GuardName] = "none"
+    repairs: ClassVar[bool] = False
+    """Whether the plan is made flyable (Owen curves) inside the guard's band. A repairing guard
+    answers for its plans: an unsafe step ends the rollout. Unrepaired, the policy's own polyline is
+    flown, and only a crash ends it."""
+
+    def refuse_goal(self, goal: np.ndarray) -> Refusal | None:
+        """Why no flight under this guard can end at ``goal`` (on the map, above the terrain); None if one can."""
+        return None
+
+    def choose(self, plan: PolicyPlan, position: np.ndarray, facing_yaw: float,
+               memory: PredictedTerrain) -> tuple[int, np.ndarray, PredictedTerrain | None]:
+        """The mode flown, the ground predicted under every waypoint of every mode (M, N_T), and
+        what the guard knows of the terrain between waypoints (None: nothing): the policy's own
+        lowest-cost mode and predicted elevations."""
+        return plan.chosen, plan.elevations, None
+
+    def waypoint_band(self, points: np.ndarray, predicted: np.ndarray | None,
+                      final: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(keep, floor, ceiling): which of the pose and waypoints (K, 3) are kept, and the band of
+        the kept waypoints after the pose. ``predicted`` is the ground under each waypoint (None
+        without a plan); with ``final`` the last point is the goal, which has no prediction."""
+        n = len(points) - 1
+        return np.ones(len(points), dtype=bool), np.full(n, -np.inf), np.full(n, np.inf)
+
+    def sample_band(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None) -> Band:
+        """The band at every sample of the flyable curve through the kept waypoints, whose floors
+        (after the pose) are ``waypoint_floor``; ``terrain`` is what :meth:`choose` returned."""
+        n = len(fly.positions)
+        return np.full(n, -np.inf), np.full(n, np.inf)
+
+
+@dataclass(frozen=True, eq=False)
+class OnboardGuard(Guard):
+    """No map: the floor is ``clearance_m`` (plus a margin growing with range) over the ground the
+    policy predicted, fused over the flight; among the modes predicted clear of it, the lowest cost."""
+
+    clearance_m: float
+    """Clearance kept over the predicted ground (the lower layer's)."""
+    margin_per_m: float
+    """Added clearance per metre from where the plan was made: the predictions get worse with range."""
+    fov_deg: float
+    """Vertical field of view of the policy's forward camera, whose predicted depth it reads."""
+    name: ClassVar[GuardName] = "onboard"
+    repairs: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        for f in ("clearance_m", "margin_per_m"):
+            if not getattr(self, f) >= 0:
+                raise NoeError(f"OnboardGuard.{f} must be non-negative, got {getattr(self, f)!r}")
+        if not 0 < self.fov_deg < 180:
+            raise NoeError(f"OnboardGuard.fov_deg must be in (0, 180), got {self.fov_deg!r}")
+
+    def choose(self, plan: PolicyPlan, position: np.ndarray, facing_yaw: float,
+               memory: PredictedTerrain) -> tuple[int, np.ndarray, PredictedTerrain | None]:
+        memory.add_depth(plan.depth_m, position, facing_yaw, self.fov_deg)
+        memory.add_points(np.concatenate([plan.modes[..., :2], plan.elevations[..., None]], axis=-1))
+        ground = memory.ground(plan.modes[..., :2].reshape(-1, 2)).reshape(plan.elevations.shape)
+        return choose_mode(plan.modes, plan.costs, ground), ground, memory
+
+    def waypoint_band(self, points: np.ndarray, predicted: np.ndarray | None,
+                      final: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if predicted is None:  # the last few metres to the goal, flown without a plan
+            return super().waypoint_band(points, predicted, final)
+        ground = np.append(predicted, predicted[-1]) if final else predicted
+        floor = np.asarray(ground, dtype=np.float64) + self.clearance(points[1:], points[0])
+        return np.ones(len(points), dtype=bool), floor, np.full_like(floor, np.inf)
+
+    def sample_band(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None) -> Band:
+        """Between two waypoints the higher of their floors, and over what the flight has predicted."""
+        p = fly.positions
+        kept_floor = np.concatenate([[-np.inf], waypoint_floor])[fly.kept]
+        seg = np.minimum(np.floor(fly.segment).astype(int), len(fly.kept) - 2)
+        floor = np.maximum(kept_floor[seg], kept_floor[seg + 1])
+        if terrain is not None:
+            floor = np.maximum(floor, terrain.ground(p[:, :2]) + self.clearance(p, p[0]))
+        return floor, np.full(len(p), np.inf)
+
+    def clearance(self, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """Clearance over the predicted ground at each point (N, 3) of a plan made at ``origin``."""
+        distance = np.hypot(points[:, 0] - origin[0], points[:, 1] - origin[1])
+        return self.clearance_m + self.margin_per_m * distance
+
+
+@dataclass(frozen=True, eq=False)
+class MapGuard(Guard):
+    """The map: waypoints off it are dropped, the rest and every sample kept inside the expert's band."""
+
+    emap: ElevationMap
+    """The map the vehicle flies over."""
+    layers: ElevationLayers
+    """The expert's elevation layers over it."""
+    margin_m: float
+    """Kept this far inside the band, so the exact dense check still passes."""
+    name: ClassVar[GuardName] = "map"
+    repairs: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        if not self.margin_m >= 0:
+            raise NoeError(f"MapGuard.margin_m must be non-negative, got {self.margin_m!r}")
+
+    def refuse_goal(self, goal: np.ndarray) -> Refusal | None:
+        lo, hi = (float(v[0]) for v in band(self.layers, goal[None, :2], 0.0))
+        if lo <= goal[2] <= hi:
+            return None
+        return Refusal(f"the goal z = {goal[2]:.1f} m is outside the elevation layers ({lo:.1f}..{hi:.1f} m) "
+                       "that the map guard keeps to")
+
+    def waypoint_band(self, points: np.ndarray, predicted: np.ndarray | None,
+                      final: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        inside = np.asarray(self.emap.contains(points[:, 0], points[:, 1]), dtype=bool)
+        inside[0] = True  # the pose is where the vehicle is
+        return (inside, *band(self.layers, points[inside][1:, :2], self.margin_m))
+
+    def sample_band(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None) -> Band:
+        return band(self.layers, fly.positions[:, :2], self.margin_m)
+
+
+def make_guard(name: str, *, emap: ElevationMap, layers: ElevationLayers, clearance_m: float,
+               band_margin_m: float, onboard_margin_per_m: float, fov_deg: float) -> Guard:
+    """The guard called ``name`` (one of :data:`GUARDS`) over a map and its layers."""
+    if name == "map":
+        return MapGuard(emap, layers, band_margin_m)
+    if name == "onboard":
+        return OnboardGuard(clearance_m, onboard_margin_per_m, fov_deg)
+    if name == "none":
+        return Guard()
+    raise NoeError(f"guard must be one of {', '.join(GUARDS)}, got {name!r}")
+
+
 def choose_mode(modes: np.ndarray, costs: np.ndarray, predicted_ground: np.ndarray) -> int:
     """The onboard guard's mode: the lowest predicted cost among the modes predicted clear of the
     predicted ground at every waypoint, or the lowest cost of all when none is."""
@@ -85,77 +234,7 @@ def choose_mode(modes: np.ndarray, costs: np.ndarray, predicted_ground: np.ndarr
     return int(candidates[np.argmin(costs[candidates])])
 
 
-class PredictedTerrain:
-    """The terrain as the policy has predicted it so far on one flight: the highest predicted
-    surface point in each cell of a horizontal grid, fused over every plan of the flight.
-
-    This is the onboard guard's only knowledge of the ground, built from the policy's own outputs
-    (no map): the surface points its predicted forward depth shows, and its predicted elevation
-    under each waypoint. Why both, and why fused:
-
-    - the elevation head predicts ``Elevation - z_vehicle``, and below the altitudes it was trained
-      at (the expert's 5-15 m) its prediction follows the vehicle down (measured on the shipped
-      ``ours``: 6 m too low on average at 2 m above the terrain, 0 m at 10 m), so a guard trusting
-      it alone is led into the ground plan by plan. Depth is read from the images and drifts far
-      less with altitude (1.3 m too low at 2 m above the terrain);
-    - keeping the highest prediction of each cell over all plans keeps what was seen from higher up,
-      and the highest of several noisy predictions errs on the safe side.
-
-    The grid spans the extent it is built for (the map's, as a vehicle would know its operating
-    area); points outside it are not kept.
-    """
-
-    def __init__(self, size_m: tuple[float, float], cell_m: float = 2.0) -> None:
-        self.cell_m = float(cell_m)
-        """Cell size, metres."""
-        shape = (int(math.ceil(size_m[1] / cell_m)) + 1, int(math.ceil(size_m[0] / cell_m)) + 1)
-        self.heights = np.full(shape, -np.inf)
-        """(ny, nx) highest predicted surface z per cell (cell [i, j] covers y in [i, i+1) cells,
-        x in [j, j+1)); ``-inf`` where nothing was predicted."""
-
-    def add_points(self, xyz: np.ndarray) -> None:
-        """Predicted surface points (N, 3)."""
-        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-        i, j, ok = self._cells(xyz[:, :2])
-        np.maximum.at(self.heights, (i[ok], j[ok]), xyz[ok, 2])
-
-    def add_depth(self, depth_m: np.ndarray, position: np.ndarray, yaw: float, fov_deg: float, *,
-                  max_range_m: float = 150.0) -> None:
-        """Back-project a forward planar depth image (H, W) taken at ``position`` facing ``yaw``,
-        roll = pitch = 0 (how the policy's cameras are posed); pixels farther than ``max_range_m``
-        (sky, the far clip) are left out."""
-        h, w = depth_m.shape
-        rays = camera_rays(CameraConfig(width=w, height=h, fov_deg=fov_deg))[0]  # (H, W, 3) body frame
-        depth = np.asarray(depth_m, dtype=np.float64)
-        seen = depth <= max_range_m
-        along = rays[seen] * (depth[seen] / rays[seen][:, 0])[:, None]  # planar depth: forward = depth
-        forward, left, up = along[:, 0], along[:, 1], along[:, 2]
-        c, s = math.cos(yaw), math.sin(yaw)
-        self.add_points(np.column_stack([position[0] + c * forward - s * left,
-                                         position[1] + s * forward + c * left, position[2] + up]))
-
-    def ground(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) highest prediction within one cell of each point (N, 2); ``-inf`` where none."""
-        i, j, _ = self._cells(xy)
-        padded = np.pad(self.heights, 1, constant_values=-np.inf)
-        ny, nx = padded.shape
-        out = np.full(len(i), -np.inf)
-        for di in (0, 1, 2):
-            for dj in (0, 1, 2):
-                ii, jj = i + di, j + dj
-                ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
-                out[ok] = np.maximum(out[ok], padded[ii[ok], jj[ok]])
-        return out
-
-    def _cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        i = np.floor(xy[:, 1] / self.cell_m).astype(int)
-        j = np.floor(xy[:, 0] / self.cell_m).astype(int)
-        ok = (i >= 0) & (i < self.heights.shape[0]) & (j >= 0) & (j < self.heights.shape[1])
-        return i, j, ok
-
-
-def band(layers: ElevationLayers, xy: np.ndarray, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+def band(layers: ElevationLayers, xy: np.ndarray, margin_m: float) -> Band:
     """(floor, ceiling) of the map guard at points (N, 2): the layers, ``margin_m`` inside."""
     x, y = np.asarray(xy, dtype=np.float64).T
     lo = np.asarray(layers.lower.elevation(x, y), dtype=np.float64) + margin_m

@@ -10,8 +10,9 @@ Each step, from the vehicle's pose:
 
 1. plan at the pose (or, within ``reach_m`` of the goal, skip the policy and fly to the goal);
    a plan passing within ``reach_m`` of the goal is cut at its nearest point and continued to the goal;
-2. guard it (``models.flight.guard``) and, unless the guard is ``none``, make it flyable
-   (``models.flight.flyable``: Owen curves, 0.15 m samples), fitted into the guard's floor and ceiling;
+2. guard it (``models.flight.guard``) and, if the guard repairs plans (all but ``none``), make it
+   flyable (``models.flight.flyable``: Owen curves, 0.15 m samples), fitted into the guard's floor
+   and ceiling;
 3. commit the first ``execute_m`` of it (all of it when it ends at the goal), and verify that part
    with the independent check (``models.expert.verification``: map, terrain, vehicle limits);
 4. if it is unsafe (with a guard; or, unguarded, if it goes under the terrain or off the map), the
@@ -23,8 +24,8 @@ in a row bring it no closer to the goal, when the policy's plan does not move th
 the deadline passes. ``mode: single`` is one step, the whole plan committed, no goal approach:
 the paper's protocol (with guard ``none`` exactly ``PolicyPlanner.plan_to_goal``'s path).
 
-Guard ``none`` commits the policy's own waypoints (the polyline), as before this layer existed;
-the onboard guard uses the map only to *judge* (step 3), never to repair.
+Guard ``none`` commits the policy's own waypoints (the polyline), so that a single unguarded step
+is the paper's protocol; the onboard guard uses the map only to *judge* (step 3), never to repair.
 """
 
 from __future__ import annotations
@@ -39,25 +40,17 @@ import numpy as np
 
 from terrains.camera import quaternion_from_euler
 from terrains.elevation_map import ElevationMap
-from terrains.errors import NoeError
+from terrains.errors import NoeError, Refusal
 from terrains.layers import ElevationLayers
+from terrains.polyline import arc_length, polyline_length, segment_lengths
 
 from ..config import ExpertConfig
 from ..expert.owen import sample_quaternions
 from ..expert.verification import PathVerification, verify_path
 from ..path import PlannedPath
 from .flyable import FlyablePath, flyable_path, profile_slope
-from .guard import (
-    CHANGE_EPS_M,
-    GUARDS,
-    Guard,
-    PredictedTerrain,
-    Repairs,
-    band,
-    choose_mode,
-    fit_profile,
-    guard_waypoints,
-)
+from .guard import CHANGE_EPS_M, GuardName, Repairs, fit_profile, guard_waypoints, make_guard
+from .predicted_terrain import PredictedTerrain
 
 if TYPE_CHECKING:
     from ..policy.inference import PolicyPlan
@@ -180,22 +173,23 @@ class RolloutResult:
 class Rollout:
     """Flies a policy with a guard over one terrain; one instance serves many rollouts."""
 
-    def __init__(self, plan_at: PlanAt, emap: ElevationMap, expert: ExpertConfig, *, guard: Guard = "map",
+    def __init__(self, plan_at: PlanAt, emap: ElevationMap, expert: ExpertConfig, *, guard: GuardName = "map",
                  config: RolloutConfig | None = None, layers: ElevationLayers | None = None,
                  fov_deg: float = 90.0, name: str = "policy") -> None:
-        if guard not in GUARDS:
-            raise NoeError(f"guard must be one of {', '.join(GUARDS)}, got {guard!r}")
+        """``fov_deg`` is the vertical field of view of the policy's forward camera, whose predicted
+        depth the onboard guard reads."""
         self.plan_at = plan_at
         self.name = name
         """The planner named in the paths it makes."""
         self.emap = emap
         self.expert = expert
-        self.guard = guard
         self.config = config or RolloutConfig()
         self.layers = layers or ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m,
                                                       expert.clearance_mode)
-        self.fov_deg = fov_deg
-        """Vertical field of view of the policy's forward camera (the onboard guard reads its depth)."""
+        self.guard = make_guard(guard, emap=emap, layers=self.layers, clearance_m=expert.min_clearance_m,
+                                band_margin_m=self.config.band_margin_m,
+                                onboard_margin_per_m=self.config.onboard_margin_per_m, fov_deg=fov_deg)
+        """The guard around every plan (:mod:`models.flight.guard`)."""
 
     # -- whole rollouts ---------------------------------------------------------------------
 
@@ -250,30 +244,30 @@ class Rollout:
         flown, plans, best, stalled = 0.0, 0, straight, 0
         memory = PredictedTerrain(self.emap.size_m)  # the onboard guard's: its own predictions only
         refused = self._refuse_goal(goal)
-        if refused:
-            run.reason = refused
+        if refused is not None:
+            run.reason = refused.reason
             return
         for index in range(cfg.max_plans + 1):
             if index and np.linalg.norm(goal - position) <= self.expert.goal_tolerance_m:
                 run.reached_goal = True
                 return
             remaining = _horizontal(position, goal)
-            stop = self._stop_reason(plans, flown, straight, remaining, stalled, deadline) if index else ""
-            if stop:
-                run.reason = stop
+            stop = self._stop_reason(plans, flown, straight, remaining, stalled, deadline) if index else None
+            if stop is not None:
+                run.reason = stop.reason
                 return
             step = self._step(index, position, yaw, goal, single, memory)
-            if isinstance(step, str):
-                run.reason = step
+            if isinstance(step, Refusal):
+                run.reason = step.reason
                 return
             plans += step.plan is not None
             yield step
-            if step.crashed or (self.guard != "none" and not step.safe):
+            if step.crashed or (self.guard.repairs and not step.safe):
                 run.reason = f"the path goes {step.check.unsafe_reason(flown)} (plan {plans})"
                 return
             if single:
                 return
-            flown += _length(step.positions)
+            flown += polyline_length(step.positions)
             position, yaw = step.positions[-1], step.end_yaw
             if step.final:
                 run.reached_goal = True
@@ -283,37 +277,33 @@ class Rollout:
             best = min(best, now)
         run.reason = f"gave up after {plans} plans, {_horizontal(position, goal):.1f} m from the goal"
 
-    def _refuse_goal(self, goal: np.ndarray) -> str:
-        """Why the goal cannot be reached at all, or empty."""
+    def _refuse_goal(self, goal: np.ndarray) -> Refusal | None:
+        """Why the goal cannot be reached at all, or None."""
         if not self.emap.contains(goal[0], goal[1]):
-            return f"the goal ({goal[0]:.1f}, {goal[1]:.1f}) is outside the map"
+            return Refusal(f"the goal ({goal[0]:.1f}, {goal[1]:.1f}) is outside the map")
         ground = float(self.emap.elevation(goal[0], goal[1]))
         if goal[2] <= ground:
-            return f"the goal z = {goal[2]:.1f} m is under the terrain ({ground:.1f} m)"
-        if self.guard == "map":
-            lo, hi = (float(v[0]) for v in band(self.layers, goal[None, :2], 0.0))
-            if not lo <= goal[2] <= hi:
-                return (f"the goal z = {goal[2]:.1f} m is outside the elevation layers ({lo:.1f}..{hi:.1f} m) "
-                        "that the map guard keeps to")
-        return ""
+            return Refusal(f"the goal z = {goal[2]:.1f} m is under the terrain ({ground:.1f} m)")
+        return self.guard.refuse_goal(goal)
 
     def _stop_reason(self, plans: int, flown: float, straight: float, remaining: float, stalled: int,
-                     deadline: float | None) -> str:
+                     deadline: float | None) -> Refusal | None:
+        """Why the rollout gives up before its next plan, or None."""
         cfg = self.config
         where = f"{remaining:.1f} m from the goal"
         if deadline is not None and time.perf_counter() > deadline:
-            return f"ran out of its time budget after {plans} plans, {where}"
+            return Refusal(f"ran out of its time budget after {plans} plans, {where}")
         if plans >= cfg.max_plans:
-            return f"gave up after {plans} plans, {where}"
+            return Refusal(f"gave up after {plans} plans, {where}")
         cap = cfg.max_length_factor * straight + cfg.length_slack_m
         if flown > cap:
-            return f"gave up: the path is {flown:.0f} m long, over its cap of {cap:.0f} m, {where}"
+            return Refusal(f"gave up: the path is {flown:.0f} m long, over its cap of {cap:.0f} m, {where}")
         if stalled >= cfg.stall_plans:
-            return f"gave up: {stalled} plans in a row came no closer to the goal, {where}"
-        return ""
+            return Refusal(f"gave up: {stalled} plans in a row came no closer to the goal, {where}")
+        return None
 
     def _step(self, index: int, position: np.ndarray, yaw: float, goal: np.ndarray, single: bool,
-              memory: PredictedTerrain) -> RolloutStep | str:
+              memory: PredictedTerrain) -> RolloutStep | Refusal:
         """One plan from the pose, guarded, flyable, committed and checked; or why there is none."""
         cfg = self.config
         plan, images, render_ms, mode, terrain = None, None, 0.0, None, None
@@ -321,13 +311,7 @@ class Rollout:
             waypoints, predicted, final = goal[None], None, True
         else:
             _, plan, images, render_ms = self.plan_at(position, goal)
-            mode, ground = plan.chosen, plan.elevations
-            if self.guard == "onboard":
-                terrain = memory
-                terrain.add_depth(plan.depth_m, position, _yaw(position, goal), self.fov_deg)
-                terrain.add_points(np.concatenate([plan.modes[..., :2], ground[..., None]], axis=-1))
-                ground = terrain.ground(plan.modes[..., :2].reshape(-1, 2)).reshape(ground.shape)
-                mode = choose_mode(plan.modes, plan.costs, ground)
+            mode, ground, terrain = self.guard.choose(plan, position, _yaw(position, goal), memory)
             waypoints, predicted = plan.modes[mode], ground[mode]
             final = False
             if not single:
@@ -336,107 +320,96 @@ class Rollout:
                     cut = int(np.argmin(near)) + 1
                     waypoints, predicted, final = np.vstack([waypoints[:cut], goal]), predicted[:cut], True
         raw = np.vstack([position, waypoints])
-        if self.guard == "none":
-            n = self._commit(raw, final, single, samples=False)
-            committed = raw[:n]
-            quaternions = _polyline_quaternions(committed, yaw)
-            repairs = Repairs(plans=int(plan is not None), flown_m=_length(committed))
-            step_raw, end_yaw, complete = committed, _yaw(committed[-2], committed[-1]), n == len(raw)
+        if self.guard.repairs:
+            flown = self._guarded(yaw, raw, predicted, terrain, final, single)
         else:
-            made = self._guarded(yaw, raw, predicted, terrain, final, single)
-            if isinstance(made, str):
-                return made
-            committed, quaternions, repairs, step_raw, end_yaw, complete = made
-            if plan is not None and mode != plan.chosen:
-                repairs = replace(repairs, modes_switched=1, plans_changed=1)
-        check = verify_path(committed, self.emap, self.expert, self.layers)
-        return RolloutStep(index, committed, quaternions, step_raw, plan, images, mode, render_ms, check,
-                           repairs, final and complete, end_yaw)
+            flown = self._unguarded(yaw, raw, final, single, planned=plan is not None)
+        if isinstance(flown, Refusal):
+            return flown
+        repairs = flown.repairs
+        if plan is not None and mode != plan.chosen:
+            repairs = replace(repairs, modes_switched=1, plans_changed=1)
+        check = verify_path(flown.positions, self.emap, self.expert, self.layers)
+        return RolloutStep(index, flown.positions, flown.quaternions, flown.raw, plan, images, mode, render_ms,
+                           check, repairs, final and flown.complete, flown.end_yaw)
 
-    def _commit(self, points: np.ndarray, final: bool, single: bool, *, samples: bool) -> int:
+    def _commit(self, points: np.ndarray, final: bool, single: bool) -> int:
         """How many of a plan's points (its waypoints, or its flyable samples) are flown: all of a
         single plan; ``execute_m`` of the others, or all of a plan ending at the goal once what is
         left after that is within ``reach_m`` of it (no step is then left to do without a plan)."""
         cfg = self.config
         if single:
             return len(points)
-        n = _samples_within(points, cfg.execute_m) if samples else _waypoints_within(points, cfg.execute_m) + 1
+        n = _points_within(points, cfg.execute_m)
         if final and (n >= len(points) or _horizontal(points[n - 1], points[-1]) <= cfg.reach_m):
             return len(points)
         return n
 
-    def _guarded(self, yaw: float, raw: np.ndarray, predicted: np.ndarray | None, terrain: PredictedTerrain | None,
-                 final: bool, single: bool) -> tuple[np.ndarray, np.ndarray, Repairs, np.ndarray, float, bool] | str:
-        """The guard and the flyable path: (committed positions, quaternions, repairs, raw part, end yaw,
-        whether all of it is committed).
+    def _unguarded(self, yaw: float, raw: np.ndarray, final: bool, single: bool, *, planned: bool) -> _Flown:
+        """The pose and the policy's waypoints ``raw`` flown as the polyline they are."""
+        n = self._commit(raw, final, single)
+        committed = raw[:n]
+        repairs = Repairs(plans=int(planned), flown_m=polyline_length(committed))
+        return _Flown(committed, _polyline_quaternions(committed, yaw), repairs, committed,
+                      _yaw(committed[-2], committed[-1]), n == len(raw))
 
-        ``predicted`` is the onboard guard's ground under each waypoint, ``terrain`` what the
-        predicted depth showed (for the points between waypoints)."""
-        cfg = self.config
-        points = raw.copy()
-        dropped = 0
-        if self.guard == "map":
-            inside = np.asarray(self.emap.contains(points[:, 0], points[:, 1]), dtype=bool)
-            inside[0] = True
-            dropped = int((~inside).sum())
-            points, raw = points[inside], raw[inside]
-            floor, ceiling = band(self.layers, points[1:, :2], cfg.band_margin_m)
-        elif predicted is None:  # the last few metres to the goal, flown without a plan
-            floor, ceiling = np.full(len(points) - 1, -np.inf), np.full(len(points) - 1, np.inf)
-        else:
-            ground = np.append(predicted, predicted[-1]) if final else predicted
-            floor = np.asarray(ground, dtype=np.float64) + self._onboard_clearance(points[1:], points[0])
-            ceiling = np.full_like(floor, np.inf)
+    def _guarded(self, yaw: float, raw: np.ndarray, predicted: np.ndarray | None, terrain: PredictedTerrain | None,
+                 final: bool, single: bool) -> _Flown | Refusal:
+        """The pose and the policy's waypoints ``raw`` fitted into the guard's band and made flyable.
+
+        ``predicted`` is the policy's ground under each waypoint, ``terrain`` what the guard knows
+        of the ground between them (:meth:`Guard.choose`)."""
+        keep, floor, ceiling = self.guard.waypoint_band(raw, predicted, final)
+        points, raw = raw[keep], raw[keep]
         if final:  # the goal is where it is
             floor[-1], ceiling[-1] = min(floor[-1], points[-1, 2]), max(ceiling[-1], points[-1, 2])
         points[1:, 2], lifted, lowered = guard_waypoints(points[1:, 2], floor, ceiling)
-        fly = flyable_path(yaw, points, self.expert, min_spacing_m=cfg.min_spacing_m)
+        fly = flyable_path(yaw, points, self.expert, min_spacing_m=self.config.min_spacing_m)
         if fly is None:
-            return "the policy's plan does not move the vehicle"
-        z = self._profile(fly, floor, terrain, final)
-        fly = fly.with_altitudes(z)
-        n = self._commit(fly.positions, final, single, samples=True)
+            return Refusal("the policy's plan does not move the vehicle")
+        fly = fly.with_altitudes(self._profile(fly, floor, terrain, final))
+        n = self._commit(fly.positions, final, single)
         committed = fly.positions[:n]
-        raw_z = _raw_altitude(fly.segment[:n], raw[fly.kept, 2])
-        change = committed[:, 2] - raw_z
-        steps = np.linalg.norm(np.diff(committed, axis=0), axis=1)
-        flown = float(steps.sum())
-        area = float((0.5 * (change[1:] + change[:-1]) * steps).sum())
+        change = committed[:, 2] - _raw_altitude(fly.segment[:n], raw[fly.kept, 2])
+        steps = segment_lengths(committed)
         toward = fly.kept[min(int(fly.segment[n - 1]) + 1, len(fly.kept) - 1)]
         repairs = Repairs(
             plans=1, plans_changed=int(np.abs(change).max(initial=0.0) > CHANGE_EPS_M),
             waypoints_lifted=lifted, waypoints_lowered=lowered,
-            waypoints_dropped=dropped + fly.dropped,
-            flown_m=flown, height_added_m2=area,
+            waypoints_dropped=int((~keep).sum()) + fly.dropped,
+            flown_m=float(steps.sum()), height_added_m2=float((0.5 * (change[1:] + change[:-1]) * steps).sum()),
             max_height_added_m=float(max(change.max(initial=0.0), 0.0)),
             max_height_removed_m=float(max(-change.min(initial=0.0), 0.0)),
         )
         quaternions = sample_quaternions(committed, fly.yaws[:n])
-        return committed, quaternions, repairs, raw[: toward + 1], float(fly.yaws[n - 1]), n == len(fly.positions)
+        return _Flown(committed, quaternions, repairs, raw[: toward + 1], float(fly.yaws[n - 1]), n == len(fly.positions))
 
     def _profile(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None,
                  final: bool) -> np.ndarray:
         """The flyable curve's altitudes fitted into the guard's floor and ceiling at every sample."""
         p = fly.positions
-        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
-        slope = profile_slope(self.expert)
-        if self.guard == "map":
-            floor, ceiling = band(self.layers, p[:, :2], self.config.band_margin_m)
-        else:  # between two waypoints the higher of their predicted floors
-            kept_floor = np.concatenate([[-np.inf], waypoint_floor])[fly.kept]
-            seg = np.minimum(np.floor(fly.segment).astype(int), len(fly.kept) - 2)
-            floor = np.maximum(kept_floor[seg], kept_floor[seg + 1])
-            if terrain is not None:
-                floor = np.maximum(floor, terrain.ground(p[:, :2]) + self._onboard_clearance(p, p[0]))
-            ceiling = np.full(len(p), np.inf)
-        return fit_profile(s, p[:, 2], floor, ceiling, slope, pin_end=final)
+        floor, ceiling = self.guard.sample_band(fly, waypoint_floor, terrain)
+        return fit_profile(arc_length(p, horizontal=True), p[:, 2], floor, ceiling, profile_slope(self.expert),
+                           pin_end=final)
 
-    def _onboard_clearance(self, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """The onboard guard's clearance over its predicted ground at each point: the lower layer's
-        clearance, plus a margin growing with the distance from where the plan was made (the
-        predictions get worse with range)."""
-        distance = np.hypot(points[:, 0] - origin[0], points[:, 1] - origin[1])
-        return self.expert.min_clearance_m + self.config.onboard_margin_per_m * distance
+
+@dataclass(frozen=True)
+class _Flown:
+    """The part of one plan that is flown, before its check."""
+
+    positions: np.ndarray
+    """(T, 3) committed positions, from the pose."""
+    quaternions: np.ndarray
+    """(T, 4) attitude at each."""
+    repairs: Repairs
+    """What the guard and the flyable path changed."""
+    raw: np.ndarray
+    """(K, 3) the pose and the policy's waypoints toward the committed part."""
+    end_yaw: float
+    """Heading at the last position."""
+    complete: bool
+    """All of the plan is committed."""
+
 
 # -- helpers ----------------------------------------------------------------------------------
 
@@ -453,20 +426,9 @@ def _facing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return quaternion_from_euler(0.0, 0.0, _yaw(a, b))
 
 
-def _length(points: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
-
-
-def _waypoints_within(points: np.ndarray, execute_m: float) -> int:
-    """How many waypoints after the first lie within ``execute_m`` of arc length (at least one)."""
-    arc = np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))
-    return max(1, int(np.searchsorted(arc, execute_m + 1e-9, side="right")))
-
-
-def _samples_within(points: np.ndarray, execute_m: float) -> int:
-    """How many samples from the first lie within ``execute_m`` of arc length (at least two)."""
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    return max(2, int(np.searchsorted(arc, execute_m + 1e-9, side="right")))
+def _points_within(points: np.ndarray, execute_m: float) -> int:
+    """How many points from the first lie within ``execute_m`` of arc length (at least two)."""
+    return max(2, int(np.searchsorted(arc_length(points), execute_m + 1e-9, side="right")))
 
 
 def _raw_altitude(segment: np.ndarray, kept_z: np.ndarray) -> np.ndarray:

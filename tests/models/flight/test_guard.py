@@ -1,4 +1,4 @@
-"""The guard's pieces: the slope-limited profile fit, the band, the mode choice, predicted terrain."""
+"""The guard strategies and their pieces: the slope-limited profile fit, the band, the mode choice."""
 
 from __future__ import annotations
 
@@ -7,8 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from models.flight.guard import PredictedTerrain, Repairs, band, choose_mode, fit_profile, guard_waypoints
-from terrains import ElevationLayers
+from models.flight.guard import (
+    GUARDS,
+    Guard,
+    MapGuard,
+    OnboardGuard,
+    Repairs,
+    band,
+    choose_mode,
+    fit_profile,
+    guard_waypoints,
+    make_guard,
+)
+from terrains import ElevationLayers, NoeError
 
 SLOPE = math.tan(0.6)
 
@@ -77,22 +88,51 @@ def test_repairs_add_up() -> None:
     assert total.max_height_added_m == 3.0 and total.mean_height_added_m == pytest.approx(1.0)
 
 
-def test_predicted_terrain_from_a_rendered_depth_image(small_terrain) -> None:
-    """The real renderer's depth, back-projected: the cells ahead hold the map's heights (to a cell)."""
-    from terrains.camera import CameraConfig, quaternion_from_euler
-    from terrains.rendering import TerrainRenderer
+def guards(emap, layers) -> dict[str, Guard]:
+    return {name: make_guard(name, emap=emap, layers=layers, clearance_m=5.0, band_margin_m=0.25,
+                             onboard_margin_per_m=0.05, fov_deg=90.0) for name in GUARDS}
 
-    position, yaw = np.array([10.0, 110.0, 22.0]), -0.1  # over the gentle slope, a clear view ahead
-    camera = CameraConfig(width=64, height=64)
-    with TerrainRenderer(small_terrain, camera) as renderer:
-        images = renderer.render(position, quaternion_from_euler(0.0, 0.0, yaw))
-    terrain = PredictedTerrain(small_terrain.size_m)
-    terrain.add_depth(images.depth_m, position, yaw, camera.fov_deg)
-    ahead = position[:2] + np.outer(np.linspace(25, 45, 5), [math.cos(yaw), math.sin(yaw)])
-    truth = np.asarray(small_terrain.elevation(ahead[:, 0], ahead[:, 1]))
-    estimate = terrain.ground(ahead)
-    assert np.isfinite(estimate).all()
-    assert (estimate >= truth - 0.5).all() and (estimate <= truth + 3.0).all()  # the highest within a cell or two
-    behind = terrain.ground(position[None, :2] - [[30.0, 0.0]])
-    assert np.isneginf(behind).all()  # nothing seen behind the camera
 
+def test_make_guard_builds_each_named_strategy(small_terrain) -> None:
+    made = guards(small_terrain, ElevationLayers.build(small_terrain, 5.0, 15.0))
+    assert {name: type(g) for name, g in made.items()} == {"none": Guard, "onboard": OnboardGuard, "map": MapGuard}
+    assert [g.name for g in made.values()] == list(GUARDS)
+    assert {name: g.repairs for name, g in made.items()} == {"none": False, "onboard": True, "map": True}
+    with pytest.raises(NoeError, match="guard must be one of none, onboard, map, got 'wings'"):
+        make_guard("wings", emap=small_terrain, layers=made["map"].layers, clearance_m=5.0, band_margin_m=0.25,
+                   onboard_margin_per_m=0.05, fov_deg=90.0)
+    with pytest.raises(NoeError, match="MapGuard.margin_m must be non-negative"):
+        MapGuard(small_terrain, made["map"].layers, -1.0)
+    with pytest.raises(NoeError, match="OnboardGuard.margin_per_m must be non-negative"):
+        OnboardGuard(5.0, -0.1, 90.0)
+
+
+def test_the_map_guard_keeps_the_band_and_drops_what_is_off_the_map(small_terrain) -> None:
+    layers = ElevationLayers.build(small_terrain, 5.0, 15.0)
+    guard = guards(small_terrain, layers)["map"]
+    points = np.array([[-5.0, 10.0, 20.0], [30.0, 40.0, 20.0], [200.0, 40.0, 20.0], [80.0, 80.0, 20.0]])
+    keep, floor, ceiling = guard.waypoint_band(points, None, final=False)
+    assert keep.tolist() == [True, True, False, True]  # the pose stays, even off the map
+    lo, hi = band(layers, points[[1, 3], :2], 0.25)
+    assert floor.tolist() == lo.tolist() and ceiling.tolist() == hi.tolist()
+    middle = np.array([60.0, 60.0, float(layers.middle(60.0, 60.0))])
+    assert guard.refuse_goal(middle) is None
+    high = middle + [0.0, 0.0, 20.0]
+    refusal = guard.refuse_goal(high)
+    assert refusal is not None and "outside the elevation layers" in refusal.reason
+
+
+def test_the_onboard_guard_floors_the_predicted_ground_with_a_growing_margin(small_terrain) -> None:
+    made = guards(small_terrain, ElevationLayers.build(small_terrain, 5.0, 15.0))
+    guard = made["onboard"]
+    points = np.array([[0.0, 0.0, 30.0], [10.0, 0.0, 30.0], [20.0, 0.0, 30.0]])
+    keep, floor, ceiling = guard.waypoint_band(points, np.array([12.0, 14.0]), final=False)
+    assert keep.all() and np.isinf(ceiling).all()
+    assert floor == pytest.approx([12.0 + 5.0 + 0.5, 14.0 + 5.0 + 1.0])
+    goal = np.array([[0.0, 0.0, 30.0], [10.0, 0.0, 30.0], [20.0, 0.0, 25.0]])  # the goal has no prediction
+    _, floor, _ = guard.waypoint_band(goal, np.array([12.0]), final=True)
+    assert floor == pytest.approx([17.5, 18.0])
+    for name in ("none", "onboard"):  # no plan, no prediction: nothing to keep to
+        _, floor, ceiling = made[name].waypoint_band(points, None, final=True)
+        assert np.isneginf(floor).all() and np.isposinf(ceiling).all()
+    assert made["none"].refuse_goal(points[-1] + [0.0, 0.0, 500.0]) is None
