@@ -20,6 +20,7 @@ from server.client import NoeClient
 from server.messages import FlightRequest, GoalPoint, Planner, StartPose, VehiclePlan, VehiclePose
 from terrains import ElevationMap
 from terrains.errors import NoeError
+from terrains.polyline import arc_length
 
 from .paths import PLANNER_LABELS, draw_path
 from .picking import StartGoal
@@ -85,8 +86,7 @@ def aircraft_mesh() -> tuple[np.ndarray, np.ndarray]:
 
 def altitude_profile_image(positions: np.ndarray, emap: ElevationMap, title: str) -> np.ndarray:
     """uint8 (H, W, 3) image: vehicle altitude and the terrain under it against distance flown."""
-    steps = np.linalg.norm(np.diff(positions[:, :2], axis=0), axis=1)
-    distance = np.concatenate([[0.0], np.cumsum(steps)])
+    distance = arc_length(positions, horizontal=True)
     ground = np.asarray(emap.elevation(positions[:, 0], positions[:, 1]), dtype=np.float64)
     fig = Figure(figsize=(4.0, 2.2), dpi=80)
     canvas = FigureCanvasAgg(fig)

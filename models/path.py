@@ -25,7 +25,7 @@ from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.exposure import path_exposure
 from terrains.observers import Observer
-from terrains.polyline import densify as densify
+from terrains.polyline import densify, polyline_length
 
 DENSE_STEP_M = 0.1
 """Largest spacing of the dense resampling used for metrics and clearance checks."""
@@ -92,7 +92,7 @@ def path_metrics(positions: np.ndarray, emap: ElevationMap, observers: tuple[Obs
     if len(p) == 0:
         nan = float("nan")
         return PathMetrics(0.0, nan, nan, nan, **seen)
-    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+    length = polyline_length(p)
     dense = densify(p, min(DENSE_STEP_M, 0.25 * emap.resolution_m))
     agl = dense[:, 2] - np.asarray(emap.elevation(dense[:, 0], dense[:, 1]))
     return PathMetrics(length, float(dense[:, 2].mean()), float(agl.mean()), float(agl.min()), **seen)

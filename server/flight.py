@@ -31,8 +31,9 @@ import numpy as np
 
 from models.expert.verification import verify_path
 from models.flight import RolloutResult, holding_circle
-from models.path import PlannedPath, densify
+from models.path import PlannedPath
 from terrains.camera import euler_from_quaternion, quaternion_from_euler
+from terrains.polyline import arc_length, densify, points_at
 
 from .messages import (
     FlightRequest,
@@ -188,15 +189,14 @@ class _Flight:
     def _follow(self, positions: np.ndarray) -> str:
         """Fly along ``positions``; a non-empty return ends the flight."""
         dense = densify(np.vstack([self.position, positions]), self.step_m)
-        steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
-        arc = np.concatenate([[0.0], np.cumsum(steps)])
+        arc = arc_length(dense)
         end = arc[-1]
         emap = self.manager.service.emap
         marks = np.arange(self.step_m, end, self.step_m)
         for s in np.append(marks, end) if end > 1e-9 else marks:  # end exactly where the path ends
             if self.manager.stopping:
                 return "server shutting down"
-            point = np.array([np.interp(s, arc, dense[:, k]) for k in range(3)])
+            point = points_at(dense, arc, s)
             heading = travel_quaternion(self.position, point)
             self.position, self.quaternion = point, heading
             self.t += self.dt

@@ -18,7 +18,7 @@ import numpy as np
 from .elevation_map import ElevationMap
 from .line_of_sight import seen_by
 from .observers import Observer, eye_positions
-from .polyline import densify
+from .polyline import densify, segment_lengths
 
 EXPOSURE_STEP_M = 0.5
 """Spacing of the samples exposure is measured on: half the default grid's cell."""
@@ -54,7 +54,7 @@ def path_exposure(positions: np.ndarray, emap: ElevationMap, observers: Sequence
     inside = np.column_stack([np.clip(points[:, 0], 0, sx), np.clip(points[:, 1], 0, sy), points[:, 2]])
     ranges = np.array([np.inf if o.range_m is None else o.range_m for o in observers])
     seen = seen_by(emap, eye_positions(emap, observers), inside, ranges)
-    lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    lengths = segment_lengths(points)
     weights = np.zeros(len(points))
     weights[:-1] += 0.5 * lengths
     weights[1:] += 0.5 * lengths

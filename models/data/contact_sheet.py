@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from terrains.polyline import arc_length
+
 from ..policy.processing import heading_metres, log_depth
-from .samples import arc_length
 from .storage import DatasetReader, read_meta
 
 
@@ -92,7 +93,7 @@ def _draw_row(axes: Any, dataset: DatasetReader, traj: dict[str, np.ndarray], k:
     axes[4].fill_between(s_path, emap.z_min, np.asarray(emap.elevation(path[:, 0], path[:, 1])), color="tan")
     axes[4].plot(s_path, path[:, 2], "b-", lw=1)
     s_now = s_path[np.argmin(np.linalg.norm(path - position, axis=1))]
-    s_labels = s_now + np.cumsum(np.linalg.norm(np.diff(np.vstack([position, labels]), axis=0), axis=1))
+    s_labels = s_now + arc_length(np.vstack([position, labels]))[1:]
     axes[4].plot(s_labels, labels[:, 2], "r.", ms=6)
     axes[4].plot(s_now, position[2], "ko", ms=5)
     axes[4].set_xlabel("arc length (m)")

@@ -21,6 +21,7 @@ import numpy as np
 
 from terrains.camera import euler_from_quaternion, world_to_yaw_frame
 from terrains.errors import NoeError
+from terrains.polyline import arc_length, points_at
 
 from ..config import DataConfig
 from ..policy.processing import heading_input
@@ -48,12 +49,6 @@ class PathSample:
     """(N_T, 3) the same waypoints in the world frame."""
 
 
-def arc_length(positions: np.ndarray) -> np.ndarray:
-    """(T,) cumulative arc length along a polyline of (T, 3) positions, starting at 0."""
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
-
-
 def sample_indices(positions: np.ndarray, spacing_m: float) -> np.ndarray:
     """Raw indices of the samples: the first point at or after each arc length k d, k = 0, 1, ..."""
     s = arc_length(_check_path(positions))
@@ -71,7 +66,7 @@ def label_positions(positions: np.ndarray, index: int, spacing_m: float, n_waypo
     """(N_T, 3) world positions at arc length s_t + k d, k = 1..N_T, padded with the last point."""
     s = arc_length(positions)
     wanted = np.minimum(s[index] + spacing_m * np.arange(1, n_waypoints + 1), s[-1])
-    return np.stack([np.interp(wanted, s, positions[:, axis]) for axis in range(3)], axis=-1)
+    return points_at(positions, s, wanted)
 
 
 def sample_from_path(positions: np.ndarray, quaternions_wxyz: np.ndarray, index: int,

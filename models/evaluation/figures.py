@@ -11,9 +11,9 @@ import numpy as np
 
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
+from terrains.polyline import arc_length, densify
 from terrains.regions import TerrainSplit
 
-from ..path import densify
 from ..policy.processing import log_depth
 from .metrics import PairResult
 
@@ -80,7 +80,7 @@ def plot_altitude_profiles(emap: ElevationMap, by_planner: dict[str, list[PairRe
             if len(p) < 2:
                 continue
             dense = densify(p, 0.5)
-            s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense[:, :2], axis=0).T))])
+            s = arc_length(dense, horizontal=True)
             ground = np.asarray(emap.elevation(dense[:, 0], dense[:, 1]))
             ax.plot(s, dense[:, 2], color=_colour(name, i), lw=1.6, label=name)
             ax.plot(s, ground, color=_colour(name, i), lw=0.8, ls="--")

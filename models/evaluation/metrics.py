@@ -30,6 +30,7 @@ import numpy as np
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.observers import Observer
+from terrains.polyline import climb_angles, segment_lengths
 
 from ..config import ExpertConfig
 from ..path import PathMetrics, PlannedPath, path_metrics
@@ -119,14 +120,11 @@ def dynamic_infeasible_share(positions: np.ndarray, turn_radius_m: float, max_cl
     """
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     if len(p) >= 2:
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9])
+        keep = np.concatenate([[True], segment_lengths(p) > 1e-9])
         p = p[keep]
     if len(p) < 2:
         return float("nan")
-    seg = np.diff(p, axis=0)
-    horizontal = np.hypot(seg[:, 0], seg[:, 1])
-    climb = np.arctan2(np.abs(seg[:, 2]), horizontal)
-    bad = climb > max_climb_rad * (1 + 1e-6)
+    bad = np.abs(climb_angles(p)) > max_climb_rad * (1 + 1e-6)
     if len(p) >= 3:
         bad[1:] |= turn_radius(p[:-2, :2], p[1:-1, :2], p[2:, :2]) < turn_radius_m * (1 - 1e-6)
     return float(bad.mean())

@@ -27,6 +27,7 @@ from scipy.ndimage import minimum_filter
 
 from terrains.elevation_map import ElevationMap
 from terrains.observers import Observer
+from terrains.polyline import segment_lengths
 from terrains.viewshed import Window, exposure_floor
 
 EXPOSURE_SAMPLE_M = 2.0
@@ -98,4 +99,4 @@ class ExposureFloor:
             return 0.0
         mid = 0.5 * (p[1:] + p[:-1])
         exposed = mid[:, 2] >= np.asarray(self.floor.elevation(mid[:, 0], mid[:, 1]))
-        return float((np.linalg.norm(np.diff(p, axis=0), axis=1) * exposed).sum())
+        return float((segment_lengths(p) * exposed).sum())

@@ -29,6 +29,8 @@ from __future__ import annotations
 import numpy as np
 from ompl import base as ob
 
+from terrains.polyline import segment_lengths
+
 from ..config import ExpertConfig
 from .exposure import ExposureFloor
 
@@ -39,7 +41,7 @@ def noe_path_cost(positions: np.ndarray, config: ExpertConfig, z_datum: float,
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     if len(p) < 2:
         return 0.0
-    lengths = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    lengths = segment_lengths(p)
     mid_z = 0.5 * (p[1:, 2] + p[:-1, 2]) - z_datum
     cost = config.alpha * lengths.sum() + config.beta * (lengths * mid_z).sum() / config.step_m
     if exposure is not None:

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from terrains.camera import quaternion_from_euler
+from terrains.polyline import climb_angles
 
 if TYPE_CHECKING:
     from ompl import base as ob
@@ -76,8 +77,7 @@ def sample_states(space: ob.OwenStateSpace, states: list, step_m: float,
 
 def flight_path_angles(positions: np.ndarray) -> np.ndarray:
     """Pitch of each sample: the angle of the segment leaving it (the last repeats the one before)."""
-    d = np.diff(positions, axis=0)
-    gamma = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+    gamma = climb_angles(positions)
     return np.append(gamma, gamma[-1]) if len(gamma) else np.zeros(len(positions))
 
 

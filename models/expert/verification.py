@@ -30,9 +30,9 @@ import numpy as np
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 from terrains.layers import ElevationLayers
+from terrains.polyline import arc_length, climb_angles, densify
 
 from ..config import ExpertConfig
-from ..path import densify
 
 CHECK_STEP_M = 0.05
 """Spacing of the dense resampling the layer check runs on."""
@@ -157,12 +157,6 @@ def thinned(positions: np.ndarray, min_step_m: float) -> np.ndarray:
     return p[keep]
 
 
-def climb_angles(positions: np.ndarray) -> np.ndarray:
-    """Flight-path angle of each segment, radians, nose up positive."""
-    d = np.diff(np.asarray(positions, dtype=np.float64), axis=0)
-    return np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
-
-
 def verify_path(
     positions: np.ndarray,
     emap: ElevationMap,
@@ -206,16 +200,11 @@ def verify_path(
     )
 
 
-def _arc(points: np.ndarray) -> np.ndarray:
-    """Cumulative arc length at each point of a polyline."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
 def _locate(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray, margin: np.ndarray,
             turns: tuple[np.ndarray, np.ndarray], climbs: tuple[np.ndarray, np.ndarray],
             limits: tuple[float, float]) -> tuple[Failure, ...]:
     """The first place of each broken constraint, sorted along the path."""
-    arc = _arc(dense)
+    arc = arc_length(dense)
     found: list[Failure] = []
 
     def first(points: np.ndarray, along: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool) -> None:
@@ -228,9 +217,9 @@ def _locate(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray, margin
     first(dense, arc, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False)
     corners, curvature = turns
     tight = curvature > limits[0] * (1 + CURVATURE_TOLERANCE)
-    first(corners[1:-1], _arc(corners)[1:-1], tight, "turn too tight",
+    first(corners[1:-1], arc_length(corners)[1:-1], tight, "turn too tight",
           f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m", True)
     positions, climb = climbs
     steep = climb > limits[1] + CLIMB_TOLERANCE_RAD
-    first(positions[:-1], _arc(positions)[:-1], steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True)
+    first(positions[:-1], arc_length(positions)[:-1], steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True)
     return tuple(sorted(found, key=lambda f: f.along_m))

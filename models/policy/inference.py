@@ -41,6 +41,7 @@ from terrains.camera import (
     yaw_frame_to_world,
 )
 from terrains.errors import NoeError
+from terrains.polyline import climb_angles
 
 from ..config import NoeConfig
 from ..path import PlannedPath
@@ -183,7 +184,7 @@ def path_quaternions(positions: np.ndarray, start_wxyz: np.ndarray) -> np.ndarra
     along the segment that reaches it (yaw and flight-path pitch, no roll)."""
     d = np.diff(positions, axis=0)
     yaw = np.arctan2(d[:, 1], d[:, 0])
-    pitch = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+    pitch = climb_angles(positions)
     rest = [quaternion_from_euler(0.0, float(p), float(y)) for p, y in zip(pitch, yaw, strict=True)]
     return np.vstack([np.asarray(start_wxyz, dtype=np.float64)[None], *rest])
 

@@ -28,9 +28,10 @@ from models.policy import network  # noqa: E402,F401  torchvision before any GL 
 
 def main() -> None:
     from models.evaluation.runs import sample_pairs
-    from models.path import DENSE_STEP_M, densify
+    from models.path import DENSE_STEP_M
     from models.policy.inference import PolicyPlanner
     from terrains import default_terrain, load_terrain
+    from terrains.polyline import arc_length, densify
     from terrains.rendering import TerrainRenderer
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -48,7 +49,7 @@ def main() -> None:
     for pair in sample_pairs(emap, args.pairs, args.seed):
         path, plan, _ = policy.plan_to_goal(renderer, pair.start, pair.goal)
         dense = densify(path.positions, min(DENSE_STEP_M, 0.25 * emap.resolution_m))  # as path_metrics samples
-        t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+        t = arc_length(dense)
         clearance = dense[:, 2] - np.asarray(emap.elevation(dense[:, 0], dense[:, 1]))
         true = np.asarray(emap.elevation(plan.waypoints[:, 0], plan.waypoints[:, 1]))
         error = plan.elevations[plan.chosen] - true

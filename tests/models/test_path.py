@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from models.path import PlannedPath, Waypoint, densify, json_safe, path_metrics
+from models.path import PlannedPath, Waypoint, json_safe, path_metrics
 from terrains import NoeError
 
 
@@ -43,14 +43,6 @@ def test_mean_z_is_an_arc_length_mean(flat_terrain) -> None:
     assert path_metrics(p, flat_terrain).mean_z_m == pytest.approx(expected, abs=0.02)
     split = np.insert(p, 2, [5.5, 0.0, 15.5], axis=0)  # the long segment's midpoint as a vertex
     assert path_metrics(split, flat_terrain).mean_z_m == pytest.approx(expected, abs=0.02)
-
-
-def test_densify_keeps_the_vertices_and_bounds_the_spacing() -> None:
-    p = np.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 2.5, 0]])
-    d = densify(p, 0.3)
-    assert np.allclose(d[0], p[0]) and np.allclose(d[-1], p[-1])
-    assert any(np.allclose(q, p[1]) for q in d)
-    assert np.linalg.norm(np.diff(d, axis=0), axis=1).max() <= 0.3 + 1e-12
 
 
 def test_to_json_is_the_spec_form(flat_terrain) -> None:

@@ -11,7 +11,7 @@ import pytest
 from models.config import ExpertConfig
 from models.expert.verification import verify_path
 from models.flight import RolloutConfig
-from models.path import densify, path_metrics
+from models.path import path_metrics
 from server.client import NoeClient, ServerError
 from server.messages import (
     ErrorReply,
@@ -26,6 +26,7 @@ from server.messages import (
 )
 from terrains import ElevationLayers, ElevationMap, Observer, path_exposure
 from terrains.camera import euler_from_quaternion
+from terrains.polyline import arc_length, densify
 
 
 def test_health_lists_every_planner(client: NoeClient, service) -> None:
@@ -75,7 +76,7 @@ def test_raw_path_under_the_terrain_is_infeasible_with_the_place(client: NoeClie
     assert "under the terrain" in reply.reason and "m along the path, at (" in reply.reason
     along = float(reply.reason.split("under the terrain ")[1].split(" m along")[0])
     dense = densify(np.asarray(reply.waypoints), 0.05)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    arc = arc_length(dense)
     first = arc[np.argmax(dense[:, 2] <= small_terrain.elevation(dense[:, 0], dense[:, 1]))]
     assert along == pytest.approx(first, abs=0.15)
 

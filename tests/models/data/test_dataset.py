@@ -19,9 +19,10 @@ import noe
 from models.config import DataConfig, NoeConfig, preset
 from models.data.collect import collect, draw_pair
 from models.data.dataset import NoeDataset
-from models.data.samples import arc_length, sample_from_path, sample_indices, samples_of_path
+from models.data.samples import sample_from_path, sample_indices, samples_of_path
 from terrains import ElevationMap, NoeError, TerrainSplit, generate_terrain, save_terrain
 from terrains.camera import CameraConfig, quaternion_from_euler, world_to_yaw_frame, yaw_frame_to_world
+from terrains.polyline import arc_length
 
 DATA = DataConfig()
 """The paper's d = 10 m, H = 750, N_T = 10, h_const = 100."""
