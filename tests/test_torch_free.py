@@ -50,8 +50,8 @@ def children(pid: int) -> list[int]:
 
 @pytest.mark.parametrize("module", ["server.service", "server.cli", "models.cluster", "console.app",
                                     "models.expert", "models.data.collect", "models.data.storage",
-                                    "models.policy.inference", "models.policy.onnx_cache", "models.evaluation.runs", "models.flight",
-                                    "terrains"])
+                                    "models.policy.inference", "models.policy.onnx_cache", "models.policy.onnx_runtime",
+                                    "models.evaluation.runs", "models.flight", "terrains"])
 def test_importing_the_serving_side_does_not_import_torch(module: str):
     out = run_python(f"import sys, {module}; print(sorted(m for m in sys.modules if m.split('.')[0] == 'torch'))")
     assert out.strip() == "[]", f"importing {module} imports torch"

@@ -6,7 +6,8 @@
 - ``training`` — ``train_step``, ``validate`` and the loop :func:`fit`;
 - ``checkpoint`` — saving and loading checkpoints safely;
 - ``inference`` — :class:`PolicyPlanner`: images and a pose in, a world-frame path out;
-- ``onnx_export`` — export to ONNX and :class:`OnnxPolicy`, inference on onnxruntime.
+- ``onnx_runtime`` — :class:`OnnxPolicy`, inference on onnxruntime without torch;
+- ``onnx_export`` — export to ONNX (needs torch); ``onnx_cache`` — which export runs a checkpoint.
 
 What is re-exported here plans without importing torch; training needs ``network``, ``losses``
 and ``training`` from their modules.

@@ -111,7 +111,7 @@ class PolicyPlanner:
             raise NoeError(f"policy backend must be onnx or torch, got {backend!r}")
         if path.suffix == ".onnx" or backend == "onnx":
             from .onnx_cache import onnx_for_checkpoint
-            from .onnx_export import OnnxPolicy
+            from .onnx_runtime import OnnxPolicy
 
             if path.suffix == ".onnx":
                 runner = OnnxPolicy(path, threads=threads)

@@ -18,28 +18,18 @@ cache is ``$NOE_CACHE_DIR``, else ``$XDG_CACHE_HOME/noe``, else ``~/.cache/noe``
 
 from __future__ import annotations
 
-import hashlib
 import os
 import tempfile
 from pathlib import Path
 
 from terrains.errors import NoeError
 
-from .onnx_export import OnnxPolicy
+from .onnx_runtime import OnnxPolicy, checkpoint_sha256
 
 SHIPPED_CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
 """Where the shipped ``bc.pt`` / ``ours.pt`` and their ``.onnx`` exports live."""
 CACHE_ENV = "NOE_CACHE_DIR"
 """Environment variable that overrides the user cache folder."""
-
-
-def checkpoint_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a checkpoint file's bytes: the key of its ONNX export."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def user_cache_dir() -> Path:

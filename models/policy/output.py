@@ -1,7 +1,7 @@
 """What the student policy predicts, as one named tuple free of torch.
 
 The network (``models.policy.network``) returns it with torch tensors; the inference runners
-(``models.policy.inference``, ``models.policy.onnx_export``) with numpy arrays, so that a deployment on
+(``models.policy.inference``, ``models.policy.onnx_runtime``) with numpy arrays, so that a deployment on
 onnxruntime needs no torch at all.
 """
 

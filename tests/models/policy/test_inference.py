@@ -8,7 +8,7 @@ import torch
 
 from models.policy.inference import PolicyPlanner
 from models.policy.network import build_policy
-from models.policy.onnx_export import OnnxPolicy
+from models.policy.onnx_runtime import OnnxPolicy
 from terrains import CameraImages, TerrainRenderer
 from terrains.camera import quaternion_from_euler, world_to_yaw_frame, yaw_frame_to_world
 from terrains.errors import NoeError

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from models.policy.inference import PolicyPlanner
-from models.policy.onnx_cache import checkpoint_sha256, onnx_for_checkpoint
-from models.policy.onnx_export import OnnxPolicy
+from models.policy.onnx_cache import onnx_for_checkpoint
+from models.policy.onnx_runtime import OnnxPolicy, checkpoint_sha256
 from terrains.errors import NoeError
 
 INPUTS = [np.random.default_rng(3).random(s, dtype=np.float32) for s in ((1, 3, 32, 32), (1, 3, 32, 32), (1, 2), (1, 3))]

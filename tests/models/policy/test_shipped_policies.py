@@ -16,8 +16,8 @@ import pytest
 
 from models.evaluation.runs import sample_pairs
 from models.policy.inference import PolicyPlanner
-from models.policy.onnx_cache import SHIPPED_CHECKPOINTS, checkpoint_sha256
-from models.policy.onnx_export import OnnxPolicy
+from models.policy.onnx_cache import SHIPPED_CHECKPOINTS
+from models.policy.onnx_runtime import OnnxPolicy, checkpoint_sha256
 from terrains import TerrainRenderer, default_terrain
 from terrains.camera import quaternion_from_euler
 
