@@ -8,7 +8,7 @@
   one minimum-visible-height raster per observer, kept, so moving the slider only re-thresholds.
 - Plans requested while observers stand carry them (``PlanRequest.observers``): the server plans
   the expert against them and measures every reply's exposure (the table's figures); the stretches
-  they see of each drawn path are outlined in red, from :func:`terrains.exposure.path_exposure` —
+  they see of each drawn path are outlined in red, from :func:`terrains.path_exposure.path_exposure` —
   the same function, so the outline and the server's share agree.
 
 Placing or clearing observers forgets the current plans, as a new start or goal does: their

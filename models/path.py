@@ -23,8 +23,8 @@ import numpy as np
 
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
-from terrains.exposure import path_exposure
 from terrains.observers import Observer
+from terrains.path_exposure import path_exposure
 from terrains.polyline import densify, polyline_length
 
 DENSE_STEP_M = 0.1
@@ -79,7 +79,7 @@ class PathMetrics:
     min_clearance_m: float
     """Smallest height above the terrain along the dense path; negative means it hits the terrain."""
     exposure_share: float | None = None
-    """Share of the length at least one observer sees (:mod:`terrains.exposure`); None without observers."""
+    """Share of the length at least one observer sees (:mod:`terrains.path_exposure`); None without observers."""
     mean_observers: float | None = None
     """Length-weighted mean number of observers that see the path; None without observers."""
 

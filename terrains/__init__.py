@@ -13,8 +13,6 @@ from .elevation_map import ElevationMap as ElevationMap
 from .elevation_map import TerrainError as TerrainError
 from .errors import NoeError as NoeError
 from .errors import Refusal as Refusal
-from .exposure import Exposure as Exposure
-from .exposure import path_exposure as path_exposure
 from .generation import DEFAULT_SEED as DEFAULT_SEED
 from .generation import generate_terrain as generate_terrain
 from .io import default_terrain as default_terrain
@@ -33,6 +31,8 @@ from .observers import MAX_OBSERVERS as MAX_OBSERVERS
 from .observers import Observer as Observer
 from .observers import check_observers as check_observers
 from .observers import parse_observers as parse_observers
+from .path_exposure import Exposure as Exposure
+from .path_exposure import path_exposure as path_exposure
 from .point_cloud import PointCloud as PointCloud
 from .regions import Region as Region
 from .regions import TerrainSplit as TerrainSplit

@@ -117,7 +117,7 @@ def plot_depth(results: list[PairResult], path: Path, *, log_depth_scale: float,
 
 def plot_exposure_vs_height(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path) -> Path:
     """Does flying lower hide the vehicle? Share seen per height bin, and each path's exposure."""
-    from .exposure import HEIGHT_BINS_M, height_samples
+    from .exposure_study import HEIGHT_BINS_M, height_samples
 
     plt = _pyplot()
     samples = height_samples(emap, by_planner)

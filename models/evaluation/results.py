@@ -33,7 +33,7 @@ from terrains.elevation_map import ElevationMap
 from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..flight import RolloutConfig
 from ..path import json_safe
-from .exposure import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
+from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
 from .metrics import EvaluationPair, PairResult
 from .runs import run_closed_loop, run_expert, run_policy, sample_pairs
 from .statistics import paired_bootstrap

@@ -44,13 +44,13 @@ def sample_pairs(emap: ElevationMap, n: int, seed: int, *, min_distance_m: float
 
     Starts are drawn from the unseen region shrunk by ``margin_m`` (off the map's edge and the
     training quarter), goals at a uniform distance and bearing from them; a goal outside that
-    region is drawn again. Each pair gets ``observers`` observers (:mod:`models.evaluation.exposure`)
+    region is drawn again. Each pair gets ``observers`` observers (:mod:`models.evaluation.exposure_study`)
     from a random stream of its own, so the pairs are the same with or without them.
     """
     from terrains.layers import ElevationLayers
     from terrains.regions import TerrainSplit
 
-    from .exposure import seed_observers
+    from .exposure_study import seed_observers
 
     if n < 1:
         raise NoeError(f"need at least one pair, got {n}")

@@ -17,7 +17,7 @@ Our choice:
   everywhere the vehicle may fly, so costs stay positive as RRT* assumes.
 
 - The exposure term (not in the paper) charges ``gamma`` per metre of path that an observer sees,
-  judged against the exposure floor (:mod:`models.expert.exposure`). Without observers it is absent
+  judged against the exposure floor (:mod:`models.expert.exposure_cost`). Without observers it is absent
   and the cost is the paper's.
 
 docs/CONVENTIONS.md ("Traps"): a Python ``StateCostIntegralObjective`` subclass is never called by these bindings, so
@@ -32,7 +32,7 @@ from ompl import base as ob
 from terrains.polyline import segment_lengths
 
 from ..config import ExpertConfig
-from .exposure import ExposureFloor
+from .exposure_cost import ExposureFloor
 
 
 def noe_path_cost(positions: np.ndarray, config: ExpertConfig, z_datum: float,

@@ -43,7 +43,7 @@ from terrains.observers import Observer, check_observers
 
 from ..config import ExpertConfig
 from ..path import PlannedPath
-from .exposure import ExposureFloor
+from .exposure_cost import ExposureFloor
 from .objective import NoeObjective
 from .owen import owen_space, sample_quaternions, sample_states
 from .validity import LayerValidity

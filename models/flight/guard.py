@@ -2,7 +2,7 @@
 
 Three strategies, chosen per request by name (:data:`GuardName`, :func:`make_guard`), each owning
 its mode choice, its floor and ceiling, and whether it repairs the plan at all. The shape is that
-of gatekeeper (Agrawal and Panagou, arXiv 2211.14361) and FaSTrack (Herbert et al., arXiv
+of gatekeeper (Agrawal et al., arXiv 2211.14361) and FaSTrack (Herbert et al., arXiv
 1703.07373): keep the fast planner, check its plan, repair it, or fall back.
 
 - ``onboard`` (:class:`OnboardGuard`) — what a vehicle without a map can do, from the policy's own

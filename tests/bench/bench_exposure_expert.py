@@ -10,7 +10,7 @@ of the straight line between them at mid-band (it watches the way across). A pai
 plain NOE expert's path is 20-90 % exposed to its three observers; the first ``--pairs`` such pairs
 make the table. Both experts stop after ``--iterations`` RRT* iterations with the same seed, so the
 comparison does not depend on the machine's load; exposure is measured on the flown samples with the
-exact sight lines (``terrains.exposure.path_exposure``). Prints markdown tables: per pair, and the
+exact sight lines (``terrains.path_exposure.path_exposure``). Prints markdown tables: per pair, and the
 summary per gamma (exposure cut = 1 - mean aware exposure / mean plain exposure; longer = mean aware
 length / mean plain length - 1).
 """
@@ -34,7 +34,7 @@ MIN_WATCHED = 0.2
 
 def watchers(emap, pair, middle, rng):
     """Three observers within 400 m that see the way across but neither end (see the docstring)."""
-    from models.evaluation.exposure import seed_observers
+    from models.evaluation.exposure_study import seed_observers
     from terrains import line_of_sight
 
     t = np.linspace(0.0, 1.0, 52)[1:-1, None]

@@ -195,7 +195,7 @@ def test_observers_watch_each_pair_without_changing_the_pairs(wide_terrain: Elev
 
 def test_flying_lower_behind_a_wall_is_seen_less() -> None:
     """A 12 m wall between the observer and the paths: 8 m above the ground they hide, 20 m up they are seen."""
-    from models.evaluation.exposure import exposure_vs_height
+    from models.evaluation.exposure_study import exposure_vs_height
     from terrains import Observer
 
     z = np.zeros((101, 101), np.float32)

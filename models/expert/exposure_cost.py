@@ -1,4 +1,4 @@
-"""The expert's exposure term: how much of a motion the observers see, for ``gamma * exposed length``.
+"""The expert's exposure cost: how much of a motion the observers see, for ``gamma * exposed length``.
 
 A point (x, y, z) counts as exposed when z is at least the *exposure floor* at (x, y), the bilinear
 value of :func:`terrains.viewshed.exposure_floor` (the lowest altitude at which any observer sees
@@ -14,7 +14,7 @@ when a state's heading points away from the other state), so the floor is first 
 minimum within one turn diameter (``2 * turn_radius_m``) of each node: a chord counts as exposed
 where the curve beside it may be. That makes the term cautious near the edge of what is seen; the
 evaluation measures exposure on the flown samples with the exact sight lines
-(:func:`terrains.exposure.path_exposure`), never with this term.
+(:func:`terrains.path_exposure.path_exposure`), never with this term.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from models.config import ExpertConfig
-from models.expert.exposure import ExposureFloor
+from models.expert.exposure_cost import ExposureFloor
 from models.expert.objective import noe_path_cost
 from models.expert.planner import ExpertPlanner
 from models.path import Waypoint

@@ -1,11 +1,11 @@
-"""Exposure in the evaluation: observers per pair, each planner's exposure, and whether flying lower hides.
+"""The evaluation's exposure study: observers per pair, each planner's exposure, whether lower hides.
 
 Protocol (the issue's, where the paper is silent: it measures height, never being seen):
 
 - Each pair gets :data:`OBSERVERS_PER_PAIR` observers on the ground (eye 2 m up), uniform over the
   disc of :data:`OBSERVER_RADIUS_M` around the pair's midpoint (redrawn when off the map), from a
   random stream of their own (``seed``, pair index): adding observers changes no pair.
-- A planner's exposure on a pair is :func:`terrains.exposure.path_exposure` of its path (the share
+- A planner's exposure on a pair is :func:`terrains.path_exposure.path_exposure` of its path (the share
   of length at least one observer sees, and the mean number seeing it); averages run over the pairs
   it answered with a path, like the other columns. The expert plans without them (the paper's NOE
   cost): this measures how well nap-of-the-earth flight hides, not a planner told where to hide.
@@ -22,8 +22,8 @@ from collections.abc import Callable
 import numpy as np
 
 from terrains.elevation_map import ElevationMap
-from terrains.exposure import path_exposure
 from terrains.observers import DEFAULT_HEIGHT_M, Observer
+from terrains.path_exposure import path_exposure
 
 from .metrics import PairResult
 

@@ -1,4 +1,4 @@
-"""Exposure: how much of a path the observers see — what nap-of-the-earth flight exists to keep low.
+"""Path exposure: how much of a path the observers see — what nap-of-the-earth flight exists to keep low.
 
 A path's *exposure* is the share of its length that at least one observer sees, and its *mean
 observers* the length-weighted mean number of observers that see it. Both are measured on the

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from terrains import ElevationMap
-from terrains.exposure import path_exposure
 from terrains.observers import Observer
+from terrains.path_exposure import path_exposure
 
 
 @pytest.fixture(scope="module")
