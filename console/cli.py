@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from server.cli import interrupt_on_signals, stop_on_signals
+from server.cli import BACKENDS, interrupt_on_signals, stop_on_signals
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """The planning server's zenoh endpoint (docs/CONVENTIONS.md, "The wire")."""
@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"zenoh endpoint the server listens on ({DEFAULT_ENDPOINT})")
     demo.add_argument("--http-port", type=int, default=8765, help="the server's HTTP port (default 8765)")
     demo.add_argument("--terrain", type=Path, default=None, help="terrain file (default: the embedded terrain)")
-    demo.add_argument("--policy-backend", choices=("onnx", "torch"), default="onnx",
+    demo.add_argument("--policy-backend", choices=BACKENDS, default="onnx",
                       help="what runs the server's policies: onnx (default, onnxruntime, no torch) or torch")
     _add_page_arguments(demo)
     demo.set_defaults(func=run_demo)

@@ -24,15 +24,21 @@ from typing import Any, Literal, get_args
 import tomllib
 
 from terrains.camera import CameraConfig
-from terrains.errors import NoeError
+from terrains.errors import NoeError, alternatives
+from terrains.layers import ClearanceMode
 
 from .config_overrides import updated
 
 Method = Literal["ours", "bc"]
+METHODS: tuple[Method, ...] = get_args(Method)
 PresetName = Literal["lite", "paper"]
+PRESET_NAMES: tuple[PresetName, ...] = get_args(PresetName)
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS: tuple[Precision, ...] = get_args(Precision)
 """The values of ``TrainConfig.precision``."""
+Algorithm = Literal["rrtstar", "rrtconnect"]
+ALGORITHMS: tuple[Algorithm, ...] = get_args(Algorithm)
+Encoder = Literal["resnet50", "narrow_resnet"]
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -60,7 +66,7 @@ class ExpertConfig:
     """Lower elevation layer above the terrain."""
     max_clearance_m: float = 15.0
     """Upper elevation layer above the terrain."""
-    clearance_mode: Literal["euclidean", "vertical"] = "euclidean"
+    clearance_mode: ClearanceMode = "euclidean"
     """How the layers are built (see ``terrains.layers``)."""
     alpha: float = 1.0
     """Weight of path length in the NOE cost."""
@@ -81,7 +87,7 @@ class ExpertConfig:
     """RRT* samples only inside the start/goal bounding box grown by this much (clipped to the
     map); None samples the whole map. Uniform samples over a large map rarely land near a short
     request, so a window makes RRT* converge many times faster while still allowing wide detours."""
-    algorithm: Literal["rrtstar", "rrtconnect"] = "rrtstar"
+    algorithm: Algorithm = "rrtstar"
     """OMPL planner: RRT* (the paper's, anytime) or RRT-Connect (first solution only; the baseline)."""
 
     def __post_init__(self) -> None:
@@ -92,8 +98,9 @@ class ExpertConfig:
             raise NoeError(f"ExpertConfig.gamma must be non-negative, got {self.gamma!r}")
         if self.search_margin_m is not None and not self.search_margin_m >= 0:
             raise NoeError(f"search_margin_m must be None or non-negative, got {self.search_margin_m!r}")
-        if self.algorithm not in ("rrtstar", "rrtconnect"):
-            raise NoeError(f"unknown expert algorithm {self.algorithm!r}: use 'rrtstar' or 'rrtconnect'")
+        if self.algorithm not in ALGORITHMS:
+            raise NoeError(f"unknown expert algorithm {self.algorithm!r}: "
+                           f"use {alternatives([repr(o) for o in ALGORITHMS])}")
         if not 0 <= self.min_clearance_m < self.max_clearance_m:
             raise NoeError(f"need 0 <= min_clearance_m < max_clearance_m, got "
                            f"{self.min_clearance_m} and {self.max_clearance_m}")
@@ -229,7 +236,8 @@ class TrainConfig:
         if not self.clearance_radius_m >= 0:
             raise NoeError(f"clearance_radius_m must be non-negative, got {self.clearance_radius_m!r}")
         if self.precision not in PRECISIONS:
-            raise NoeError(f"unknown precision {self.precision!r}: use 'float32' or 'bfloat16'")
+            raise NoeError(f"unknown precision {self.precision!r}: "
+                           f"use {alternatives([repr(o) for o in PRECISIONS])}")
 
     @property
     def total_epochs(self) -> int:
@@ -241,7 +249,7 @@ class TrainConfig:
 class PolicyConfig:
     """The student network (paper Section 3.2)."""
 
-    encoder: Literal["resnet50", "narrow_resnet"] = "resnet50"
+    encoder: Encoder = "resnet50"
     """``resnet50``: torchvision's; ``narrow_resnet``: BasicBlocks at ``widths``, small enough for a CPU."""
     widths: tuple[int, int, int, int] = (64, 128, 256, 512)
     """Stage widths of the narrow encoders."""
@@ -313,9 +321,9 @@ def _without_removed(section: str, values: Any) -> Any:
 
 def defaults(name: str = "paper") -> NoeConfig:
     """Every section at its dataclass defaults (the paper's values), named ``name``."""
-    if name not in get_args(PresetName):
-        raise NoeError(f"unknown preset {name!r}: choose one of {', '.join(get_args(PresetName))}")
-    return NoeConfig(preset=name, camera=CameraConfig(), expert=ExpertConfig(),  # type: ignore[arg-type]  # checked
+    if name not in PRESET_NAMES:
+        raise NoeError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
+    return NoeConfig(preset=name, camera=CameraConfig(), expert=ExpertConfig(),
                      data=DataConfig(), policy=PolicyConfig(), train=TrainConfig())
 
 
@@ -333,7 +341,7 @@ def load_preset(name: str) -> NoeConfig:
 TABLE_1_EXPERT_TIME_S = 10.0
 """The expert's budget a pair that README's Table 1 was made with: ``noe evaluate``'s default."""
 
-PRESETS: dict[str, NoeConfig] = {name: load_preset(name) for name in get_args(PresetName)}
+PRESETS: dict[str, NoeConfig] = {name: load_preset(name) for name in PRESET_NAMES}
 """The presets by name, read once at import."""
 
 

@@ -21,6 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from models.policy.inference import BACKENDS
+
+from .render_detail import RENDER_MODES
+from .session import SESSION_MODES
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("serve", help="run the planning server (zenoh + HTTP)",
@@ -29,7 +34,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--config", help="TOML settings file ([zenoh], [http], [planners])")
     p.add_argument("--listen", action="append", help="zenoh endpoint to listen on (repeatable)")
     p.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
-    p.add_argument("--mode", choices=("peer", "router", "client"), help="zenoh session mode (default peer)")
+    p.add_argument("--mode", choices=SESSION_MODES, help="zenoh session mode (default peer)")
     p.add_argument("--prefix", help="key-expression prefix (default noe)")
     p.add_argument("--http-host", help="HTTP bind address (default 127.0.0.1)")
     p.add_argument("--http-port", type=int, help="HTTP port (default 8765; 0 turns HTTP off)")
@@ -43,10 +48,10 @@ def register(subparsers: Any) -> None:
                    help="llvmpipe threads per renderer process (default 0: each draws in its own thread, "
                         "the pool already runs one per core; auto: llvmpipe's own, for a machine shared with heavy jobs)")
     p.add_argument("--policy-workers", type=int, help="policy threads (default: two per renderer process)")
-    p.add_argument("--render", choices=("subpixel", "training", "full"),
+    p.add_argument("--render", choices=RENDER_MODES,
                    help="policy cameras' mesh detail: subpixel (default: within a pixel of the map), "
                         "training (the collection renderer's) or full (every cell)")
-    p.add_argument("--policy-backend", choices=("onnx", "torch"),
+    p.add_argument("--policy-backend", choices=BACKENDS,
                    help="what runs the policies: onnx (default: onnxruntime on the checkpoints' ONNX exports, "
                         "no torch needed) or torch")
     p.set_defaults(func=run_serve)

@@ -19,9 +19,17 @@ measures both and the difference of their images).
 
 from __future__ import annotations
 
+import typing
+from typing import Literal
+
 import numpy as np
 
 from terrains.elevation_map import ElevationMap
+
+RenderMode = Literal["subpixel", "training", "full"]
+"""Policy cameras' mesh detail: within a pixel of the map (:func:`sub_pixel_lod_pixels`, fastest), the
+training renderer's, or every cell."""
+RENDER_MODES: tuple[RenderMode, ...] = typing.get_args(RenderMode)
 
 MAX_LOD_PIXELS = 8.0
 """Upper bound, for a map so smooth that its errors vanish."""

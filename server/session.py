@@ -34,18 +34,26 @@ from __future__ import annotations
 import json
 import random
 import socket
+import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import tomllib
 
-from terrains.errors import NoeError
+from terrains.errors import NoeError, alternatives
+
+from .render_detail import RENDER_MODES, RenderMode
+
+if TYPE_CHECKING:
+    from models.policy.inference import PolicyBackend
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the server listens and clients connect by default (docs/CONVENTIONS.md, "The wire")."""
 
 SessionMode = Literal["peer", "router", "client"]
+"""How a zenoh session takes part in the network."""
+SESSION_MODES: tuple[SessionMode, ...] = typing.get_args(SessionMode)
 
 
 @dataclass(frozen=True)
@@ -64,8 +72,8 @@ class ZenohSettings:
     """Discover peers by UDP multicast; off so that nothing is found by accident."""
 
     def __post_init__(self) -> None:
-        if self.mode not in ("peer", "router", "client"):
-            raise NoeError(f"zenoh mode must be peer, router or client, got {self.mode!r}")
+        if self.mode not in SESSION_MODES:
+            raise NoeError(f"zenoh mode must be {alternatives(SESSION_MODES)}, got {self.mode!r}")
         if not self.prefix or self.prefix.startswith("/") or self.prefix.endswith("/") or "*" in self.prefix:
             raise NoeError(f"key prefix must be a plain key like 'noe' or 'fleet/noe', got {self.prefix!r}")
         if self.mode == "client" and not self.connect:
@@ -117,18 +125,20 @@ class ServerSettings:
     machine shared with heavy jobs (``terrains.render_pool``)."""
     policy_workers: int | None = None
     """Threads that run the policies (rendering through the renderers); ``None``: two per renderer process."""
-    render: Literal["subpixel", "training", "full"] = "subpixel"
+    render: RenderMode = "subpixel"
     """Policy cameras' mesh detail: within a pixel of the map (fastest), the training renderer's, or every cell."""
-    policy_backend: Literal["onnx", "torch"] = "onnx"
+    policy_backend: PolicyBackend = "onnx"
     """What runs the policies: onnxruntime on their ONNX exports (no torch needed), or torch on the checkpoints."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.http_port < 65536:
             raise NoeError(f"http port must be in 0..65535, got {self.http_port}")
-        if self.render not in ("subpixel", "training", "full"):
-            raise NoeError(f"render must be subpixel, training or full, got {self.render!r}")
-        if self.policy_backend not in ("onnx", "torch"):
-            raise NoeError(f"policy_backend must be onnx or torch, got {self.policy_backend!r}")
+        from models.policy.inference import BACKENDS  # the server's settings only: clients load no models
+
+        if self.render not in RENDER_MODES:
+            raise NoeError(f"render must be {alternatives(RENDER_MODES)}, got {self.render!r}")
+        if self.policy_backend not in BACKENDS:
+            raise NoeError(f"policy_backend must be {alternatives(BACKENDS)}, got {self.policy_backend!r}")
         if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
             raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
         for name, least in (("expert_workers", 1), ("policy_workers", 1), ("render_workers", 0)):

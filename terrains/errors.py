@@ -11,6 +11,7 @@ caller chooses whether to raise it, report it, or try another way.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 
@@ -32,3 +33,8 @@ class Refusal:
     def error(self) -> NoeError:
         """The refusal as the error to raise."""
         return NoeError(self.reason)
+
+
+def alternatives(options: Sequence[str]) -> str:
+    """``"a, b or c"``: the options of a choice, for an error that names them."""
+    return options[0] if len(options) == 1 else f"{', '.join(options[:-1])} or {options[-1]}"

@@ -23,6 +23,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..config import PRESET_NAMES
 from ..config_overrides import add_config_arguments
 
 SECTIONS = ("camera", "expert", "data")
@@ -38,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--workers", type=int, default=1,
                         help="local worker processes, each planning and rendering (default 1: this process)")
     add_cluster_argument(parser)
-    parser.add_argument("--preset", choices=("lite", "paper"), default="lite", help="configuration preset (default lite)")
+    parser.add_argument("--preset", choices=PRESET_NAMES, default="lite", help="configuration preset (default lite)")
     add_config_arguments(parser, SECTIONS)
     parser.add_argument("--seed", type=int, default=0, help="seed of the start/goal pairs and the expert (default 0)")
     parser.add_argument("--inspect", type=Path, metavar="DATASET", help="print counts and write a contact sheet instead")

@@ -26,8 +26,9 @@ from pathlib import Path
 
 from terrains.errors import NoeError
 
-from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
+from ..config import PRESET_NAMES, TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..config_overrides import add_config_arguments
+from ..policy.inference import BACKENDS
 from .collect import add_cluster_argument
 
 EVALUATE_SECTIONS = ("expert",)
@@ -55,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "--receding-horizon)")
     ev.add_argument("--min-distance-m", type=float, default=50.0, help="shortest start-goal distance (paper: 50)")
     ev.add_argument("--max-distance-m", type=float, default=100.0, help="longest start-goal distance (paper: 100)")
-    ev.add_argument("--policy-backend", choices=("onnx", "torch"), default="onnx",
+    ev.add_argument("--policy-backend", choices=BACKENDS, default="onnx",
                     help="what runs the policies: onnx (default, onnxruntime, as `noe serve`) or torch")
     ev.add_argument("--out", required=True, type=Path, help="output directory")
     ev.set_defaults(func=run_evaluate)
@@ -63,7 +64,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp = subparsers.add_parser("reproduce", help="terrain -> collect -> train bc and ours -> evaluate, resumable",
                                description="Run the whole reproduction; each stage is skipped when its output "
                                            "exists, so an interrupted run resumes where it stopped.")
-    rp.add_argument("--preset", default="lite", choices=("lite", "paper"))
+    rp.add_argument("--preset", default="lite", choices=PRESET_NAMES)
     rp.add_argument("--out", required=True, type=Path, help="run directory")
     add_config_arguments(rp, REPRODUCE_SECTIONS)
     rp.add_argument("--terrain-seed", type=int, default=None,

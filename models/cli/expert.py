@@ -26,6 +26,8 @@ from typing import Any
 from terrains.atomic import atomic_write_bytes
 from terrains.errors import NoeError, Refusal
 
+from ..config import ALGORITHMS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("expert", help="plan one path with the OMPL expert (RRT*, NOE cost)",
@@ -35,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--goal", required=True, help="X,Y or X,Y,Z[,YAW] in metres and radians")
     p.add_argument("--time-s", type=float, default=45.0, help="planning budget in seconds (default 45)")
     p.add_argument("--seed", type=int, default=0, help="OMPL sampling seed (default 0)")
-    p.add_argument("--algorithm", choices=("rrtstar", "rrtconnect"), default="rrtstar",
+    p.add_argument("--algorithm", choices=ALGORITHMS, default="rrtstar",
                    help="RRT* (default, optimises the NOE cost) or RRT-Connect (first solution only)")
     p.add_argument("--observers", default=None, metavar="X,Y[,H[,R]];...",
                    help="observers on the ground to hide from (eye H m above the ground, default 2; range R m)")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..config import METHODS, PRESET_NAMES
 from ..config_overrides import add_config_arguments
 
 SECTIONS = ("policy", "train")
@@ -37,9 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--data", required=True, nargs="+", metavar="DATASET",
                        help="dataset directory written by `noe collect`; several (each of its own terrain) "
                             "train as one")
-    train.add_argument("--method", required=True, choices=("ours", "bc"), help="training objective")
+    train.add_argument("--method", required=True, choices=METHODS, help="training objective")
     train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
-    train.add_argument("--preset", choices=("lite", "paper"), default=None,
+    train.add_argument("--preset", choices=PRESET_NAMES, default=None,
                        help="network and optimiser preset (default: the dataset's)")
     add_config_arguments(train, SECTIONS)
     train.add_argument("--resume", action="store_true", help="continue training the checkpoint at --out")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +41,7 @@ from terrains.camera import (
     world_to_yaw_frame,
     yaw_frame_to_world,
 )
-from terrains.errors import NoeError
+from terrains.errors import NoeError, alternatives
 from terrains.polyline import climb_angles
 
 from ..config import NoeConfig
@@ -50,7 +51,7 @@ from .processing import depth_from_log, heading_input, rgb_input
 
 PolicyBackend = Literal["onnx", "torch"]
 """What runs a checkpoint: onnxruntime (the default, no torch) or torch."""
-BACKENDS: tuple[str, ...] = ("onnx", "torch")
+BACKENDS: tuple[PolicyBackend, ...] = typing.get_args(PolicyBackend)
 
 Network = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], PolicyOutput]
 """The policy as a function of float32 arrays (torch or onnxruntime behind it)."""
@@ -108,7 +109,7 @@ class PolicyPlanner:
         """
         path = Path(path)
         if backend not in BACKENDS:
-            raise NoeError(f"policy backend must be onnx or torch, got {backend!r}")
+            raise NoeError(f"policy backend must be {alternatives(BACKENDS)}, got {backend!r}")
         if path.suffix == ".onnx" or backend == "onnx":
             from .onnx_cache import onnx_for_checkpoint
             from .onnx_runtime import OnnxPolicy

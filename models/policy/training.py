@@ -40,12 +40,10 @@ from torch.utils.data.distributed import DistributedSampler
 
 from terrains.errors import NoeError
 
-from ..config import Method, NoeConfig, TrainConfig, preset
+from ..config import METHODS, Method, NoeConfig, TrainConfig, preset
 from .checkpoint import load_checkpoint, save_checkpoint
 from .losses import LOSS_TERMS, LossTerrain, depth_objective, objective
 from .network import build_policy
-
-METHODS: tuple[Method, ...] = ("ours", "bc")
 
 
 def split_indices(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:

@@ -25,6 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 import models.policy.network  # noqa: E402, F401  (torch before any GL context)
+from models.flight import GUARDS  # noqa: E402
 from server.client import NoeClient  # noqa: E402
 from server.messages import GoalPoint, PlanRequest, StartPose  # noqa: E402
 from server.service import SHIPPED_CHECKPOINTS, PlanningService  # noqa: E402
@@ -55,7 +56,7 @@ def pairs_300m(emap, n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--requests", type=int, default=20)
-    parser.add_argument("--guard", default="map", choices=("map", "onboard", "none"))
+    parser.add_argument("--guard", default="map", choices=GUARDS)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     load_start = os.getloadavg()
