@@ -1,11 +1,13 @@
 """The evaluation's figures: paths over a shaded terrain map (paper Figures 1–2), altitude profiles
 along a path, ground-truth vs predicted depth (paper Figure 6), and exposure against height above
-the terrain. Matplotlib, Agg backend, PNG.
+the terrain. Matplotlib, Agg backend, PNG: each ``*_figure`` function builds a figure (what the
+tests inspect), :func:`write_figures` and :func:`write_closed_loop_figures` save them.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +18,9 @@ from terrains.regions import TerrainSplit
 
 from ..policy.processing import log_depth
 from .metrics import PairResult
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 PLANNER_COLOURS = {"expert": "#222222", "bc": "#1f77b4", "ours": "#d62728"}
 """Fixed colours so every figure shows a planner alike; other names take the default cycle."""
@@ -34,8 +39,8 @@ def _colour(name: str, i: int) -> str:
     return PLANNER_COLOURS.get(name, f"C{(i + 2) % 10}")
 
 
-def plot_paths_map(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path, *,
-                   title: str = "Planned paths on the unseen part of the terrain") -> Path:
+def paths_map_figure(emap: ElevationMap, by_planner: dict[str, list[PairResult]], *,
+                     title: str = "Planned paths on the unseen part of the terrain") -> Figure:
     """Every planner's paths, top-down over the hill-shaded terrain, start and goal marked."""
     from matplotlib.colors import LightSource
     from matplotlib.patches import Rectangle
@@ -64,11 +69,11 @@ def plot_paths_map(emap: ElevationMap, by_planner: dict[str, list[PairResult]], 
         ax.annotate(str(r.pair.index), r.pair.start[:2], fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set(xlabel="x east (m)", ylabel="y north (m)", title=title, xlim=(0, sx), ylim=(0, sy))
     ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
-def plot_altitude_profiles(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path,
-                           max_pairs: int = 4) -> Path:
+def altitude_profiles_figure(emap: ElevationMap, by_planner: dict[str, list[PairResult]],
+                             max_pairs: int = 4) -> Figure:
     """z along horizontal arc length for the first pairs, each planner over the terrain under it."""
     plt = _pyplot()
     n = min(max_pairs, len(next(iter(by_planner.values()))))
@@ -87,10 +92,10 @@ def plot_altitude_profiles(emap: ElevationMap, by_planner: dict[str, list[PairRe
         ax.set(ylabel="z (m)", title=f"pair {row}: path (solid) and terrain under it (dashed)")
         ax.legend(fontsize=8, loc="best")
     axes[-1, 0].set_xlabel("horizontal distance along the path (m)")
-    return _save(fig, path)
+    return fig
 
 
-def plot_depth(results: list[PairResult], path: Path, *, log_depth_scale: float, pair: int = 0) -> Path:
+def depth_figure(results: list[PairResult], *, log_depth_scale: float, pair: int = 0) -> Figure:
     """Ground-truth vs predicted scaled log depth at a pair's start, and their absolute difference."""
     plt = _pyplot()
     images = results[pair].depth_images
@@ -112,10 +117,10 @@ def plot_depth(results: list[PairResult], path: Path, *, log_depth_scale: float,
     axes[2].axis("off")
     fig.colorbar(im, ax=axes[2], shrink=0.8)
     fig.suptitle(f"{results[pair].planner}, pair {pair}")
-    return _save(fig, path)
+    return fig
 
 
-def plot_exposure_vs_height(emap: ElevationMap, by_planner: dict[str, list[PairResult]], path: Path) -> Path:
+def exposure_vs_height_figure(emap: ElevationMap, by_planner: dict[str, list[PairResult]]) -> Figure:
     """Does flying lower hide the vehicle? Share seen per height bin, and each path's exposure."""
     from .exposure_study import HEIGHT_BINS_M, height_samples
 
@@ -139,10 +144,10 @@ def plot_exposure_vs_height(emap: ElevationMap, by_planner: dict[str, list[PairR
               ylim=(-0.02, 1.02), title="one point per path and planner")
     right.legend(fontsize=8)
     fig.suptitle("Exposure to the pairs' observers against height above the terrain")
-    return _save(fig, path)
+    return fig
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
@@ -154,13 +159,14 @@ def _save(fig, path: Path) -> Path:
 def write_figures(emap: ElevationMap, by_planner: dict[str, list[PairResult]], out_dir: Path, *,
                   log_depth_scales: dict[str, float]) -> list[Path]:
     """All figures of an evaluation into ``out_dir``; one depth figure per policy, in its own depth scale."""
-    written = [plot_paths_map(emap, by_planner, out_dir / "paths_map.png"),
-               plot_altitude_profiles(emap, by_planner, out_dir / "altitude_profiles.png")]
+    written = [_save(paths_map_figure(emap, by_planner), out_dir / "paths_map.png"),
+               _save(altitude_profiles_figure(emap, by_planner), out_dir / "altitude_profiles.png")]
     if any(r.pair.observers for results in by_planner.values() for r in results):
-        written.append(plot_exposure_vs_height(emap, by_planner, out_dir / "exposure_vs_height.png"))
+        written.append(_save(exposure_vs_height_figure(emap, by_planner), out_dir / "exposure_vs_height.png"))
     for name, results in by_planner.items():
         if results and results[0].depth_images is not None:
-            written.append(plot_depth(results, out_dir / f"depth_{name}.png", log_depth_scale=log_depth_scales[name]))
+            figure = depth_figure(results, log_depth_scale=log_depth_scales[name])
+            written.append(_save(figure, out_dir / f"depth_{name}.png"))
     return written
 
 
@@ -171,6 +177,6 @@ def write_closed_loop_figures(emap: ElevationMap, closed: dict[str, dict[str, li
     runs = {f"{name} ({guard})": rs for name, by_guard in closed.items() for guard, rs in by_guard.items()}
     focus = "ours" if "ours" in closed else next(iter(closed))
     profiles = {f"{focus} ({guard})": rs for guard, rs in closed[focus].items()}
-    return [plot_paths_map(emap, runs, out_dir / "closed_loop_paths.png",
-                           title="Closed loop (receding horizon) on the unseen part of the terrain"),
-            plot_altitude_profiles(emap, profiles, out_dir / "closed_loop_profiles.png")]
+    title = "Closed loop (receding horizon) on the unseen part of the terrain"
+    return [_save(paths_map_figure(emap, runs, title=title), out_dir / "closed_loop_paths.png"),
+            _save(altitude_profiles_figure(emap, profiles), out_dir / "closed_loop_profiles.png")]

@@ -112,14 +112,14 @@ def test_starting_dockerd_without_root_is_one_line_saying_to_use_root(project: s
 
 
 def test_a_docker_socket_that_refuses_the_user_is_one_line_saying_how_to_get_in(project: str) -> None:
-    if os.getuid() != 0:
-        pytest.skip("needs root to make a socket another user cannot open")
+    """A socket the user may not open: root's, mode 0600, for user 65534 when the tests run as root;
+    else one of the user's own with mode 0 (its owner cannot connect either)."""
     folder = Path(tempfile.mkdtemp(prefix="noe-sock-"))
     folder.chmod(0o755)
     sock = socket.socket(socket.AF_UNIX)
     try:
         sock.bind(str(folder / "docker.sock"))
-        (folder / "docker.sock").chmod(0o600)
+        (folder / "docker.sock").chmod(0o600 if os.getuid() == 0 else 0)
         result = run_up({**free_port_env(project), "DOCKER_HOST": f"unix://{folder}/docker.sock"}, as_nobody=True)
     finally:
         sock.close()

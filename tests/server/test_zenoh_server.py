@@ -46,9 +46,11 @@ def test_terrain_reply_is_the_served_grid(client: NoeClient, small_terrain: Elev
 @pytest.mark.parametrize("planner", ["bc", "ours"])
 def test_policy_plan_single_unguarded_is_the_papers_plan(client: NoeClient, small_terrain: ElevationMap,
                                                          planner: str) -> None:
-    """``mode: single, guard: none``: the start then the policy's N_T waypoints, as before the guard."""
+    """``mode: single, guard: none``: the start then the policy's N_T waypoints, the paper's protocol."""
+    asked = time.perf_counter()
     reply = client.plan(PlanRequest(planner, StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), include_images=True,
                                     mode="single", guard="none"))
+    round_trip_s = time.perf_counter() - asked
     assert reply.planner == planner and reply.feasible, reply.reason
     assert reply.mode == "single" and reply.guard == "none" and reply.plans == 1 and not reply.reached_goal
     assert reply.repairs.plans_changed == 0 and reply.raw_waypoints == reply.waypoints
@@ -60,7 +62,8 @@ def test_policy_plan_single_unguarded_is_the_papers_plan(client: NoeClient, smal
     assert modes.shape == (3, 10, 3)
     assert reply.chosen_mode == int(np.argmin(reply.mode_costs))
     assert np.allclose(modes[reply.chosen_mode], waypoints[1:], atol=1e-3)
-    assert reply.render_ms > 0 and reply.inference_ms > 0
+    assert reply.render_ms > 0 and reply.inference_ms > 0  # both inside the plan's time, inside the round trip
+    assert reply.render_ms + reply.inference_ms <= 1e3 * reply.planning_time_s + 0.01 <= 1e3 * round_trip_s + 0.01
     images = reply.images.arrays()
     assert images["rgb_forward"].shape == (64, 64, 3) and images["depth"].shape == (64, 64)
     assert 0 < images["depth"].min() <= images["depth"].max() <= reply.images.depth_max_m

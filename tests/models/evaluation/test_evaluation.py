@@ -6,9 +6,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from models.config import ExpertConfig, NoeConfig, preset
 from models.config_overrides import updated
+from models.evaluation.figures import PLANNER_COLOURS
 from models.evaluation.metrics import (
     EvaluationPair,
     depth_metrics,
@@ -19,7 +21,7 @@ from models.evaluation.metrics import (
 )
 from models.evaluation.runs import sample_pairs
 from models.path import PlannedPath, path_metrics
-from terrains import ElevationMap, NoeError, TerrainSplit, load_terrain
+from terrains import ElevationMap, NoeError, Observer, TerrainSplit, load_terrain, path_exposure
 from terrains.layers import ElevationLayers
 
 
@@ -264,12 +266,15 @@ def test_evaluate_writes_all_outputs(tiny_run, evaluated_run) -> None:
     for name, row in doc["planners"].items():
         assert spec <= set(row), name
         assert {"avg_height_above_terrain_m", "dynamic_infeasible_share"} <= set(row)
-        assert 0.0 <= row["avg_exposure_share"] <= 1.0 and 0.0 <= row["avg_observers_seeing"] <= 3.0, name
         per_pair = doc["per_pair"][name]
         assert row["collision_free"] == sum(r["collision_free"] for r in per_pair)
         planned = [r for r in per_pair if r["feasible"]]
         assert row["planned"] == len(planned)
         assert row["avg_path_length_m"] == pytest.approx(np.mean([r["length_m"] for r in planned]))
+        assert row["avg_exposure_share"] == pytest.approx(np.mean([r["exposure_share"] for r in planned]))
+        assert row["avg_observers_seeing"] == pytest.approx(np.mean([r["mean_observers"] for r in planned]))
+        for r in planned:  # what is seen is seen by one observer at least, and by the three at most
+            assert r["exposure_share"] - 1e-9 <= r["mean_observers"] <= 3 * r["exposure_share"] + 1e-9, name
     assert all(len(p["observers"]) == 3 for p in doc["pair_list"])
     assert doc["exposure_vs_height"]["samples"] > 100 and doc["exposure_vs_height"]["paths"] >= 4
     expert_rows = doc["per_pair"]["expert"]
@@ -288,9 +293,20 @@ def test_evaluate_writes_all_outputs(tiny_run, evaluated_run) -> None:
     assert "| metric | paper BC | paper ours | expert | bc | ours |" in table
     assert "Ours vs BC" in table and "| Exposure: share of length seen (3 observers within 400 m) |" in table
     assert "Does flying lower hide the vehicle?" in table
-    for figure in ("paths_map.png", "altitude_profiles.png", "depth_bc.png", "depth_ours.png",
-                   "exposure_vs_height.png"):
-        assert (out / figure).stat().st_size > 1000, figure
+    for figure, colours in (("paths_map.png", ("bc", "ours")), ("altitude_profiles.png", ("bc", "ours")),
+                            ("exposure_vs_height.png", ("bc", "ours", "#888888"))):  # the bars are grey
+        for colour in colours:  # each planner's paths (points, bars) drawn in its colour
+            assert _pixels_of(out / figure, PLANNER_COLOURS.get(colour, colour)) > 20, (figure, colour)
+    for name in ("bc", "ours"):  # the depth images: vivid colours (viridis, magma), not empty axes
+        rgb = np.asarray(Image.open(out / f"depth_{name}.png").convert("RGB"), dtype=np.int16)
+        assert ((rgb.max(axis=-1) - rgb.min(axis=-1)) > 80).sum() > 5000, name
+
+
+def _pixels_of(png, colour: str) -> int:
+    """How many pixels of a PNG are within a few levels of ``colour`` (``#rrggbb``)."""
+    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
+    want = np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)])
+    return int((np.abs(rgb - want).max(axis=-1) <= 10).sum())
 
 
 def _replan_and_compare(run, doc) -> None:
@@ -309,6 +325,9 @@ def _replan_and_compare(run, doc) -> None:
                 metrics = path_metrics(path.positions, emap)
                 assert row["length_m"] == pytest.approx(metrics.length_m, abs=1e-4), name
                 assert row["mean_z_m"] == pytest.approx(metrics.mean_z_m, abs=1e-4), name
+                seen = path_exposure(path.positions, emap, [Observer(*o) for o in pair["observers"]])
+                assert row["exposure_share"] == pytest.approx(seen.share, abs=1e-6), name
+                assert row["mean_observers"] == pytest.approx(seen.mean_observers, abs=1e-6), name
                 assert row["collision_free"] == is_collision_free(path.positions, emap), name
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -28,20 +27,15 @@ def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 @contextmanager
-def read_only(folder: Path) -> Iterator[None]:
-    """``folder`` refuses new files (root ignores permission bits, so as root it is made immutable)."""
-    folder.chmod(0o555)
-    immutable = False
+def in_an_unwritable_folder(checkpoint: Path) -> Iterator[Path]:
+    """The checkpoint as ``/proc/self/fd/N`` (N an open descriptor of it): a folder that refuses new
+    files to every user, root included (permission bits do not stop root; procfs makes no files),
+    so the read-only install is the same on every Linux machine."""
+    fd = os.open(checkpoint, os.O_RDONLY)
     try:
-        if os.access(folder, os.W_OK):
-            if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)]).returncode != 0:
-                pytest.skip("cannot make a folder unwritable here")
-            immutable = True
-        yield
+        yield Path(f"/proc/self/fd/{fd}")
     finally:
-        if immutable:
-            subprocess.run(["chattr", "-i", str(folder)], check=True)
-        folder.chmod(0o755)
+        os.close(fd)
 
 
 def test_a_checkpoint_is_exported_beside_itself_once_and_again_when_it_changes(tmp_path, cache, write_tiny_checkpoint):
@@ -65,12 +59,11 @@ def test_a_checkpoint_is_exported_beside_itself_once_and_again_when_it_changes(t
 
 def test_an_unwritable_folder_sends_the_export_to_the_user_cache(tmp_path, cache, write_tiny_checkpoint):
     folder = tmp_path / "shipped"
-    ckpt = write_tiny_checkpoint(folder / "bc.pt", method="bc")
-    cached = cache / f"bc-{checkpoint_sha256(ckpt)[:16]}.onnx"
-    with read_only(folder):
+    with in_an_unwritable_folder(write_tiny_checkpoint(folder / "bc.pt", method="bc")) as ckpt:
+        cached = cache / f"{ckpt.stem}-{checkpoint_sha256(ckpt)[:16]}.onnx"
         planner = PolicyPlanner.load(ckpt)
         assert planner.source == str(cached) and planner.method == "bc"
-        assert not (folder / "bc.onnx").exists()
+        assert [p.name for p in folder.iterdir()] == ["bc.pt"]  # nothing beside the file itself either
         stamp = cached.stat().st_mtime_ns
         assert PolicyPlanner.load(ckpt).source == str(cached) and cached.stat().st_mtime_ns == stamp
 
