@@ -43,7 +43,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
     p.add_argument("--render-workers", type=int,
                    help="renderer processes, one GL context each (default: one per core; 0 renders in the "
-                        "server process, one at a time, as before the render pool)")
+                        "server process, one at a time: the serving benchmark's baseline)")
     p.add_argument("--render-threads", type=_render_threads,
                    help="llvmpipe threads per renderer process (default 0: each draws in its own thread, "
                         "the pool already runs one per core; auto: llvmpipe's own, for a machine shared with heavy jobs)")

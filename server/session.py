@@ -118,7 +118,7 @@ class ServerSettings:
     """Processes that run the expert (each holds the GIL while it solves)."""
     render_workers: int | None = None
     """Renderer processes (``terrains.render_pool``); ``None``: one per core; 0: render in the server
-    process, one at a time (the configuration before the pool, kept for comparison)."""
+    process, one at a time (the serving benchmark's baseline)."""
     render_threads: int | Literal["auto"] = 0
     """llvmpipe's rasteriser threads per renderer process: 0 draws in the renderer's own thread (the
     pool already runs one process per core); ``"auto"``: llvmpipe's default, one per core, for a

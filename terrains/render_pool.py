@@ -16,7 +16,7 @@ The images are those of a :class:`TerrainRenderer` in the calling process, pixel
 rasteriser threads in each process, one per core; the pool already runs one process per core,
 so by default (``render_threads=0``, llvmpipe's ``LP_NUM_THREADS``) each renderer draws in
 its own thread instead: on a quiet 2-core machine a render takes 10 % less CPU (the same
-pixels), and the threads of two processes no longer contend for the same two cores. On a
+pixels), and the threads of two processes do not contend for the same two cores. On a
 machine shared with heavy jobs a process of one thread gets a smaller share of the CPU than one
 of three (renders were 3-4x slower at a load of 18); ``render_threads=None`` keeps
 llvmpipe's own choice for such a machine.
@@ -30,9 +30,9 @@ Failure and shutdown:
   fails the jobs still waiting; processes are daemonic and also exit when their pipe closes, so a
   parent that dies leaves no renderer behind.
 
-:class:`SerialRenderer` is the configuration before the pool (``workers = 0``): renderers in the
-calling process, one per thread, one render at a time behind a process-wide lock. It stays as the
-baseline the serving benchmark compares against.
+:class:`SerialRenderer` (``workers = 0``) renders in the calling process: one renderer per thread,
+one render at a time behind a process-wide lock; it is the baseline the serving benchmark
+compares the pool against.
 """
 
 from __future__ import annotations

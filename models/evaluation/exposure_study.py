@@ -1,6 +1,6 @@
 """The evaluation's exposure study: observers per pair, each planner's exposure, whether lower hides.
 
-Protocol (the issue's, where the paper is silent: it measures height, never being seen):
+Protocol (ours: the paper measures height, never being seen):
 
 - Each pair gets :data:`OBSERVERS_PER_PAIR` observers on the ground (eye 2 m up), uniform over the
   disc of :data:`OBSERVER_RADIUS_M` around the pair's midpoint (redrawn when off the map), from a

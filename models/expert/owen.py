@@ -6,8 +6,8 @@ position every ``step_m`` of arc length (the cruise speed times the time step, 0
 the Owen state, pitch the flight-path angle of the segment leaving the sample, roll 0 (the model
 has none).
 
-STACK.md: ``getPath(a, b)`` is None for some steep, short pairs while ``distance`` stays finite and
-``interpolate`` stays at ``a``; :func:`segment_length` returns None for those, so callers can
+OMPL's Owen space has no curve for some steep, short pairs: ``getPath(a, b)`` is None while
+``distance`` stays finite and ``interpolate`` stays at ``a``; :func:`segment_length` returns None for those, so callers can
 repair them instead of sampling a curve that does not exist.
 
 OMPL is imported when a space is made, not with this module: the server imports the flight layer

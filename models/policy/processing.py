@@ -6,8 +6,8 @@ the samples (:mod:`models.data.samples`), evaluation (:mod:`models.evaluation.me
 figures and the contact sheet. The scales come from :class:`models.config.DataConfig`
 (``heading_scale``, ``log_depth_scale``); only the 8-bit RGB range is fixed.
 
-Every function keeps its input's floating dtype and does exactly the arithmetic the pipeline did
-before it was gathered here (tested bit for bit), so data, training and plans stay numerically the same.
+Every function keeps its input's floating dtype, and every caller gets the same arithmetic bit for
+bit (tested), so that data, training and plans agree to the last bit.
 """
 
 from __future__ import annotations
