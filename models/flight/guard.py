@@ -189,7 +189,8 @@ class MapGuard(Guard):
     layers: ElevationLayers
     """The expert's elevation layers over it."""
     margin_m: float
-    """Kept this far inside the band, so the exact dense check still passes."""
+    """Kept this far inside the band, so that the exact dense check of the flown samples
+    (:func:`models.expert.verification.verify_path`) still passes."""
     name: ClassVar[GuardName] = "map"
     repairs: ClassVar[bool] = True
 
