@@ -234,6 +234,18 @@ class Rollout:
             return steps[0].check
         return verify_path(joined, self.emap, self.expert, self.layers)
 
+    def plan_step(self, index: int, position: np.ndarray, yaw: float, goal: np.ndarray,
+                  memory: PredictedTerrain) -> RolloutStep | str:
+        """One step from any pose, for a flight whose vehicle is not exactly where its last step ended
+        (``memory``: the onboard guard's terrain, one per flight, from :meth:`new_memory`)."""
+        goal = np.asarray(goal, dtype=np.float64)
+        refused = self._refuse_goal(goal)
+        return refused or self._step(index, np.asarray(position, dtype=np.float64), yaw, goal, False, memory)
+
+    def new_memory(self) -> PredictedTerrain:
+        """An empty onboard-guard terrain for one flight."""
+        return PredictedTerrain(self.emap.size_m)
+
     # -- steps ------------------------------------------------------------------------------
 
     def _steps(self, run: RolloutRun, start: np.ndarray, goal: np.ndarray, single: bool,
