@@ -125,7 +125,7 @@ class FlightReport:
 
 
 OnPose = Callable[[float, np.ndarray, float, float, "Loiter | None"], None]
-"""``on_pose(t, position (3,), heading, cross-track error, current backup)`` after every step."""
+"""``on_pose(t, position (3,), course over the ground, cross-track error, current backup)`` after every step."""
 
 
 class ClosedLoop:
@@ -159,7 +159,7 @@ class ClosedLoop:
             if self._stopping():
                 return self._end("server shutting down")
             seen = noisy_pose(state.position, self.settings.pose_noise_m, self._rng)
-            candidate = propose(index, seen, state.heading_rad)
+            candidate = propose(index, seen, state.course)
             index += 1
             if isinstance(candidate, GiveUp):
                 return self._end(f"loitering: {candidate.reason}" if self.backup is not None else candidate.reason)
@@ -199,7 +199,7 @@ class ClosedLoop:
             return f"the plan goes {candidate.check.unsafe_reason()}"
         if not self.settings.gatekeeper:
             return None
-        outside = _corner_at_start(candidate.positions, state.heading_rad, self.expert.turn_radius_m) or \
+        outside = _corner_at_start(candidate.positions, state.course, self.expert.turn_radius_m) or \
             self._outside_tube(candidate.positions, "plan")
         if outside:
             return outside
@@ -216,7 +216,8 @@ class ClosedLoop:
     def _predicted(self, state: AircraftState, positions: np.ndarray, backup: Loiter) -> tuple[np.ndarray, float]:
         """Where the vehicle would fly, (K, 3), in the mean wind along the stretch and one turn of its
         backup, and its largest cross-track error on the way."""
-        copy = AircraftState(state.position.copy(), state.heading_rad, state.bank_rad, state.flight_path_rad)
+        copy = AircraftState(state.position.copy(), state.heading_rad, state.bank_rad, state.flight_path_rad,
+                             state.course_rad)
         path = np.vstack([positions, backup.positions(self.expert)[1:]])
         tracker, dt = PathTracker(path), self.settings.dt_s
         out, worst = [copy.position.copy()], 0.0
@@ -250,7 +251,7 @@ class ClosedLoop:
             return self._follow(state, tracker_path)
         self.report.unsafe_holds += 1
         r = self.expert.turn_radius_m
-        centre = state.position[:2] + r * np.array([-math.sin(state.heading_rad), math.cos(state.heading_rad)])
+        centre = state.position[:2] + r * np.array([-math.sin(state.course), math.cos(state.course)])
         angle = math.atan2(state.position[1] - centre[1], state.position[0] - centre[0]) + np.linspace(
             0.0, turns * 2 * math.pi, max(8, int(turns * 2 * math.pi * r / self.expert.step_m)))
         circle = np.column_stack([centre[0] + r * np.cos(angle), centre[1] + r * np.sin(angle),
@@ -280,7 +281,7 @@ class ClosedLoop:
             report.near_miss_s += dt * (agl < floor)
             report.without_backup_s += dt * (self.backup is None)
             if self._on_pose is not None:
-                self._on_pose(report.time_s, state.position, state.heading_rad, cross_track, self.backup)
+                self._on_pose(report.time_s, state.position, state.course, cross_track, self.backup)
             if agl <= 0:
                 report.strikes += 1
                 return f"hit the terrain at ({x:.1f}, {y:.1f})"
@@ -378,14 +379,19 @@ class _Progress:
         return remaining
 
 
-def path_proposer(path: np.ndarray, yaws: np.ndarray, emap: ElevationMap, layers: ElevationLayers,
-                  expert: ExpertConfig, wind: Wind, execute_m: float) -> Proposer:
+def path_headings(path: np.ndarray) -> np.ndarray:
+    """(T,) the heading of each sample of a dense path (its tangent)."""
+    return np.arctan2(np.gradient(path[:, 1]), np.gradient(path[:, 0]))
+
+
+def path_proposer(path: np.ndarray, emap: ElevationMap, layers: ElevationLayers, expert: ExpertConfig, wind: Wind,
+                  execute_m: float) -> Proposer:
     """Candidates along a planned path (the expert's): from the point nearest the believed pose to the
     first point ``execute_m`` or more further on where a backup verifies, or the path's end."""
     from ..expert.verification import verify_path
 
     tracker = PathTracker(path)
-    arc = tracker.arc
+    arc, yaws = tracker.arc, path_headings(path)
 
     def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | str:
         s, _ = tracker.locate(position, window_m=4.0 * execute_m)

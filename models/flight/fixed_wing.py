@@ -143,6 +143,13 @@ class AircraftState:
     """Air-relative heading psi, from +x counter-clockwise."""
     bank_rad: float = 0.0
     flight_path_rad: float = 0.0
+    course_rad: float | None = None
+    """Direction of the ground velocity (the heading plus the wind's crab); None before the first step."""
+
+    @property
+    def course(self) -> float:
+        """Where the vehicle is going over the ground: what a plan from here must start along."""
+        return self.heading_rad if self.course_rad is None else self.course_rad
 
 
 class Turbulence:
@@ -225,6 +232,7 @@ class FixedWing:
         state.flight_path_rad += (gamma_cmd - state.flight_path_rad) * min(dt / af.pitch_time_constant_s, 1.0)
         state.heading_rad += GRAVITY_MPS2 * math.tan(state.bank_rad) / af.airspeed_mps * dt
         state.position = state.position + ground * dt
+        state.course_rad = math.atan2(ground[1], ground[0])
         return cross_track, s >= tracker.length_m - 1e-6
 
     def _bank_command(self, position: np.ndarray, ground: np.ndarray, aim: np.ndarray) -> float:

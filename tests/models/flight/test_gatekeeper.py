@@ -104,10 +104,9 @@ def test_a_stretch_with_no_way_out_is_not_committed_and_the_flight_ends_on_its_b
 def test_the_expert_path_flown_to_the_goal_in_wind(flat_terrain: ElevationMap) -> None:
     layers = layers_of(flat_terrain)
     path = straight(10.0, 90.0, 30.0, 18.0)
-    yaws = np.zeros(len(path))
     wind = Wind(north_mps=1.0, gust_mps=0.2, seed=1)
     loop = ClosedLoop(flat_terrain, layers, EXPERT, FlightSettings(wind=wind, pose_noise_m=0.2))
-    report = loop.fly(path[0], 0.0, path_proposer(path, yaws, flat_terrain, layers, EXPERT, wind, 30.0))
+    report = loop.fly(path[0], 0.0, path_proposer(path, flat_terrain, layers, EXPERT, wind, 30.0))
     assert report.reached_goal and report.reason == "reached goal"
     assert report.without_backup_s == 0 and report.strikes == 0 and report.interventions == []
     assert 0 < report.cross_track_percentile(95) < 1.0

@@ -1,0 +1,170 @@
+"""Closed-loop flights under wind: gatekeeper commits against commit-then-check, same flights, same run.
+
+    python tests/bench/bench_gatekeeper.py --pairs 100            # 500 flights each way on the default terrain
+    python tests/bench/bench_gatekeeper.py --pairs 4 --speed      # a quick look, and the real-time factor
+
+Each seeded pair (50-100 m, the unseen part of the map, ``models.evaluation.runs.sample_pairs``) is flown
+by the expert (its path planned once) and by each policy with the map and the onboard guard: five flights.
+Every flight draws its wind from its own seed: a mean of 0-30 % of the airspeed from any bearing and
+gusts of 0-10 %, and pose noise of ``--pose-noise-m``. The same flights run twice, with the gatekeeper and
+with the baseline (a stretch flown when its own check passes; a hold at the turn radius, unverified,
+when none does). The table counts terrain strikes, near misses (time under half the band's floor), time
+with no verified backup, flights left holding on an unverified circle, flights at the goal, cross-track
+error and height above the terrain; ``--out`` writes it as JSON too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from models.config import PRESETS  # noqa: E402
+from models.evaluation.runs import run_expert, sample_pairs  # noqa: E402
+from models.flight import Rollout  # noqa: E402
+from models.flight.closed_loop import (  # noqa: E402
+    ClosedLoop,
+    FlightReport,
+    FlightSettings,
+    path_headings,
+    path_proposer,
+    planning_limits,
+    rollout_proposer,
+    tube_layer,
+)
+from models.flight.fixed_wing import Wind  # noqa: E402
+from models.policy.inference import PolicyPlanner  # noqa: E402
+from terrains import ElevationLayers  # noqa: E402
+from terrains.io import default_terrain, load_terrain  # noqa: E402
+from terrains.rendering import TerrainRenderer  # noqa: E402
+
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "models" / "checkpoints"
+
+
+def flight_wind(seed: int, airspeed: float, max_share: float = 0.3, max_gust_share: float = 0.1) -> Wind:
+    rng = np.random.default_rng([seed, 7])
+    speed, bearing = rng.uniform(0.0, max_share) * airspeed, rng.uniform(-math.pi, math.pi)
+    return Wind(speed * math.cos(bearing), speed * math.sin(bearing), rng.uniform(0.0, max_gust_share) * airspeed,
+                seed=seed)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--terrain", type=Path, help="terrain file (default: the embedded one)")
+    parser.add_argument("--pairs", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--expert-time-s", type=float, default=5.0)
+    parser.add_argument("--pose-noise-m", type=float, default=0.2)
+    parser.add_argument("--speed", action="store_true", help="also time one flight's simulation alone")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+
+    emap = load_terrain(args.terrain) if args.terrain else default_terrain()
+    expert = PRESETS["lite"].expert
+    layers = ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
+    tube = tube_layer(emap, expert)
+    pairs = sample_pairs(emap, args.pairs, args.seed, expert=expert)
+    print(f"planning the expert on {len(pairs)} pairs ({args.expert_time_s:g} s each)...", file=sys.stderr)
+    expert_paths = [r.path for r in run_expert(emap, pairs, expert, time_s=args.expert_time_s, seed=args.seed)]
+    policies = {name: PolicyPlanner.load(CHECKPOINTS / f"{name}.onnx") for name in ("bc", "ours")}
+    camera = policies["ours"].config.camera
+    rows: dict[tuple[str, bool], list[FlightReport]] = {}
+    with TerrainRenderer(emap, camera) as renderer:
+        def plan_at(name: str):
+            return lambda p, g: (*policies[name].plan_to_goal(renderer, p, g), 0.0)
+
+        planners = [("expert", None)] + [(name, guard) for name in policies for guard in ("map", "onboard")]
+        bar = tqdm(total=2 * len(pairs) * len(planners), desc="flights", file=sys.stderr)
+        for pair in pairs:
+            for planner, guard in planners:
+                seed = 10 * pair.index + planners.index((planner, guard))
+                wind = flight_wind(pair.index, expert.cruise_speed_mps)
+                yaw = math.atan2(pair.goal[1] - pair.start[1], pair.goal[0] - pair.start[0])
+                for gatekeeper in (True, False):
+                    settings = FlightSettings(wind=wind, pose_noise_m=args.pose_noise_m, noise_seed=seed,
+                                              gatekeeper=gatekeeper)
+                    loop = ClosedLoop(emap, layers, expert, settings, tube=tube)
+                    if planner == "expert":
+                        path = expert_paths[pair.index]
+                        if not path.feasible:
+                            bar.update()
+                            continue
+                        propose = path_proposer(path.positions, emap, layers, expert, wind, 30.0)
+                        start_yaw = float(path_headings(path.positions)[0])
+                    else:
+                        rollout = Rollout(plan_at(planner), emap, planning_limits(expert, wind), guard=guard,
+                                          layers=layers, fov_deg=camera.fov_deg, name=planner)
+                        propose = rollout_proposer(rollout, pair.start, pair.goal)
+                        start_yaw = yaw
+                    report = loop.fly(pair.start, start_yaw, propose)
+                    rows.setdefault((f"{planner} {guard or ''}".strip(), gatekeeper), []).append(report)
+                    bar.update()
+        bar.close()
+    for (name, gk), reports in rows.items():
+        for r in reports:
+            if not r.reached_goal:
+                print(f"{name} ({'gatekeeper' if gk else 'baseline'}): {r.reason}", file=sys.stderr)
+    summary = {f"{name} ({'gatekeeper' if gk else 'baseline'})": summarise(reports)
+               for (name, gk), reports in sorted(rows.items(), key=lambda kv: (not kv[0][1], kv[0][0]))}
+    show(summary, len(pairs))
+    if args.speed:
+        summary["real_time_factor"] = real_time_factor(emap, layers, expert, expert_paths)
+        print(f"simulation alone: {summary['real_time_factor']:.0f}x real time on one core", file=sys.stderr)
+    if args.out:
+        args.out.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
+def summarise(reports: list[FlightReport]) -> dict[str, float]:
+    cross = np.concatenate([r.cross_track_m for r in reports if r.cross_track_m] or [np.zeros(1)])
+    return {
+        "flights": len(reports),
+        "at_goal": sum(r.reached_goal for r in reports),
+        "strikes": sum(r.strikes for r in reports),
+        "near_miss_flights": sum(r.near_miss_s > 0 for r in reports),
+        "without_backup_s": float(sum(r.without_backup_s for r in reports)),
+        "unsafe_holds": sum(r.unsafe_holds for r in reports),
+        "loitering": sum(r.reason.startswith("loitering") for r in reports),
+        "interventions": sum(len(r.interventions) for r in reports),
+        "cross_track_p50_m": float(np.percentile(cross, 50)),
+        "cross_track_p95_m": float(np.percentile(cross, 95)),
+        "mean_agl_m": float(np.nanmean([r.mean_agl_m for r in reports])),
+        "min_clearance_m": float(min(r.min_clearance_m for r in reports)),
+    }
+
+
+def show(summary: dict[str, dict[str, float]], pairs: int) -> None:
+    table = Table(title=f"closed-loop flights, {pairs} pairs, wind 0-30 % of airspeed with 0-10 % gusts")
+    columns = list(next(iter(summary.values())))
+    table.add_column("planner")
+    for c in columns:
+        table.add_column(c.replace("_", " "), justify="right")
+    for name, row in summary.items():
+        table.add_row(name, *(f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in columns))
+    Console(stderr=True, width=220).print(table)
+
+
+def real_time_factor(emap, layers, expert, paths) -> float:
+    """Simulated seconds per wall second of one expert flight (the model, the checks, no planning)."""
+    path = next(p for p in paths if p.feasible)
+    loop = ClosedLoop(emap, layers, expert, FlightSettings(wind=Wind(1.0, 0.5, 0.3)))
+    t0 = time.process_time()
+    report = loop.fly(path.positions[0], float(path_headings(path.positions)[0]),
+                      path_proposer(path.positions, emap, layers, expert, Wind(1.0, 0.5, 0.3), 30.0))
+    return report.time_s / max(time.process_time() - t0, 1e-9)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
