@@ -4,6 +4,8 @@
         --pairs 20 --seed 0 --out runs/eval      # the expert 10 s a pair, on every core
     noe evaluate ... --receding-horizon          # add the closed-loop table: every guard (none, onboard, map)
     noe evaluate ... --guard map,onboard         # the closed-loop table with these guards only
+    noe evaluate ... --fly --wind 1.0,0.5 --gust-mps 0.3 --pose-noise-m 0.2   # add the flown table:
+                                                 # the fixed-wing model, gatekeeper commits, in wind
     noe evaluate ... --min-distance-m 100 --max-distance-m 400   # longer pairs than the paper's 50-100 m
     noe evaluate ... --policy-backend torch      # the checkpoints on torch (default: onnxruntime, as served)
     noe evaluate ... --workers 1 --expert-time-s 45   # the expert in this process, 45 s a pair
@@ -21,8 +23,10 @@ section of ``noe reproduce``'s preset.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from terrains.errors import NoeError
 
@@ -30,6 +34,9 @@ from ..config import PRESET_NAMES, TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..config_overrides import add_config_arguments
 from ..policy.inference import BACKENDS
 from .collect import add_cluster_argument
+
+if TYPE_CHECKING:
+    from ..evaluation.flown import Conditions
 
 EVALUATE_SECTIONS = ("expert",)
 """The policies plan with their checkpoints' configuration; the expert's may change."""
@@ -54,6 +61,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--guard", default=None, metavar="G[,G...]",
                     help="guards of the closed-loop table: none, onboard, map (default all; implies "
                          "--receding-horizon)")
+    ev.add_argument("--fly", action="store_true",
+                    help="also fly the expert and each policy (per guard; map and onboard by default) with the "
+                         "fixed-wing model and gatekeeper commits: the flown table")
+    ev.add_argument("--wind", default="0,0", metavar="EAST,NORTH",
+                    help="mean wind of the flown table in m/s towards east and north (default 0,0)")
+    ev.add_argument("--gust-mps", type=float, default=0.0,
+                    help="gusts of the flown table: standard deviation of each horizontal component, m/s")
+    ev.add_argument("--pose-noise-m", type=float, default=0.0,
+                    help="noise (standard deviation per axis) on the pose the planners see in the flown table")
     ev.add_argument("--min-distance-m", type=float, default=50.0, help="shortest start-goal distance (paper: 50)")
     ev.add_argument("--max-distance-m", type=float, default=100.0, help="longest start-goal distance (paper: 100)")
     ev.add_argument("--policy-backend", choices=BACKENDS, default="onnx",
@@ -144,12 +160,31 @@ def run_evaluate(args: argparse.Namespace) -> int:
     expert = evaluation_expert(policies, table.get("expert"), args.policy_backend)
     workers = min(machine_cores(), args.pairs) if args.workers is None else args.workers
     emap = load_terrain(args.terrain)
+    fly = flight_conditions(args, expert or ExpertConfig()) if args.fly else None
     doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
                           expert_time_s=args.expert_time_s, workers=workers, cluster=args.cluster,
                           guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
-                          policy_backend=args.policy_backend, expert_cache=args.expert_cache, expert_config=expert)
+                          policy_backend=args.policy_backend, expert_cache=args.expert_cache, expert_config=expert,
+                          fly=fly)
     print_summary(doc, args.out)
     return 0
+
+
+def flight_conditions(args: argparse.Namespace, expert: ExpertConfig) -> Conditions:
+    """``--wind``, ``--gust-mps`` and ``--pose-noise-m`` as the flown table's conditions, checked before any
+    work (negative, not finite, or more wind than the vehicle can fly in: one line)."""
+    from ..evaluation.flown import Conditions
+    from ..flight.fixed_wing import Wind, WindError
+
+    try:
+        east, north = (float(v) for v in args.wind.split(","))
+    except ValueError:
+        raise NoeError(f"--wind wants EAST,NORTH in m/s, got {args.wind!r}") from None
+    if not (math.isfinite(args.pose_noise_m) and args.pose_noise_m >= 0):
+        raise WindError(f"--pose-noise-m must be a non-negative number, got {args.pose_noise_m!r}")
+    conditions = Conditions(Wind(east, north, args.gust_mps), args.pose_noise_m)
+    conditions.check(expert)
+    return conditions
 
 
 def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: str) -> ExpertConfig | None:
@@ -181,6 +216,11 @@ def print_summary(doc: dict, out: Path) -> None:
             print(f"  {name:>8} closed loop, guard {guard}: collision-free {row['collision_free']}/{doc['pairs']}, "
                   f"reached goal {row['reached_goal']}/{doc['pairs']}, above terrain "
                   f"{_m(row['avg_height_above_terrain_m'])} m", file=sys.stderr)
+    for name, by_guard in doc.get("flown", {}).get("planners", {}).items():
+        for guard, row in by_guard.items():
+            print(f"  {name:>8} flown, guard {guard}: at goal {row['at_goal']}/{row['flights']}, strikes "
+                  f"{row['strikes']}, interventions {row['interventions']}, above terrain {_m(row['mean_agl_m'])} m",
+                  file=sys.stderr)
 
 
 def _m(value: float | None) -> str:

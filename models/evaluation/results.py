@@ -34,8 +34,9 @@ from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..flight import RolloutConfig
 from ..path import json_safe
 from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
+from .flown import Conditions, Flights, flown_document, flown_markdown
 from .metrics import EvaluationPair, PairResult
-from .runs import run_closed_loop, run_expert, run_policy, sample_pairs
+from .runs import policy_plan_at, run_closed_loop, run_expert, run_policy, sample_pairs
 from .statistics import paired_bootstrap
 
 if TYPE_CHECKING:
@@ -295,6 +296,8 @@ def write_results(out_dir: Path, doc: dict[str, Any]) -> tuple[Path, Path]:
     text = "# Evaluation (paper Table 1)\n\n" + results_markdown(doc)
     if doc.get("closed_loop"):
         text += "\n## Closed loop (receding horizon, per guard)\n\n" + closed_loop_markdown(doc)
+    if doc.get("flown"):
+        text += "\n## Flown (fixed-wing model, gatekeeper commits)\n\n" + flown_markdown(doc, doc["pairs"])
     atomic_write_bytes(md_path, text.encode())
     atomic_write_bytes(json_path, (json.dumps(doc, indent=2) + "\n").encode())
     return json_path, md_path
@@ -305,7 +308,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     rollout: RolloutConfig | None = None, expert_config: ExpertConfig | None = None,
                     distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
-                    cluster: str | None = None, expert_cache: Path | None = None) -> dict[str, Any]:
+                    cluster: str | None = None, expert_cache: Path | None = None,
+                    fly: Conditions | None = None) -> dict[str, Any]:
     """``noe evaluate``: the expert and every policy on the same pairs; results and figures into ``out_dir``.
 
     The expert's configuration (layers, Dubins limits) comes from the first checkpoint, so the pairs
@@ -315,7 +319,9 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     the policies run here, one after the other. ``guards`` (``none``, ``onboard``, ``map``) adds
     the closed-loop table, each policy flown once per guard. With ``expert_cache`` (a file,
     :mod:`models.evaluation.expert_cache`) the expert's answers are read from it when it holds these
-    pairs with this configuration, budget and seed, and written to it otherwise.
+    pairs with this configuration, budget and seed, and written to it otherwise. ``fly`` adds the
+    flown table (:mod:`.flown`): the expert and each policy, per guard (map and onboard when no
+    ``guards`` are given), flown by the fixed-wing model with gatekeeper commits in those conditions.
     """
     from tqdm import tqdm
 
@@ -332,7 +338,11 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                              max_distance_m=distance_m[1], observers=OBSERVERS_PER_PAIR)
     runs: dict[str, list[PairResult]] = {}
     closed: dict[str, dict[str, list[PairResult]]] = {}
-    with tqdm(total=pairs * (1 + len(loaded) * (1 + len(guards))), desc="evaluate", unit="pair") as bar:
+    flown: dict[str, dict[str, list[Any]]] = {}
+    flights = Flights(emap, expert, fly) if fly is not None else None
+    fly_guards = (guards or ("map", "onboard")) if fly is not None else ()
+    total = pairs * (1 + len(loaded) * (1 + len(guards) + len(fly_guards)) + (fly is not None))
+    with tqdm(total=total, desc="evaluate", unit="pair") as bar:
         bar.set_postfix_str("expert")  # first: an unreachable cluster is reported before any other work
         runs["expert"] = _expert_results(emap, pair_list, expert, expert_time_s, seed, expert_cache, bar.update,
                                          iterations=expert_iterations, workers=workers, cluster=cluster)
@@ -346,8 +356,18 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     closed.setdefault(name, {})[guard] = run_closed_loop(
                         name, policy, renderer, emap, pair_list, expert, guard,  # type: ignore[arg-type]
                         config=rollout, progress=bar.update)
+                if flights is not None:
+                    plan_at = policy_plan_at(policy, renderer)
+                    for guard in fly_guards:
+                        bar.set_postfix_str(f"{name}, flown, guard {guard}")
+                        flown.setdefault(name, {})[guard] = flights.fly_policy(
+                            name, plan_at, pair_list, guard, policy.config.camera.fov_deg,  # type: ignore[arg-type]
+                            progress=bar.update)
             finally:
                 renderer.close()
+        if flights is not None:
+            bar.set_postfix_str("expert, flown")
+            flown["expert"] = {"-": flights.fly_expert(runs["expert"], progress=bar.update)}
     meta = {"seed": seed, "terrain_id": terrain_id(emap), "terrain_size_m": list(emap.size_m),
             "terrain_mean_z_m": emap.z_mean, "terrain_mean_slope_deg": float(np.degrees(emap.slope_rad).mean()),
             "expert_time_s": expert_time_s,
@@ -357,6 +377,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     doc = results_document(runs, pair_list, meta)
     if closed:
         doc["closed_loop"] = closed_loop_document(closed, rollout or RolloutConfig())
+    if fly is not None:
+        doc["flown"] = flown_document(flown, fly)
     write_figures(emap, runs, out_dir, log_depth_scales={n: p.config.data.log_depth_scale for n, p in loaded.items()})
     if closed:
         write_closed_loop_figures(emap, closed, out_dir)

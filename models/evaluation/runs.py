@@ -165,6 +165,12 @@ def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap
     return results
 
 
+def policy_plan_at(policy: PolicyPlanner, renderer: TerrainRenderer
+                   ) -> Callable[[np.ndarray, np.ndarray], tuple[PlannedPath, PolicyPlan, object, float]]:
+    """A rollout's ``plan_at``: the policy's one plan at a position, facing the goal, rendered here."""
+    return lambda position, goal: (*policy.plan_to_goal(renderer, position, goal), 0.0)
+
+
 def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
                     pairs: list[EvaluationPair], expert: ExpertConfig, guard: GuardName, *,
                     config: RolloutConfig | None = None,
@@ -173,10 +179,7 @@ def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer,
     (the server's), with ``guard``."""
     from ..flight import Rollout
 
-    def plan_at(position: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, PolicyPlan, object, float]:
-        return (*policy.plan_to_goal(renderer, position, goal), 0.0)
-
-    rollout = Rollout(plan_at, emap, expert, guard=guard, config=config, fov_deg=policy.config.camera.fov_deg,
+    rollout = Rollout(policy_plan_at(policy, renderer), emap, expert, guard=guard, config=config, fov_deg=policy.config.camera.fov_deg,
                       name=name)
     results = []
     for pair in pairs:

@@ -5,10 +5,12 @@ One routine behind server flights (``noe/fly``) and the closed-loop table of ``n
 stretch: the next part of a policy's receding-horizon plan (:meth:`models.flight.Rollout.plan_step`) or
 of the expert's path. :class:`ClosedLoop` then
 
-1. commits the candidate only if it passes the independent check, leaves the vehicle's heading no
-   tighter than its turn radius, keeps a tube of ``NEAR_MISS_SHARE * min_clearance_m`` clear of the
-   terrain (the tracking error's allowance: above the Euclidean clearance layer of that radius), and a
-   backup loiter from its end passes too (:mod:`models.flight.gatekeeper`); with ``gatekeeper=False``
+1. commits the candidate only if it passes the independent check, keeps a tube of
+   ``NEAR_MISS_SHARE * min_clearance_m`` clear of the terrain (the tracking error's allowance: above
+   the Euclidean clearance layer of that radius), a backup loiter from its end passes too
+   (:mod:`models.flight.gatekeeper`), and the model itself, flown ahead in the mean wind from the
+   vehicle's state along the stretch and one turn of that backup, stays inside the tube (a stretch
+   the vehicle cannot turn onto, or follow, is refused); with ``gatekeeper=False``
    (the baseline, commit then check) a candidate is flown when its own check passes, whatever lies
    beyond its end;
 2. flies what is committed with :class:`models.flight.fixed_wing.FixedWing` in the wind, step by step,
@@ -124,6 +126,25 @@ class FlightReport:
         return float(np.mean(self.agl_m)) if self.agl_m else math.nan
 
 
+def flight_summary(reports: list[FlightReport]) -> dict[str, float | int]:
+    """One row of a table of flights: counts, tracking error and height over the terrain."""
+    cross = np.concatenate([np.asarray(r.cross_track_m) for r in reports if r.cross_track_m] or [np.zeros(1)])
+    return {
+        "flights": len(reports),
+        "at_goal": sum(r.reached_goal for r in reports),
+        "strikes": sum(r.strikes for r in reports),
+        "near_miss_flights": sum(r.near_miss_s > 0 for r in reports),
+        "without_backup_s": float(sum(r.without_backup_s for r in reports)),
+        "unsafe_holds": sum(r.unsafe_holds for r in reports),
+        "loitering": sum(r.reason.startswith("loitering") for r in reports),
+        "interventions": sum(len(r.interventions) for r in reports),
+        "cross_track_p50_m": float(np.percentile(cross, 50)),
+        "cross_track_p95_m": float(np.percentile(cross, 95)),
+        "mean_agl_m": float(np.nanmean([r.mean_agl_m for r in reports])) if reports else math.nan,
+        "min_clearance_m": float(min((r.min_clearance_m for r in reports), default=math.nan)),
+    }
+
+
 OnPose = Callable[[float, np.ndarray, float, float, "Loiter | None"], None]
 """``on_pose(t, position (3,), course over the ground, cross-track error, current backup)`` after every step."""
 
@@ -188,7 +209,7 @@ class ClosedLoop:
             turns_on_backup += 0.25
             if stop:
                 return self._end(stop)
-        return self._end(f"gave up after {index} candidates")
+        return self._end(("loitering: " if self.backup is not None else "") + f"gave up after {index} candidates")
 
     def _judge(self, candidate: Candidate | str, state: AircraftState) -> Loiter | str | None:
         """The backup a candidate may be committed with; None when the baseline may fly it without one;
@@ -199,8 +220,7 @@ class ClosedLoop:
             return f"the plan goes {candidate.check.unsafe_reason()}"
         if not self.settings.gatekeeper:
             return None
-        outside = _corner_at_start(candidate.positions, state.course, self.expert.turn_radius_m) or \
-            self._outside_tube(candidate.positions, "plan")
+        outside = self._outside_tube(candidate.positions, "plan")
         if outside:
             return outside
         end = candidate.positions[-1]
@@ -292,22 +312,6 @@ class ClosedLoop:
     def _end(self, reason: str) -> FlightReport:
         self.report.reason = reason
         return self.report
-
-
-def _corner_at_start(positions: np.ndarray, heading: float, turn_radius_m: float) -> str:
-    """Why the vehicle, flying ``heading``, cannot turn onto a stretch's start, or empty: the circle
-    tangent to the heading through the first sample half a turn radius away is too tight."""
-    offsets = positions[:, :2] - positions[0, :2]
-    far = np.hypot(*offsets.T) >= 0.5 * turn_radius_m
-    if not far.any():
-        return ""
-    d = offsets[int(np.argmax(far))]
-    off = math.atan2(d[1], d[0]) - heading
-    off = math.atan2(math.sin(off), math.cos(off))
-    radius = math.hypot(*d) / (2.0 * max(abs(math.sin(off)), 1e-12))
-    if radius < turn_radius_m * 0.98:
-        return f"the plan starts {math.degrees(off):+.0f} degrees off the vehicle's heading (a {radius:.1f} m turn)"
-    return ""
 
 
 def tube_layer(emap: ElevationMap, expert: ExpertConfig) -> ElevationMap:

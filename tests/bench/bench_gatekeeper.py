@@ -38,6 +38,7 @@ from models.flight.closed_loop import (  # noqa: E402
     ClosedLoop,
     FlightReport,
     FlightSettings,
+    flight_summary,
     path_headings,
     path_proposer,
     planning_limits,
@@ -116,7 +117,7 @@ def main() -> int:
         for r in reports:
             if not r.reached_goal:
                 print(f"{name} ({'gatekeeper' if gk else 'baseline'}): {r.reason}", file=sys.stderr)
-    summary = {f"{name} ({'gatekeeper' if gk else 'baseline'})": summarise(reports)
+    summary = {f"{name} ({'gatekeeper' if gk else 'baseline'})": flight_summary(reports)
                for (name, gk), reports in sorted(rows.items(), key=lambda kv: (not kv[0][1], kv[0][0]))}
     show(summary, len(pairs))
     if args.speed:
@@ -125,24 +126,6 @@ def main() -> int:
     if args.out:
         args.out.write_text(json.dumps(summary, indent=2) + "\n")
     return 0
-
-
-def summarise(reports: list[FlightReport]) -> dict[str, float]:
-    cross = np.concatenate([r.cross_track_m for r in reports if r.cross_track_m] or [np.zeros(1)])
-    return {
-        "flights": len(reports),
-        "at_goal": sum(r.reached_goal for r in reports),
-        "strikes": sum(r.strikes for r in reports),
-        "near_miss_flights": sum(r.near_miss_s > 0 for r in reports),
-        "without_backup_s": float(sum(r.without_backup_s for r in reports)),
-        "unsafe_holds": sum(r.unsafe_holds for r in reports),
-        "loitering": sum(r.reason.startswith("loitering") for r in reports),
-        "interventions": sum(len(r.interventions) for r in reports),
-        "cross_track_p50_m": float(np.percentile(cross, 50)),
-        "cross_track_p95_m": float(np.percentile(cross, 95)),
-        "mean_agl_m": float(np.nanmean([r.mean_agl_m for r in reports])),
-        "min_clearance_m": float(min(r.min_clearance_m for r in reports)),
-    }
 
 
 def show(summary: dict[str, dict[str, float]], pairs: int) -> None:

@@ -420,8 +420,34 @@ def test_evaluate_writes_the_closed_loop_table(tiny_run) -> None:
         assert (out / figure).stat().st_size > 1000, figure
 
 
+def test_evaluate_flies_every_planner_with_the_gatekeeper_in_wind(tiny_run) -> None:
+    import json
+
+    import noe
+
+    out = tiny_run / "eval-flown"
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                   "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5", "--workers", "1", "--fly",
+                   "--wind", "0.8,-0.4", "--gust-mps", "0.2", "--pose-noise-m", "0.1", "--out", str(out)])
+    assert rc == 0
+    doc = json.loads((out / "results.json").read_text())
+    flown = doc["flown"]
+    assert flown["conditions"] == {"wind_east_mps": 0.8, "wind_north_mps": -0.4, "gust_mps": 0.2, "pose_noise_m": 0.1}
+    assert set(flown["planners"]) == {"ours", "expert"} and set(flown["planners"]["ours"]) == {"map", "onboard"}
+    for name, by_guard in flown["planners"].items():
+        for guard, row in by_guard.items():
+            assert row["flights"] == 2 and row["strikes"] == 0 and row["without_backup_s"] == 0, (name, guard)
+    for rows in flown["per_pair"].values():
+        for row in rows:  # every flight ends at the goal or on its verified backup, never elsewhere
+            assert row["reached_goal"] or row["reason"].startswith(("loitering: ", "no path to fly", "no verified")), row
+    table = (out / "results.md").read_text()
+    assert "## Flown" in table and "| ours | onboard |" in table and "| expert | - |" in table
+
+
 @pytest.mark.parametrize("args", [["--guard", "wings"], ["--guard", "map,map"], ["--min-distance-m", "0"],
-                                  ["--min-distance-m", "90", "--max-distance-m", "60"]])
+                                  ["--min-distance-m", "90", "--max-distance-m", "60"],
+                                  ["--fly", "--wind", "east"], ["--fly", "--gust-mps", "-1"],
+                                  ["--fly", "--wind", "4,0"], ["--fly", "--pose-noise-m", "nan"]])
 def test_evaluate_refuses_bad_closed_loop_arguments(args: list[str], tiny_run, capsys) -> None:
     import noe
 
