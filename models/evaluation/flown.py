@@ -33,7 +33,7 @@ from ..flight.closed_loop import (
     tube_layer,
 )
 from ..flight.fixed_wing import Wind
-from ..flight.guard import Guard
+from ..flight.guard import GuardName
 from ..path import json_safe
 from .metrics import EvaluationPair, PairResult
 
@@ -82,7 +82,7 @@ class Flights:
                 progress()
         return reports
 
-    def fly_policy(self, name: str, plan_at: Any, pairs: list[EvaluationPair], guard: Guard, fov_deg: float,
+    def fly_policy(self, name: str, plan_at: Any, pairs: list[EvaluationPair], guard: GuardName, fov_deg: float,
                    progress: Callable[[], object] | None = None) -> list[FlightReport]:
         """A policy with ``guard`` on every pair, re-planning at the vehicle's (noisy) pose."""
         from ..flight import Rollout

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from terrains.elevation_map import ElevationMap
+from terrains.errors import Refusal
 from terrains.layers import ElevationLayers, clearance_layer
 from terrains.polyline import densify
 
@@ -65,9 +66,9 @@ class GiveUp:
     reason: str
 
 
-Proposer = Callable[[int, np.ndarray, float], "Candidate | GiveUp | str"]
+Proposer = Callable[[int, np.ndarray, float], "Candidate | GiveUp | Refusal"]
 """``propose(index, believed position (3,), believed heading)``: a :class:`Candidate`, why there is none
-this time (a ``str``: the vehicle flies its backup and asks again), or :class:`GiveUp`."""
+this time (a :class:`Refusal`: the vehicle flies its backup and asks again), or :class:`GiveUp`."""
 
 
 @dataclass(frozen=True)
@@ -175,7 +176,7 @@ class ClosedLoop:
         self.backup = self._backup(state.position, yaw)
         if self.backup is None and self.settings.gatekeeper:
             return self._end(f"no verified backup at the start ({start[0]:.1f}, {start[1]:.1f}): not taking off")
-        index, refusals, turns_on_backup = 0, 0, 0.0
+        index, turns_on_backup = 0, 0.0
         while index < self.settings.max_candidates:
             if self._stopping():
                 return self._end("server shutting down")
@@ -185,7 +186,7 @@ class ClosedLoop:
             if isinstance(candidate, GiveUp):
                 return self._end(f"loitering: {candidate.reason}" if self.backup is not None else candidate.reason)
             verdict = self._judge(candidate, state)
-            if isinstance(verdict, Loiter) or verdict is None and not self.settings.gatekeeper:
+            if not isinstance(verdict, Refusal):
                 assert isinstance(candidate, Candidate)
                 if self._on_plan is not None:
                     self._on_plan(candidate)
@@ -196,10 +197,9 @@ class ClosedLoop:
                 if candidate.final:
                     self.report.reached_goal = True
                     return self._end("reached goal")
-                refusals, turns_on_backup = 0, 0.0
+                turns_on_backup = 0.0
                 continue
-            reason = candidate if isinstance(candidate, str) else str(verdict)
-            refusals += 1
+            reason = verdict.reason
             if self._on_intervention is not None:
                 self._on_intervention(reason)
             self.report.interventions.append(reason)
@@ -211,13 +211,13 @@ class ClosedLoop:
                 return self._end(stop)
         return self._end(("loitering: " if self.backup is not None else "") + f"gave up after {index} candidates")
 
-    def _judge(self, candidate: Candidate | str, state: AircraftState) -> Loiter | str | None:
+    def _judge(self, candidate: Candidate | Refusal, state: AircraftState) -> Loiter | Refusal | None:
         """The backup a candidate may be committed with; None when the baseline may fly it without one;
         else why it may not be flown."""
-        if isinstance(candidate, str):
+        if isinstance(candidate, Refusal):
             return candidate
         if not candidate.check.safe:
-            return f"the plan goes {candidate.check.unsafe_reason()}"
+            return Refusal(f"the plan goes {candidate.check.unsafe_reason()}")
         if not self.settings.gatekeeper:
             return None
         outside = self._outside_tube(candidate.positions, "plan")
@@ -226,11 +226,11 @@ class ClosedLoop:
         end = candidate.positions[-1]
         backup = self._backup(end, candidate.end_yaw)
         if backup is None:
-            return f"no verified loiter from the plan's end ({end[0]:.1f}, {end[1]:.1f}, {end[2]:.1f})"
+            return Refusal(f"no verified loiter from the plan's end ({end[0]:.1f}, {end[1]:.1f}, {end[2]:.1f})")
         predicted, cross_track = self._predicted(state, candidate.positions, backup)
         tube_m = NEAR_MISS_SHARE * self.expert.min_clearance_m
         if cross_track > tube_m:
-            return f"the predicted flight strays {cross_track:.1f} m from the plan, past its {tube_m:.1f} m tube"
+            return Refusal(f"the predicted flight strays {cross_track:.1f} m from the plan, past its {tube_m:.1f} m tube")
         return self._outside_tube(predicted, "predicted flight") or backup
 
     def _predicted(self, state: AircraftState, positions: np.ndarray, backup: Loiter) -> tuple[np.ndarray, float]:
@@ -249,16 +249,16 @@ class ClosedLoop:
                 break
         return np.array(out), worst
 
-    def _outside_tube(self, positions: np.ndarray, what: str) -> str:
-        """Why ``positions`` come closer to the terrain than the tube allows, or empty."""
+    def _outside_tube(self, positions: np.ndarray, what: str) -> Refusal | None:
+        """Why ``positions`` come closer to the terrain than the tube allows, or None."""
         dense = densify(positions, 0.25 * self.emap.resolution_m)
         x, y, z = dense.T
         low = z - np.asarray(self.tube.elevation(x, y))
         if low.min() < 0:
             i = int(np.argmin(low))
-            return (f"the {what}'s tracking tube touches the terrain at ({x[i]:.1f}, {y[i]:.1f}), "
-                    f"{-low.min():.2f} m too low")
-        return ""
+            return Refusal(f"the {what}'s tracking tube touches the terrain at ({x[i]:.1f}, {y[i]:.1f}), "
+                           f"{-low.min():.2f} m too low")
+        return None
 
     def _backup(self, position: np.ndarray, yaw: float) -> Loiter | None:
         return backup_at(position, yaw, self.emap, self.layers, self.expert, self.settings.wind)
@@ -347,7 +347,7 @@ def rollout_proposer(rollout: Rollout, start: np.ndarray, goal: np.ndarray) -> P
     cap = cfg.max_length_factor * straight + cfg.length_slack_m
     progress = _Progress(np.asarray(start, dtype=np.float64), straight)
 
-    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | GiveUp | str:
+    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | GiveUp | Refusal:
         remaining = progress.update(position, goal)
         where = f"{remaining:.1f} m from the goal"
         if index >= cfg.max_plans:
@@ -357,7 +357,7 @@ def rollout_proposer(rollout: Rollout, start: np.ndarray, goal: np.ndarray) -> P
         if progress.stalled > 2 * cfg.stall_plans:
             return GiveUp(f"gave up: {progress.stalled} plans in a row came no closer to the goal, {where}")
         step = rollout.plan_step(index, position, yaw, goal, memory)
-        if isinstance(step, str):
+        if isinstance(step, Refusal):
             return step
         return Candidate(step.positions, step.end_yaw, step.final, step.check, step)
 
@@ -397,7 +397,7 @@ def path_proposer(path: np.ndarray, emap: ElevationMap, layers: ElevationLayers,
     tracker = PathTracker(path)
     arc, yaws = tracker.arc, path_headings(path)
 
-    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | str:
+    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | Refusal:
         s, _ = tracker.locate(position, window_m=4.0 * execute_m)
         i = int(np.searchsorted(arc, s, side="left"))
         end = len(path) - 1

@@ -235,7 +235,7 @@ class Rollout:
         return verify_path(joined, self.emap, self.expert, self.layers)
 
     def plan_step(self, index: int, position: np.ndarray, yaw: float, goal: np.ndarray,
-                  memory: PredictedTerrain) -> RolloutStep | str:
+                  memory: PredictedTerrain) -> RolloutStep | Refusal:
         """One step from any pose, for a flight whose vehicle is not exactly where its last step ended
         (``memory``: the onboard guard's terrain, one per flight, from :meth:`new_memory`)."""
         goal = np.asarray(goal, dtype=np.float64)

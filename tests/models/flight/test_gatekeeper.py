@@ -67,7 +67,7 @@ def chunks(path: np.ndarray, ends_x: list[float], expert: ExpertConfig, emap: El
     """A proposer cutting ``path`` at fixed x (a plan that does not look for a way out)."""
     cuts = [int(np.searchsorted(path[:, 0], x)) for x in ends_x] + [len(path) - 1]
 
-    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | GiveUp | str:
+    def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | GiveUp:
         i = int(np.argmin(np.linalg.norm(path - position, axis=1)))
         end = next((c for c in cuts if c > i + 5), None)
         if end is None:
