@@ -5,9 +5,12 @@
     noe serve --config noe.toml                 # see server/session.py for the TOML form
     noe serve --mode router --listen tcp/0.0.0.0:7447 --http-port 0   # reachable by others, no HTTP
     noe serve --policy-backend torch            # run the checkpoints on torch (default: onnxruntime)
+    noe serve --token-file token.txt            # every HTTP request and zenoh query must carry the token
+    noe serve --zenoh-config zenoh.json5        # zenoh's own config (TLS, access control) as the base
 
 Flags override the TOML file, which overrides the defaults. Every endpoint is on loopback unless
-configured otherwise.
+configured otherwise; HTTP refuses web pages (Origin) and names (Host) not allowed: see
+docs/deploying.md.
 """
 
 from __future__ import annotations
@@ -49,7 +52,22 @@ def register(subparsers: Any) -> None:
     p.add_argument("--policy-backend", choices=("onnx", "torch"),
                    help="what runs the policies: onnx (default: onnxruntime on the checkpoints' ONNX exports, "
                         "no torch needed) or torch")
+    _add_access_arguments(p)
     p.set_defaults(func=run_serve)
+
+
+def _add_access_arguments(p: argparse.ArgumentParser) -> None:
+    """``--token-file``, ``--allow-origin``, ``--allow-host`` and ``--zenoh-config`` (docs/deploying.md)."""
+    p.add_argument("--token-file", help="file holding a bearer token every HTTP request (Authorization: Bearer "
+                                        "TOKEN) and zenoh query (attachment 'Bearer TOKEN') must carry")
+    p.add_argument("--allow-origin", action="append", metavar="ORIGIN",
+                   help="a web page origin (https://app.example.org) allowed to call the HTTP API, or * "
+                        "(repeatable; default: none, a request with an Origin header is refused)")
+    p.add_argument("--allow-host", action="append", metavar="NAME",
+                   help="a host name the HTTP API may be reached under besides IP addresses and localhost, "
+                        "or * (repeatable; refuses DNS rebinding)")
+    p.add_argument("--zenoh-config", metavar="FILE.json5",
+                   help="zenoh config file (TLS, access control) the session starts from; what it sets wins")
 
 
 def _render_threads(text: str) -> int | str:
@@ -126,7 +144,8 @@ def run_serve(args: argparse.Namespace) -> int:
         terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
         policy_workers=args.policy_workers, render_workers=args.render_workers,
         render_threads=args.render_threads, render=args.render,
-        policy_backend=args.policy_backend)
+        policy_backend=args.policy_backend, config_file=args.zenoh_config)
+    access = http_access(args)
     from .http_transport import HttpServer
     from .zenoh_transport import ZenohServer
 
@@ -137,15 +156,23 @@ def run_serve(args: argparse.Namespace) -> int:
     try:
         service.warm_up()
         stop = stop_on_signals()
-        zenoh_server = ZenohServer(service, settings.zenoh)
+        zenoh_server = ZenohServer(service, settings.zenoh, token=access.token)
         if settings.http_port:
-            http_server = HttpServer(service, settings.http_host, settings.http_port)
-        _summary(service, settings, http_server)
+            http_server = HttpServer(service, settings.http_host, settings.http_port, access=access)
+        _summary(service, settings, http_server, access)
         stop.wait()
         print("noe serve: shutting down", file=sys.stderr)
     finally:
         shut_down(service, zenoh_server, http_server)
     return 0
+
+
+def http_access(args: argparse.Namespace) -> Any:
+    """The :class:`~server.access.HttpAccess` the access flags describe (the token read from its file)."""
+    from .access import HttpAccess, read_token
+
+    token = read_token(args.token_file) if args.token_file else None
+    return HttpAccess(token, tuple(args.allow_origin or ()), tuple(args.allow_host or ()))
 
 
 def shut_down(service: Any, zenoh_server: Any, http_server: Any) -> None:
@@ -161,7 +188,7 @@ def shut_down(service: Any, zenoh_server: Any, http_server: Any) -> None:
         zenoh_server.close()
 
 
-def _summary(service: Any, settings: Any, http_server: Any) -> None:
+def _summary(service: Any, settings: Any, http_server: Any, access: Any) -> None:
     z = settings.zenoh
     sx, sy = service.emap.size_m
     lines = [
@@ -174,6 +201,9 @@ def _summary(service: Any, settings: Any, http_server: Any) -> None:
         f"http: {http_server.url if http_server else 'off'}; policy cameras rendered {settings.render} "
         f"(lod_pixels {service.lod_pixels:.2f}) by "
         + (f"{service.render_workers} renderer processes" if service.render_workers else "this process, one at a time"),
+        f"access: {'a token on every request' if access.token else 'no token asked'}; web pages allowed: "
+        f"{', '.join(access.allow_origins) or 'none'}"
+        + (f"; zenoh config {z.config_file}" if z.config_file else ""),
         "noe serve: ready (Ctrl-C to stop)",
     ]
     print("\n".join(lines), file=sys.stderr, flush=True)

@@ -10,6 +10,9 @@
 
 The client opens its own zenoh session in client mode, connected to the server's endpoint, with
 multicast scouting off. Error replies raise :class:`ServerError` carrying the server's message.
+A server started with ``--token-file`` wants ``NoeClient(..., token=read_token(FILE))``: every
+query then carries the attachment ``Bearer <token>`` (:mod:`server.access`); ``zenoh_config``
+names a zenoh config file (TLS, say) the session starts from (:mod:`server.session`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any, TypeVar
 
 from terrains.errors import NoeError
 
+from .access import bearer
 from .messages import (
     ErrorReply,
     FlightRequest,
@@ -51,14 +55,17 @@ class ServerError(NoeError):
 class NoeClient:
     """Requests plans, health and the terrain; starts flights and follows their poses and plans."""
 
-    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, prefix: str = "noe") -> None:
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, prefix: str = "noe", *, token: str | None = None,
+                 zenoh_config: str = "") -> None:
         self.endpoint = endpoint
         """The server's zenoh endpoint this client is connected to."""
         self.prefix = prefix
         """The server's key prefix."""
-        self._session = ZenohSettings(mode="client", listen=(), connect=(endpoint,), prefix=prefix).open()
+        self._session = ZenohSettings(mode="client", listen=(), connect=(endpoint,), prefix=prefix,
+                                      config_file=zenoh_config).open()
+        self._attachment = bearer(token) if token is not None else None
         self._subscribers: list[Any] = []
-        self.pool = ServerPool(self._session, prefix)
+        self.pool = ServerPool(self._session, prefix, attachment=self._attachment)
         """The live servers under the prefix; each plan goes to one of them (``server.scaleout``)."""
 
     # -- queries ----------------------------------------------------------------------------
@@ -86,7 +93,7 @@ class NoeClient:
 
     def _query(self, name: str, payload: bytes | None, reply_type: type[M], timeout_s: float) -> M:
         key = f"{self.prefix}/{name}"
-        replies = self._session.get(key, payload=payload, timeout=timeout_s)
+        replies = self._session.get(key, payload=payload, attachment=self._attachment, timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:
                 try:

@@ -15,9 +15,15 @@ The edges, all answered with JSON and none with a traceback in the log:
 
 - ``Content-Length`` missing, negative or zero: an empty body (400); not an integer: 400; over
   ``MAX_REQUEST_BYTES``: 413 without reading the body, and the connection is closed.
-- a body that does not arrive within ``READ_TIMEOUT_S`` (the client sent less than it announced,
-  or stalls): the connection is closed without a reply; a client that disconnects mid-request
-  costs only its own thread.
+- a request (line, headers and body) that has not all arrived within
+  :attr:`~server.http_limits.HttpLimits.request_deadline_s`, however slowly its bytes trickle, or a
+  reply not read within ``reply_deadline_s``: the connection is closed without a reply; a client
+  that disconnects mid-request costs only its own thread. Past
+  :attr:`~server.http_limits.HttpLimits.max_connections`, the longest-receiving connection makes
+  room, or the new one gets a 503 with ``Retry-After`` (:mod:`server.http_limits`).
+- a request whose ``Host`` is a name not allowed (DNS rebinding), whose ``Origin`` is not allowed
+  (a web page), or without the bearer token the server was given: 403 / 401, before its body is
+  read (:mod:`server.access`).
 - a request line or headers that are not HTTP: the standard library's 400 / 414 / 431 / 501,
   with an :class:`ErrorReply` body.
 """
@@ -32,22 +38,24 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from .access import HttpAccess
 from .failures import failure_reply, new_request_id
+from .http_limits import ConnectionGuard, HttpLimits, Phase, refuse_busy
 from .messages import MAX_REQUEST_BYTES, ErrorReply, Message
 from .service import PlanningService
 
 log = logging.getLogger(__name__)
 
-READ_TIMEOUT_S = 30.0
-"""How long a connection may stay silent while the server waits for a request or its body."""
-
 
 class HttpServer:
     """Serves HTTP on ``host:port`` from a background thread until :meth:`close`."""
 
-    def __init__(self, service: PlanningService, host: str = "127.0.0.1", port: int = 8765) -> None:
-        handler = type("NoeHandler", (_Handler,), {"service": service})
-        self._server = _Server((host, port), handler)
+    def __init__(self, service: PlanningService, host: str = "127.0.0.1", port: int = 8765, *,
+                 limits: HttpLimits | None = None, access: HttpAccess | None = None) -> None:
+        limits = limits or HttpLimits()
+        handler = type("NoeHandler", (_Handler,), {"service": service, "access": access or HttpAccess(),
+                                                   "timeout": limits.request_deadline_s})
+        self._server = _Server((host, port), handler, guard=ConnectionGuard(limits))
         self.host, self.port = str(self._server.server_address[0]), int(self._server.server_address[1])
         self._thread = threading.Thread(target=self._server.serve_forever, name="noe-http", daemon=True)
         self._thread.start()
@@ -56,11 +64,20 @@ class HttpServer:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
+    @property
+    def open_connections(self) -> int:
+        """Connections open now (each holds a thread), at most ``limits.max_connections``."""
+        return self._server.guard.open_connections
+
     def close(self) -> None:
-        """Stop accepting requests, give those in hand :data:`REPLY_GRACE_S` to reply, free the port.
-        Close the service first (``server.cli.shut_down``), so that they reply at once."""
+        """Stop accepting requests, close the connections that have no request in hand (slow
+        clients, idle kept-alive ones), give the others :data:`REPLY_GRACE_S` to reply, free the
+        port. Close the service first (``server.cli.shut_down``), so that they reply at once."""
         self._server.shutdown()
+        self._server.guard.cut("receiving")
         self._server.wait_idle(REPLY_GRACE_S)
+        self._server.guard.cut("receiving", "working", "sending")
+        self._server.guard.close()
         self._server.server_close()
         self._thread.join()
 
@@ -74,10 +91,22 @@ class _Server(ThreadingHTTPServer):
     """Listen backlog; the standard library's 5 resets connections beyond a handful of clients."""
     daemon_threads = True
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, guard: ConnectionGuard, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.guard = guard
         self._busy = 0
         self._idle = threading.Condition()
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        """A thread for the connection if it is admitted; past the cap, a 503 and no thread."""
+        if not self.guard.admit(request):
+            log.debug("connection from %s refused: %d connections open", client_address[0],
+                      self.guard.open_connections)
+            refuse_busy(request, self.guard.limits.retry_after_s,
+                        ErrorReply("the server is busy: too many connections, try again shortly").to_json())
+            self.shutdown_request(request)
+            return
+        super().process_request(request, client_address)
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
         with self._idle:
@@ -85,6 +114,7 @@ class _Server(ThreadingHTTPServer):
         try:
             super().process_request_thread(request, client_address)
         finally:
+            self.guard.release(request)
             with self._idle:
                 self._busy -= 1
                 self._idle.notify_all()
@@ -107,8 +137,50 @@ class _Server(ThreadingHTTPServer):
 
 class _Handler(BaseHTTPRequestHandler):
     service: PlanningService
+    access: HttpAccess
+    server: _Server
     protocol_version = "HTTP/1.1"
-    timeout = READ_TIMEOUT_S
+
+    # -- limits and access: each request is received under a deadline, then checked ---------
+
+    def handle_one_request(self) -> None:
+        self._phase("receiving")
+        super().handle_one_request()
+
+    def parse_request(self) -> bool:
+        """The request line and headers; then refused if the connection was cut, or by
+        :class:`~server.access.HttpAccess` (before any body is read, so the connection closes)."""
+        if not super().parse_request():
+            return False
+        if self.server.guard.was_cut(self.connection):
+            self.close_connection = True
+            return False
+        refusal = self.access.refusal(self.command, self.headers)
+        if refusal is not None:
+            self.close_connection = True
+            status, message = refusal
+            self._send(status, ErrorReply(message).to_json(),
+                       headers={"WWW-Authenticate": 'Bearer realm="noe"'} if status == 401 else None)
+            return False
+        return True
+
+    def do_OPTIONS(self) -> None:  # noqa: N802 (http.server's name)
+        """A browser's preflight for an allowed origin (any other was refused by :meth:`parse_request`)."""
+        self._send(204, b"", headers={"Access-Control-Allow-Methods": "GET, POST",
+                                      "Access-Control-Allow-Headers": "Authorization, Content-Type",
+                                      "Access-Control-Max-Age": "600"})
+
+    def _phase(self, phase: Phase) -> None:
+        self.server.guard.enter(self.connection, phase)
+
+    def _cors_headers(self) -> dict[str, str]:
+        """For a request from an allowed page: the headers that let its script read the reply."""
+        origin = self.headers.get("Origin") if getattr(self, "headers", None) else None
+        if origin is None or not self.access.origin_allowed(origin):
+            return {}
+        return {"Access-Control-Allow-Origin": origin, "Vary": "Origin"}
+
+    # -- routes -------------------------------------------------------------------------------
 
     def do_GET(self) -> None:  # noqa: N802 (http.server's name)
         url = urlsplit(self.path)
@@ -151,6 +223,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _answer(self, what: str, handler: Callable[[str], Message]) -> None:
         """Reply with ``handler(request_id)``, or with the error :mod:`server.failures` makes of what it raised."""
+        self._phase("working")
         request_id = new_request_id()
         try:
             body = handler(request_id).to_json()
@@ -163,6 +236,7 @@ class _Handler(BaseHTTPRequestHandler):
     def _metrics(self, form: str) -> None:
         import json
 
+        self._phase("working")
         if form == "prometheus":
             self._send(200, self.service.metrics.prometheus().encode(), "text/plain; version=0.0.4")
         elif form == "json":
@@ -181,11 +255,15 @@ class _Handler(BaseHTTPRequestHandler):
             self.request_version = "HTTP/1.0"
         self._error(code, message or HTTPStatus(code).phrase)
 
-    def _send(self, status: int, body: bytes, content_type: str = "application/json") -> None:
+    def _send(self, status: int, body: bytes, content_type: str = "application/json",
+              headers: dict[str, str] | None = None) -> None:
+        self._phase("sending")
         try:
             self.send_response(status, HTTPStatus(status).phrase)
             self.send_header("Content-Type", content_type)
             self.send_header("Content-Length", str(len(body)))
+            for name, value in {**self._cors_headers(), **(headers or {})}.items():
+                self.send_header(name, value)
             self.end_headers()
             self.wfile.write(body)
         except OSError:

@@ -54,9 +54,11 @@ def announce_server(session: Any, prefix: str, server_id: str) -> Any:
 class ServerPool:
     """The live planning servers under a prefix, and which of them gets this client's next request."""
 
-    def __init__(self, session: Any, prefix: str) -> None:
+    def __init__(self, session: Any, prefix: str, attachment: str | None = None) -> None:
         self.prefix = prefix
         """Key prefix the servers announce themselves under."""
+        self._attachment = attachment
+        """Sent with each query: the client's ``Bearer <token>`` (:mod:`server.access`)."""
         self._lock = threading.Lock()
         self._in_flight: dict[str, int] = {}
         self._turn = itertools.count()
@@ -113,7 +115,8 @@ class ServerPool:
         import zenoh
 
         replies = self._session.get(f"{self.prefix}/health", target=zenoh.QueryTarget.ALL,
-                                    consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+                                    consolidation=zenoh.ConsolidationMode.NONE, attachment=self._attachment,
+                                    timeout=timeout_s)
         healths = []
         for reply in replies:
             if reply.ok is not None:

@@ -12,6 +12,7 @@ A ``noe.toml`` for ``noe serve --config``::
     connect = []
     prefix = "noe"
     multicast_scouting = false
+    config_file = ""                     # a zenoh config file (JSON5): TLS, access control; see below
 
     [http]
     host = "127.0.0.1"
@@ -27,6 +28,12 @@ A ``noe.toml`` for ``noe serve --config``::
     render = "subpixel"                  # subpixel | training | full
     policy_backend = "onnx"              # onnx (onnxruntime, no torch) | torch
     terrain = ""                         # empty: the embedded default terrain
+
+A zenoh config file (``[zenoh] config_file``, ``noe serve|console --zenoh-config FILE.json5``) is
+zenoh's own JSON5 configuration, for what noe has no setting of its own: TLS
+(``transport/link/tls``), access control (``access_control``), TLS endpoints. It is the base of the
+session's configuration; noe's mode, endpoints and scouting are put over it only where the file
+leaves zenoh's default, so what the file sets, it decides (docs/deploying.md has an example).
 """
 
 from __future__ import annotations
@@ -41,6 +48,9 @@ from typing import Any, Literal
 import tomllib
 
 from terrains.errors import NoeError
+
+CONFIG_DECIDES = ("mode", "listen/endpoints", "connect/endpoints", "scouting/multicast/enabled")
+"""The keys noe sets in a session's configuration, unless a zenoh config file sets them."""
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the server listens and clients connect by default (docs/CONVENTIONS.md, "The wire")."""
@@ -62,6 +72,8 @@ class ZenohSettings:
     """Key-expression prefix: ``<prefix>/plan``, ``<prefix>/vehicle/<id>/pose``, ..."""
     multicast_scouting: bool = False
     """Discover peers by UDP multicast; off so that nothing is found by accident."""
+    config_file: str = ""
+    """A zenoh config file (JSON5) the session's configuration starts from; empty: none."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "router", "client"):
@@ -78,16 +90,34 @@ class ZenohSettings:
         """An open ``zenoh.Session``; the caller closes it."""
         import zenoh
 
-        config = zenoh.Config()
-        config.insert_json5("mode", json.dumps(self.mode))
-        config.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode != "client" else []))
-        config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        config = self._base_config()
+        default = zenoh.Config()
+        ours = dict(zip(CONFIG_DECIDES, (self.mode, list(self.listen) if self.mode != "client" else [],
+                                         list(self.connect), self.multicast_scouting), strict=True))
+        for key, value in ours.items():
+            if config.get_json(key) == default.get_json(key):
+                config.insert_json5(key, json.dumps(value))
         try:
             return zenoh.open(config)
         except zenoh.ZError as exc:
             raise NoeError(f"cannot open the zenoh session ({self.mode}, listen {list(self.listen)}, "
-                           f"connect {list(self.connect)}): {exc}") from None
+                           f"connect {list(self.connect)}): {_reason(exc)}") from None
+
+    def _base_config(self) -> Any:
+        """A fresh ``zenoh.Config``, or the config file's."""
+        import zenoh
+
+        if not self.config_file:
+            return zenoh.Config()
+        try:
+            return zenoh.Config.from_file(self.config_file)
+        except zenoh.ZError as exc:
+            raise NoeError(f"zenoh config {self.config_file}: {_reason(exc)}") from None
+
+
+def _reason(exc: Exception) -> str:
+    """zenoh's error on one line, without the source line it appends (`` at /root/.cargo/...``)."""
+    return " ".join(str(exc).split(" at /")[0].split())
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from .access import query_refusal
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
 from .messages import MAX_REQUEST_BYTES, FlightRequest, FlightStarted, Message, MessageError, PlanProgress
@@ -46,12 +47,14 @@ Handler = Callable[[bytes | None, str], Message]
 class ZenohServer:
     """Opens the server's zenoh session and serves the wire interface until :meth:`close`."""
 
-    def __init__(self, service: PlanningService, settings: ZenohSettings) -> None:
+    def __init__(self, service: PlanningService, settings: ZenohSettings, token: str | None = None) -> None:
         import zenoh
 
         self._zenoh = zenoh
         self.service = service
         self.settings = settings
+        self.token = token
+        """The bearer token every query's attachment must carry (:mod:`server.access`); None: none asked."""
         self.prefix = settings.prefix
         self.session = settings.open()
         self._pool = cf.ThreadPoolExecutor(QUERY_WORKERS, thread_name_prefix="noe-query")
@@ -93,6 +96,8 @@ class ZenohServer:
         encoding = self._zenoh.Encoding.APPLICATION_JSON
         try:
             try:
+                if (refusal := query_refusal(query, self.token)) is not None:
+                    raise RequestError(refusal, 401)
                 payload = query.payload.to_bytes() if query.payload is not None else None
                 reply = handler(payload, request_id).to_json()
             except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
