@@ -13,8 +13,6 @@ simply not offered.
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +24,7 @@ from terrains.errors import NoeError
 
 from .flight_panel import FlightPanel, add_flight_panel
 from .observer_panel import ObserverPanel, add_observer_panel
+from .page_access import open_page
 from .picking import Picker, add_picker
 from .planning_panel import PlanningPanel, add_planning_panel
 from .policy_panel import PolicyView, add_policy_views, show_policy_reply
@@ -61,12 +60,15 @@ class NoeConsole:
     @classmethod
     def connect(
         cls, endpoint: str = "tcp/127.0.0.1:7447", prefix: str = "noe", *, host: str = "127.0.0.1",
-        port: int = 8080, expert_time_s: float = DEFAULT_EXPERT_TIME_S,
+        port: int = 8080, expert_time_s: float = DEFAULT_EXPERT_TIME_S, token: str | None = None,
+        zenoh_config: str = "",
     ) -> NoeConsole:
-        """Connect to the planning server, fetch its terrain and open the page."""
+        """Connect to the planning server, fetch its terrain and open the page. With a ``token``, the
+        server is sent it and the page asks for it (:mod:`console.page_access`); ``zenoh_config``
+        names a zenoh config file (TLS) for the session to the server."""
         if not expert_time_s > 0:
             raise NoeError(f"expert time budget must be positive, got {expert_time_s}")
-        client = NoeClient(endpoint, prefix)
+        client = NoeClient(endpoint, prefix, token=token, zenoh_config=zenoh_config)
         try:
             health = client.health()
             planners = [p for p in PLANNERS if p in health.planners]
@@ -74,7 +76,7 @@ class NoeConsole:
                 raise NoeError(f"the server at {endpoint} has no planner loaded ({health.missing})")
             reply = client.terrain()
             return cls._open_page(client, health, planners, reply, host=host, port=port,
-                                  expert_time_s=expert_time_s)
+                                  expert_time_s=expert_time_s, token=token)
         except BaseException:
             client.close()
             raise
@@ -82,12 +84,11 @@ class NoeConsole:
     @classmethod
     def _open_page(
         cls, client: NoeClient, health: Health, planners: list[Planner], reply: TerrainReply, *, host: str,
-        port: int, expert_time_s: float,
+        port: int, expert_time_s: float, token: str | None,
     ) -> NoeConsole:
         """Start the viser server and build the panels, in the order they appear in the GUI."""
         emap = reply.elevation_map()
-        with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner; stdout carries only our URL
-            server = viser.ViserServer(host=host, port=port, label="noe console", verbose=False)
+        server = open_page(host, port, token, label="noe console", verbose=False)
         server.scene.set_up_direction("+z")
         position, look_at = overview_camera(emap)
         server.initial_camera.position = tuple(position)

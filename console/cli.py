@@ -2,6 +2,8 @@
 
     noe console                                   # a client of `noe serve` on tcp/127.0.0.1:7447
     noe console --connect tcp/10.0.0.5:7447 --port 8081
+    noe console --token-file token.txt            # send the server its token; the page asks for it too
+    noe console --connect tls/noe.example.org:7447 --zenoh-config client.json5   # TLS (docs/deploying.md)
     noe demo                                      # serve (default terrain, shipped checkpoints) + console
     noe demo --terrain T.tif --port 8080 --http-port 8765
     noe demo --policy-backend torch               # the server runs the checkpoints on torch (default onnx)
@@ -36,6 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     console = subparsers.add_parser("console", help="the viser console, a client of `noe serve`")
     console.add_argument("--connect", default=DEFAULT_ENDPOINT, help=f"server's zenoh endpoint ({DEFAULT_ENDPOINT})")
     console.add_argument("--prefix", default="noe", help="server's key prefix (default noe)")
+    console.add_argument("--token-file", help="the server's token (noe serve --token-file): sent with every "
+                                              "query, and asked for by the page before it shows anything")
+    console.add_argument("--zenoh-config", default="", metavar="FILE.json5",
+                         help="zenoh config file (TLS, say) the session to the server starts from")
     _add_page_arguments(console)
     console.set_defaults(func=run_console)
 
@@ -75,15 +81,19 @@ def _serve_until_stopped(url: str, summary: str) -> None:
 
 
 def run_console(args: argparse.Namespace) -> int:
+    from server.access import read_token
+
     from .app import NoeConsole
 
     interrupt_on_signals()
     _check_port(args.port, "--port")
+    token = read_token(args.token_file) if args.token_file else None
     console = NoeConsole.connect(args.connect, args.prefix, host=args.host, port=args.port,
-                                 expert_time_s=args.expert_time_s)
+                                 expert_time_s=args.expert_time_s, token=token, zenoh_config=args.zenoh_config)
+    asks = "; the page asks for the token (or open it with ?token=...)" if token else ""
     try:
         _serve_until_stopped(console.url, f"noe console: {console.url}  (server {args.connect}, planners "
-                                          f"{', '.join(console.health.planners)}; Ctrl-C to stop)")
+                                          f"{', '.join(console.health.planners)}{asks}; Ctrl-C to stop)")
     finally:
         console.close()
     print("noe console: stopped", file=sys.stderr)

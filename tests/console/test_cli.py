@@ -36,6 +36,9 @@ def port_is_free(port: int) -> bool:
         (["console", "--connect", "tcp/127.0.0.1:{free}"], "cannot open the zenoh session"),
         (["console", "--connect", "127.0.0.1"], "zenoh endpoint must look like tcp/127.0.0.1:7447"),
         (["demo", "--http-port", "0"], "--http-port must be in 1..65535, got 0"),
+        (["console", "--token-file", "/nonexistent/token"], "token file /nonexistent/token: cannot read it"),
+        (["console", "--connect", "tcp/127.0.0.1:{free}", "--zenoh-config", "/nonexistent.json5"],
+         "zenoh config /nonexistent.json5: No such file"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, free_port):

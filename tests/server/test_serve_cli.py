@@ -163,6 +163,11 @@ def test_bad_serve_arguments_are_one_line_errors() -> None:
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1] == ("noe serve: error: argument --render-threads: expected a "
                                                       "non-negative integer or 'auto', got 'many'")
+    for flags, message in ((["--token-file", "/nonexistent/token"], "token file /nonexistent/token: cannot read it"),
+                           (["--allow-origin", "evil.example"], "allowed origin must look like")):
+        result = subprocess.run([*NOE, "serve", *flags], capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+        assert result.stderr.startswith("noe: error: ") and message in result.stderr
 
 
 def test_a_burst_of_stop_signals_still_stops_the_serving_loop() -> None:
