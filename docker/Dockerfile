@@ -88,15 +88,17 @@ ENTRYPOINT ["noe-entrypoint"]
 # --- the planning server ------------------------------------------------------------------
 FROM noe AS server
 EXPOSE 8765
+# with NOE_TOKEN_FILE, the check sends the token as any client must
 HEALTHCHECK --interval=5s --timeout=5s --start-period=300s --retries=3 \
-    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ['NOE_HTTP_PORT'], timeout=4)"]
+    CMD ["python", "-c", "import os, urllib.request; t = os.environ.get('NOE_TOKEN_FILE'); h = {'Authorization': 'Bearer ' + open(t).read().strip()} if t else {}; urllib.request.urlopen(urllib.request.Request('http://127.0.0.1:%s/healthz' % os.environ['NOE_HTTP_PORT'], headers=h), timeout=4)"]
 CMD ["serve"]
 
 # --- the viser console (a zenoh client of the servers) ------------------------------------
 FROM noe AS console
 EXPOSE 8080
+# with NOE_TOKEN_FILE, the page's token form (401) is the page being up
 HEALTHCHECK --interval=5s --timeout=5s --start-period=300s --retries=3 \
-    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/' % os.environ['NOE_CONSOLE_PORT'], timeout=4)"]
+    CMD ["python", "-c", "import http.client, os; c = http.client.HTTPConnection('127.0.0.1', int(os.environ['NOE_CONSOLE_PORT']), timeout=4); c.request('GET', '/'); s = c.getresponse().status; assert s == 200 or (s == 401 and os.environ.get('NOE_TOKEN_FILE')), s"]
 CMD ["console"]
 
 # --- the head of the collection cluster: a Dask scheduler -------------------------------------

@@ -11,11 +11,26 @@
 # so by itself): the images are built on a local Debian base and the router from the zenoh wheel.
 # Builds need BuildKit (docker-compose 1.x: COMPOSE_DOCKER_CLI_BUILD=1 DOCKER_BUILDKIT=1).
 # Every setting is an environment variable (or a line in docker/.env; see docker/env.example).
-# Host ports bind to loopback unless NOE_PUBLISH_HOST says otherwise (e.g. 0.0.0.0).
+# Host ports bind to loopback unless NOE_PUBLISH_HOST says otherwise (e.g. 0.0.0.0); the Dask
+# scheduler has its own NOE_SCHEDULER_PUBLISH_HOST, loopback too: reaching it is running code on
+# every worker. Every container runs with no capabilities, no privilege gain, a read-only root
+# (writable: tmpfs /tmp and home) and memory and process limits. docs/deploying.md has the rest
+# (the token, TLS, access control).
 
-x-noe-common: &noe-common
+x-noe-hardened: &noe-hardened
   init: true
   restart: unless-stopped
+  read_only: true
+  cap_drop: [ALL]
+  security_opt: ["no-new-privileges:true"]
+  pids_limit: 1024
+
+x-noe-common: &noe-common
+  <<: *noe-hardened
+  # caches (ONNX exports, Mesa's shaders, matplotlib) and scratch space, in memory
+  tmpfs:
+    - /tmp:size=512m,mode=1777
+    - /home/noe:size=256m,uid=10001,gid=10001,mode=0700
 
 x-noe-router: &noe-router
   router:
@@ -28,11 +43,11 @@ x-noe-zenoh: &noe-zenoh
 
 services:
   router:
+    <<: *noe-hardened
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
-    init: true
-    restart: unless-stopped
     # the official image runs as root unless told otherwise
     user: "65534:65534"
+    mem_limit: ${NOE_ROUTER_MEMORY:-512m}
     command: ["--listen", "tcp/[::]:7447", "--no-multicast-scouting"]
     healthcheck:
       # a TCP connect with the image's busybox (the image has no zenoh client)
@@ -62,6 +77,11 @@ services:
       NOE_HTTP_HOST: 0.0.0.0
       NOE_HTTP_PORT: "8765"
       NOE_TERRAIN: ${NOE_TERRAIN:-}
+      NOE_TOKEN_FILE: ${NOE_TOKEN_FILE:-}
+      NOE_ALLOW_ORIGIN: ${NOE_ALLOW_ORIGIN:-}
+      NOE_ALLOW_HOST: ${NOE_ALLOW_HOST:-}
+      NOE_ZENOH_CONFIG: ${NOE_ZENOH_CONFIG:-}
+    mem_limit: ${NOE_SERVER_MEMORY:-8g}
     volumes:
       - ${NOE_DATA_DIR:-./data}:/data:ro
     deploy:
@@ -85,6 +105,9 @@ services:
       <<: *noe-zenoh
       NOE_CONSOLE_HOST: 0.0.0.0
       NOE_CONSOLE_PORT: "8080"
+      NOE_TOKEN_FILE: ${NOE_TOKEN_FILE:-}
+      NOE_ZENOH_CONFIG: ${NOE_ZENOH_CONFIG:-}
+    mem_limit: ${NOE_CONSOLE_MEMORY:-1g}
     depends_on:
       <<: *noe-router
       server:
@@ -105,17 +128,24 @@ services:
         NOE_RUNTIME: runtime
     image: noe-scheduler:${NOE_TAG:-latest}
     command: ["scheduler"]
-    environment:
+    environment: &noe-dask-tls
       NOE_SCHEDULER_PORT: "8786"
+      NOE_DASK_TLS_CA_FILE: ${NOE_DASK_TLS_CA_FILE:-}
+      NOE_DASK_TLS_CERT: ${NOE_DASK_TLS_CERT:-}
+      NOE_DASK_TLS_KEY: ${NOE_DASK_TLS_KEY:-}
     healthcheck:
-      # a Dask client handshake with the scheduler (importing distributed takes a second: 15 s apart)
-      test: ["CMD", "python", "-c", "from distributed import Client; Client('tcp://127.0.0.1:8786', timeout=10).close()"]
+      # a Dask client handshake with the scheduler, over TLS when it speaks TLS (importing
+      # distributed takes a second: 15 s apart)
+      test: ["CMD", "python", "-c", "import os; from distributed import Client; from models.cluster import cluster_security; a = ('tls' if os.environ['NOE_DASK_TLS_CERT'] else 'tcp') + '://127.0.0.1:8786'; Client(a, timeout=10, security=cluster_security(a)).close()"]
       interval: 15s
       timeout: 14s
       start_period: 120s
       retries: 3
+    mem_limit: ${NOE_SCHEDULER_MEMORY:-2g}
+    # its own network: only the workers (and the published port) reach it
+    networks: [dask]
     ports:
-      - "${NOE_PUBLISH_HOST:-127.0.0.1}:${NOE_SCHEDULER_PORT:-8786}:8786"
+      - "${NOE_SCHEDULER_PUBLISH_HOST:-127.0.0.1}:${NOE_SCHEDULER_PORT:-8786}:8786"
 
   worker:
     <<: *noe-common
@@ -133,5 +163,12 @@ services:
     image: noe-worker:${NOE_TAG:-latest}
     command: ["worker"]
     environment:
-      NOE_SCHEDULER: tcp://scheduler:8786
+      <<: *noe-dask-tls
+      NOE_SCHEDULER: ${NOE_SCHEDULER:-tcp://scheduler:8786}
       NOE_WORKER_PROCESSES: ${NOE_WORKER_PROCESSES:-1}
+    mem_limit: ${NOE_WORKER_MEMORY:-8g}
+    networks: [dask]
+
+networks:
+  # the Dask cluster's own: no zenoh service shares it, and it shares none of theirs
+  dask: {}

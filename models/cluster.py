@@ -2,6 +2,7 @@
 
     with open_cluster(workers=2) as client:                      # a local cluster of 2 worker processes
     with open_cluster(address="tcp://HEAD:8786") as client:      # a running one (`dask scheduler`)
+    with open_cluster(address="tls://HEAD:8786") as client:      # over TLS: certificates from NOE_DASK_TLS_*
         for result in run_tasks(client, WorkerRun(name, build), task, items, want_more=...):
             ...
 
@@ -12,6 +13,11 @@ Each worker builds that state on its first task, in the thread that runs tasks, 
 run (:func:`run_state`); worker processes are spawned, never forked (a fork inherits GL state), and
 run one task at a time. Tasks are plain Dask tasks: the scheduler runs a dead worker's task again on
 another worker, and results come back as they finish, so the caller can store each one at once.
+
+Dask unpickles what it is sent: whoever reaches a scheduler runs code on every worker. A
+``tls://`` address makes the client present a certificate and trust only the authority named by
+:data:`TLS_VARIABLES` (the scheduler and workers started with the same files and ``--protocol
+tls``, docs/scaling.md), so a scheduler beyond loopback talks only to holders of a certificate.
 """
 
 from __future__ import annotations
@@ -21,9 +27,11 @@ import os
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed, get_worker
+from distributed.security import Security
 
 from terrains.errors import NoeError
 
@@ -33,6 +41,24 @@ WORKERS_TIMEOUT_S = 60.0
 """How long to wait for a reachable cluster to have at least one worker."""
 IN_FLIGHT_PER_THREAD = 2
 """Tasks handed out per worker thread: the one it runs and the next."""
+TLS_VARIABLES = {"tls_ca_file": "NOE_DASK_TLS_CA_FILE", "tls_client_cert": "NOE_DASK_TLS_CERT",
+                 "tls_client_key": "NOE_DASK_TLS_KEY"}
+"""The environment variables that name a ``tls://`` cluster's PEM files: the authority every node's
+certificate is signed by, this node's certificate and its key (the container entrypoint reads the same)."""
+
+
+def cluster_security(address: str) -> Security | None:
+    """The TLS credentials for a ``tls://`` address, from :data:`TLS_VARIABLES`; None for any other."""
+    if not address.startswith("tls://"):
+        return None
+    files = {field: os.environ.get(name, "") for field, name in TLS_VARIABLES.items()}
+    missing = [TLS_VARIABLES[field] for field, path in files.items() if not path]
+    if missing:
+        raise NoeError(f"a tls:// cluster needs certificates: set {', '.join(missing)} (docs/scaling.md)")
+    for field, path in files.items():
+        if not Path(path).is_file():
+            raise NoeError(f"{TLS_VARIABLES[field]}={path}: no such file")
+    return Security(require_encryption=True, **files)
 
 
 @contextmanager
@@ -79,8 +105,9 @@ def open_cluster(*, workers: int = 1, address: str | None = None) -> Iterator[Cl
                 finally:
                     nanny.setLevel(level)
         return
+    security = cluster_security(address)
     try:
-        client = Client(address, timeout=CONNECT_TIMEOUT_S)
+        client = Client(address, timeout=CONNECT_TIMEOUT_S, security=security)
     except (OSError, TimeoutError, ValueError) as exc:
         raise NoeError(f"no Dask scheduler answers at {address} ({_first_line(exc)}): start one with "
                        "`dask scheduler`, see docs/scaling.md") from None

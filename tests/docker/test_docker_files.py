@@ -273,17 +273,61 @@ def test_zenoh_version_is_one_for_the_official_router_the_local_router_and_the_p
 
 
 @pytest.mark.parametrize("stage", ["server", "console"])
-def test_healthchecks_are_python_urllib_gets_on_the_configured_port(stage: str) -> None:
+def test_healthchecks_are_python_gets_on_the_configured_port_that_know_the_token(stage: str) -> None:
     argv = healthcheck_command(stage)
     assert argv[:2] == ["python", "-c"]
-    assert "urllib.request.urlopen" in argv[2]
+    assert {"server": "urllib.request.urlopen", "console": "http.client.HTTPConnection"}[stage] in argv[2]
     port_var = {"server": "NOE_HTTP_PORT", "console": "NOE_CONSOLE_PORT"}[stage]
-    assert port_var in argv[2]
+    assert port_var in argv[2] and "NOE_TOKEN_FILE" in argv[2]
     if stage == "server":
-        assert "/healthz" in argv[2]
+        assert "/healthz" in argv[2] and "'Authorization': 'Bearer '" in argv[2]
 
 
 def test_entrypoint_is_posix_sh_and_the_scripts_are_executable() -> None:
     assert (DOCKER / "entrypoint.sh").read_text().startswith("#!/bin/sh\n")
     for script in ("entrypoint.sh", "stack.sh"):
         assert os.access(DOCKER / script, os.X_OK), script
+
+
+def test_every_container_is_hardened_and_bounded() -> None:
+    """No capabilities, no privilege gain, a read-only root with tmpfs for what must be written, and
+    memory and process limits, in compose.yaml and with the local override over it."""
+    for compose in (load_compose(), merged_compose()):
+        for name, service in compose["services"].items():
+            assert service["cap_drop"] == ["ALL"], name
+            assert "no-new-privileges:true" in service["security_opt"], name
+            assert service["read_only"] is True, name
+            assert service["pids_limit"] > 0 and re.fullmatch(r"\d+[mg]", service["mem_limit"]), name
+            if name in NOE_SERVICES:
+                mounts = {entry.split(":")[0] for entry in service["tmpfs"]}
+                assert mounts == {"/tmp", "/home/noe"}, name
+    assert load_compose({"NOE_SERVER_MEMORY": "3g"})["services"]["server"]["mem_limit"] == "3g"
+
+
+def test_the_scheduler_has_its_own_network_and_publish_host_on_loopback() -> None:
+    default = load_compose()
+    opened = load_compose({"NOE_PUBLISH_HOST": "0.0.0.0"})
+    for compose in (default, opened):
+        assert compose["services"]["scheduler"]["ports"] == ["127.0.0.1:8786:8786"], "NOE_PUBLISH_HOST opens it"
+        assert compose["services"]["scheduler"]["networks"] == compose["services"]["worker"]["networks"] == ["dask"]
+        for name in ("router", "server", "console"):
+            assert "dask" not in compose["services"][name].get("networks", ["default"]), name
+    assert opened["services"]["server"]["ports"][0].startswith("0.0.0.0:")
+    chosen = load_compose({"NOE_SCHEDULER_PUBLISH_HOST": "10.0.0.5"})
+    assert chosen["services"]["scheduler"]["ports"] == ["10.0.0.5:8786:8786"]
+    assert set(default["networks"]) == {"dask"}
+
+
+def test_access_and_tls_variables_reach_the_roles_that_use_them() -> None:
+    env = {"NOE_TOKEN_FILE": "/run/secrets/noe_token", "NOE_ZENOH_CONFIG": "/run/zenoh.json5",
+           "NOE_ALLOW_ORIGIN": "https://app.example.org", "NOE_DASK_TLS_CERT": "/run/node.pem",
+           "NOE_SCHEDULER": "tls://scheduler:8786"}
+    services = load_compose(env)["services"]
+    for name in ("server", "console"):
+        assert services[name]["environment"]["NOE_TOKEN_FILE"] == "/run/secrets/noe_token", name
+        assert services[name]["environment"]["NOE_ZENOH_CONFIG"] == "/run/zenoh.json5", name
+    assert services["server"]["environment"]["NOE_ALLOW_ORIGIN"] == "https://app.example.org"
+    for name in ("scheduler", "worker"):
+        assert services[name]["environment"]["NOE_DASK_TLS_CERT"] == "/run/node.pem", name
+    assert services["worker"]["environment"]["NOE_SCHEDULER"] == "tls://scheduler:8786"
+    assert "cluster_security(a)" in services["scheduler"]["healthcheck"]["test"][-1]

@@ -54,7 +54,7 @@ def compose_router(tmp_path: Path, free_port: Callable[[], int]) -> Iterator[str
 
 def service_env(service: str, router: str | None = None, **overrides: str) -> dict[str, str]:
     """The process environment a compose service's container would see, pointed at ``router``."""
-    env = {k: str(v) for k, v in load_compose()["services"][service]["environment"].items()}
+    env = {k: "" if v is None else str(v) for k, v in load_compose()["services"][service]["environment"].items()}
     if router is not None:
         assert env["NOE_ZENOH_CONNECT"] == "tcp/router:7447"
         env["NOE_ZENOH_CONNECT"] = router
@@ -144,3 +144,63 @@ def test_scheduler_and_worker_roles_form_the_cluster_noe_collect_runs_on(small_t
         stop(scheduler)
     assert summary.feasible == 2 and len(NoeDataset(tmp_path / "data").files) == 2
     assert "Starting established connection" in (tmp_path / "worker.log").read_text()
+
+
+def test_with_a_token_file_the_roles_ask_for_it_and_their_health_checks_still_pass(
+        compose_router: str, tiny_terrain_file: Path, tmp_path: Path, free_port) -> None:
+    from server.client import ServerError
+
+    token_file = tmp_path / "token"
+    token_file.write_text("entrypoint-token-of-some-length\n")
+    http_port, console_port = free_port(), free_port()
+    server_env = service_env("server", compose_router, NOE_HTTP_HOST="127.0.0.1", NOE_HTTP_PORT=str(http_port),
+                             NOE_TERRAIN=str(tiny_terrain_file), NOE_TOKEN_FILE=str(token_file))
+    server = start("server", server_env, tmp_path / "server.log")
+    try:
+        wait_healthy("server", server_env, server, tmp_path / "server.log")
+        with NoeClient(compose_router) as client, pytest.raises(ServerError, match="needs a token"):
+            client.health(timeout_s=10)
+        with NoeClient(compose_router, token="entrypoint-token-of-some-length") as client:
+            assert client.health(timeout_s=10).prefix == "noe"
+        unauthenticated = {k: v for k, v in server_env.items() if k != "NOE_TOKEN_FILE"}
+        assert subprocess.run(healthcheck_command("server"), env=unauthenticated, capture_output=True,
+                              timeout=30).returncode != 0
+        console_env = service_env("console", compose_router, NOE_CONSOLE_HOST="127.0.0.1",
+                                  NOE_CONSOLE_PORT=str(console_port), NOE_TOKEN_FILE=str(token_file))
+        console = start("console", console_env, tmp_path / "console.log")
+        try:
+            wait_healthy("console", console_env, console, tmp_path / "console.log")
+        finally:
+            stop(console)
+    finally:
+        stop(server)
+
+
+def test_with_certificates_the_scheduler_and_worker_roles_speak_tls_only(tmp_path: Path, free_port,
+                                                                        monkeypatch) -> None:
+    from certificates import make_certificates
+    from distributed import Client
+
+    from models.cluster import TLS_VARIABLES, open_cluster
+
+    certs = make_certificates(tmp_path)
+    tls = dict(zip(TLS_VARIABLES.values(), (str(certs.ca), str(certs.cert), str(certs.key)), strict=True))
+    port = str(free_port())
+    scheduler_env = {**service_env("scheduler", NOE_SCHEDULER_PORT=port), **tls}
+    scheduler = start("scheduler", scheduler_env, tmp_path / "scheduler.log", "--host", "127.0.0.1")
+    worker_env = {**service_env("worker", NOE_SCHEDULER=f"tls://127.0.0.1:{port}"), **tls}
+    worker = start("worker", worker_env, tmp_path / "worker.log", "--host", "127.0.0.1")
+    try:
+        for variable, path in tls.items():
+            monkeypatch.setenv(variable, path)
+        with open_cluster(address=f"tls://127.0.0.1:{port}") as client:
+            assert client.submit(os.getpid).result(timeout=60) != os.getpid()
+        with pytest.raises((OSError, TimeoutError)):  # plain TCP gets nowhere
+            Client(f"tcp://127.0.0.1:{port}", timeout=3).close()
+    finally:
+        stop(worker)
+        stop(scheduler)
+    broken = {**service_env("worker"), **tls, "NOE_DASK_TLS_KEY": ""}
+    done = subprocess.run(["sh", str(DOCKER / "entrypoint.sh"), "worker"], env=broken, capture_output=True,
+                          text=True, timeout=30)
+    assert done.returncode == 2 and "NOE_DASK_TLS_CERT needs NOE_DASK_TLS_CA_FILE and NOE_DASK_TLS_KEY" in done.stderr

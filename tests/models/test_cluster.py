@@ -191,3 +191,35 @@ def test_an_unreachable_cluster_is_one_line(command: list[str], small_terrain: E
                      f"{address} after 10 s): start one with `dask scheduler`, see docs/scaling.md"]
     assert "Traceback" not in done.stderr
     assert time.monotonic() - t0 < 60
+
+
+def test_a_tls_cluster_is_reached_with_the_certificates_the_environment_names(tmp_path: Path, monkeypatch) -> None:
+    """A scheduler and worker that speak only TLS: ``open_cluster("tls://...")`` presents the
+    certificate named by NOE_DASK_TLS_*, and without those variables it is one line."""
+    from certificates import make_certificates
+    from distributed.security import Security
+
+    from models.cluster import TLS_VARIABLES, open_cluster
+    from terrains.errors import NoeError
+
+    certs = make_certificates(tmp_path)
+    files = {"ca_file": str(certs.ca), "cert": str(certs.cert), "key": str(certs.key)}
+    nodes = Security(require_encryption=True, tls_ca_file=files["ca_file"],
+                     **{f"tls_{role}_{part}": files[part] for role in ("scheduler", "worker", "client")
+                        for part in ("cert", "key")})
+    with environment_kept(), LocalCluster(n_workers=1, threads_per_worker=1, processes=True, protocol="tls",
+                                          host="127.0.0.1", security=nodes, dashboard_address=None) as local:
+        address = local.scheduler_address
+        assert address.startswith("tls://")
+        with pytest.raises(NoeError, match="a tls:// cluster needs certificates: set NOE_DASK_TLS_CA_FILE, "
+                                           "NOE_DASK_TLS_CERT, NOE_DASK_TLS_KEY"):
+            with open_cluster(address=address):
+                pass
+        for variable, path in zip(TLS_VARIABLES.values(), (certs.ca, certs.cert, certs.key), strict=True):
+            monkeypatch.setenv(variable, str(path))
+        with open_cluster(address=address) as client:
+            assert client.submit(os.getpid).result(timeout=60) != os.getpid()
+        monkeypatch.setenv("NOE_DASK_TLS_KEY", str(tmp_path / "missing.key"))
+        with pytest.raises(NoeError, match="NOE_DASK_TLS_KEY=.*missing.key: no such file"):
+            with open_cluster(address=address):
+                pass
