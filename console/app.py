@@ -28,7 +28,7 @@ from .page_access import open_page
 from .picking import Picker, add_picker
 from .planning_panel import PlanningPanel, add_planning_panel
 from .policy_panel import PolicyView, add_policy_views, show_policy_reply
-from .terrain_panel import TerrainPanel, add_terrain_panel, overview_camera
+from .terrain_panel import TerrainPanel, add_terrain_panel, overview_camera, received_terrain
 
 DEFAULT_EXPERT_TIME_S = 10.0
 """Expert budget per console request: long enough for a good path, short enough to wait for."""
@@ -87,7 +87,7 @@ class NoeConsole:
         port: int, expert_time_s: float, token: str | None,
     ) -> NoeConsole:
         """Start the viser server and build the panels, in the order they appear in the GUI."""
-        emap = reply.elevation_map()
+        emap = received_terrain(reply)
         server = open_page(host, port, token, label="noe console", verbose=False)
         server.scene.set_up_direction("+z")
         position, look_at = overview_camera(emap)

@@ -3,7 +3,10 @@
 The console subscribes once to every vehicle's poses and plans (``<prefix>/vehicle/*/...``), so
 it also shows flights that other clients started. Pose callbacks only record the pose and move
 the aircraft marker; a slow redraw thread (twice a second) redraws the flown track and the
-altitude profile, so a 20 Hz pose stream never queues behind matplotlib.
+altitude profile, so a 20 Hz pose stream never queues behind matplotlib. What it keeps is
+bounded whoever flies: :data:`MAX_VEHICLES` vehicles (a new one drops the one seen first, a
+finished one before a flying one, with its marker, track and plan) and :data:`MAX_TRACK_POSES`
+positions each (past it every other one is dropped, so the track still spans the whole flight).
 """
 
 from __future__ import annotations
@@ -32,6 +35,12 @@ AIRCRAFT_SPAN_M = 8.0
 
 TRACK_COLOR = (200, 30, 200)
 """The flown track."""
+
+MAX_VEHICLES = 16
+"""Vehicles kept on the page."""
+
+MAX_TRACK_POSES = 4000
+"""Positions kept per vehicle (about 3 minutes at 20 Hz before the track is thinned)."""
 
 
 @dataclass
@@ -70,6 +79,23 @@ class FlightPanel:
     """Guards :attr:`tracks`."""
     stop: threading.Event = field(default_factory=threading.Event)
     """Ends the redraw thread."""
+
+
+def record_pose(tracks: dict[str, Track], pose: VehiclePose) -> list[str]:
+    """Add ``pose`` to its vehicle's track within the bounds; returns the vehicle ids dropped to make room."""
+    dropped = []
+    track = tracks.get(pose.vehicle_id)
+    if track is None:
+        while len(tracks) >= MAX_VEHICLES:
+            oldest = next((vid for vid, t in tracks.items() if t.done), next(iter(tracks)))
+            del tracks[oldest]
+            dropped.append(oldest)
+        track = tracks[pose.vehicle_id] = Track()
+    track.positions.append(np.asarray(pose.position, dtype=np.float64))
+    if len(track.positions) > MAX_TRACK_POSES:
+        track.positions = [*track.positions[:-1:2], track.positions[-1]]
+    track.done, track.reason, track.dirty = pose.done, pose.reason, True
+    return dropped
 
 
 def aircraft_mesh() -> tuple[np.ndarray, np.ndarray]:
@@ -123,9 +149,10 @@ def add_flight_panel(
     def on_pose(pose: VehiclePose) -> None:
         position = np.asarray(pose.position, dtype=np.float64)
         with panel.lock:
-            track = panel.tracks.setdefault(pose.vehicle_id, Track())
-            track.positions.append(position)
-            track.done, track.reason, track.dirty = pose.done, pose.reason, True
+            for vehicle_id in record_pose(panel.tracks, pose):
+                panel.aircraft.pop(vehicle_id, None)
+                for part in ("aircraft", "track", "plan"):
+                    server.scene.remove_by_name(f"/vehicles/{vehicle_id}/{part}")
             marker = panel.aircraft.get(pose.vehicle_id)
             if marker is None:
                 panel.aircraft[pose.vehicle_id] = server.scene.add_mesh_simple(

@@ -5,16 +5,23 @@ the browser gets a copy decimated to :data:`MAX_BROWSER_FACES` triangles (docs/c
 draw at about 21 fps in software WebGL, a full 820 m grid at 1 fps). The training quarter and the
 unseen region are translucent copies of the mesh's faces lifted a little above it, toggled from
 the GUI, so the user can see whether a start/goal pair lies where the policies were trained.
+The grid is decompressed no further than the shape the reply declares (:func:`received_terrain`).
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
 import viser
 
+from server.messages import TerrainReply
 from terrains import ElevationMap
+from terrains.elevation_map import MAX_CELLS
+from terrains.errors import NoeError
 from terrains.mesh import terrain_mesh
 
 MAX_BROWSER_FACES = 32_000
@@ -28,6 +35,23 @@ TRAIN_COLOR = (40, 110, 255)
 
 UNSEEN_COLOR = (255, 150, 30)
 """Overlay colour of the unseen (evaluation) region."""
+
+
+def received_terrain(reply: TerrainReply) -> ElevationMap:
+    """The server's grid, inflated at most to its declared (ny, nx) float32 values: a reply whose
+    data would inflate further (a zip bomb) or falls short is one line, and never in memory."""
+    shape = reply.shape
+    if len(shape) != 2 or not all(isinstance(n, int) and n >= 2 for n in shape) or shape[0] * shape[1] > MAX_CELLS:
+        raise NoeError(f"the server's terrain declares the shape {shape[:3]}: not a grid of at most {MAX_CELLS} nodes")
+    expected = 4 * shape[0] * shape[1]
+    inflate = zlib.decompressobj()
+    try:
+        raw = inflate.decompress(base64.b64decode(reply.elevations_zlib_b64, validate=True), expected)
+    except (binascii.Error, zlib.error) as exc:
+        raise NoeError(f"the server's terrain is not readable: {exc}") from None
+    if len(raw) != expected or not inflate.eof:
+        raise NoeError(f"the server's terrain is not the {shape[0]} x {shape[1]} grid it declares")
+    return ElevationMap(np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32), reply.resolution_m)
 
 
 @dataclass

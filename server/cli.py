@@ -175,17 +175,23 @@ def http_access(args: argparse.Namespace) -> Any:
     return HttpAccess(token, tuple(args.allow_origin or ()), tuple(args.allow_host or ()))
 
 
+SHUTDOWN_S = 8.0
+"""The whole shutdown's budget: within the 10 s Docker (and systemd's default) leave between SIGTERM and SIGKILL."""
+
+
 def shut_down(service: Any, zenoh_server: Any, http_server: Any) -> None:
-    """Stop in the order that answers every request in flight: flights are told to end, the service
-    closes (expert workers are ended, so requests waiting on them get a 503 at once), then each
-    transport sends the replies in hand and closes."""
+    """Stop in the order that answers every request in flight, within :data:`SHUTDOWN_S`: flights
+    are told to end, the service closes (expert workers are ended, so requests waiting on them get
+    a 503 at once), then each transport sends the replies in hand and closes, HTTP in at most half
+    the time left, zenoh (flights' final poses too) in the rest."""
+    deadline = time.monotonic() + SHUTDOWN_S
     if zenoh_server is not None:
         zenoh_server.flights.stop()
     service.close()
     if http_server is not None:
-        http_server.close()
+        http_server.close(grace_s=max(0.0, deadline - time.monotonic()) / 2)
     if zenoh_server is not None:
-        zenoh_server.close()
+        zenoh_server.close(grace_s=max(0.0, deadline - time.monotonic()))
 
 
 def _summary(service: Any, settings: Any, http_server: Any, access: Any) -> None:

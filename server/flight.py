@@ -95,11 +95,16 @@ class FlightManager:
         """Tell every flight to end at its next step (with a final ``done`` pose); returns at once."""
         self._stop.set()
 
+    def pause(self, seconds: float) -> None:
+        """Wait between two poses; a stop ends the wait at once, so shutdown never waits out a slow flight."""
+        self._stop.wait(seconds)
+
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop every flight and wait for the threads."""
+        """Stop every flight and wait for the threads, ``timeout_s`` for them all."""
         self.stop()
+        deadline = time.monotonic() + timeout_s
         for thread in list(self._threads.values()):
-            thread.join(timeout_s)
+            thread.join(max(0.0, deadline - time.monotonic()))
 
 
 class _Flight:
@@ -204,7 +209,7 @@ class _Flight:
             if point[2] <= ground:
                 return f"hit the terrain at ({point[0]:.1f}, {point[1]:.1f})"
             self._pose()
-            time.sleep(self.period_s)
+            self.manager.pause(self.period_s)
         return ""
 
     def _pose(self, done: bool = False, reason: str = "") -> None:

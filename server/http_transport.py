@@ -46,6 +46,9 @@ from .service import PlanningService
 
 log = logging.getLogger(__name__)
 
+REPLY_GRACE_S = 5.0
+"""On close, how long requests in hand get to send their replies."""
+
 
 class HttpServer:
     """Serves HTTP on ``host:port`` from a background thread until :meth:`close`."""
@@ -69,21 +72,17 @@ class HttpServer:
         """Connections open now (each holds a thread), at most ``limits.max_connections``."""
         return self._server.guard.open_connections
 
-    def close(self) -> None:
+    def close(self, grace_s: float = REPLY_GRACE_S) -> None:
         """Stop accepting requests, close the connections that have no request in hand (slow
-        clients, idle kept-alive ones), give the others :data:`REPLY_GRACE_S` to reply, free the
-        port. Close the service first (``server.cli.shut_down``), so that they reply at once."""
+        clients, idle kept-alive ones), give the others ``grace_s`` to reply, free the port. Close
+        the service first (``server.cli.shut_down``), so that they reply at once."""
         self._server.shutdown()
         self._server.guard.cut("receiving")
-        self._server.wait_idle(REPLY_GRACE_S)
+        self._server.wait_idle(grace_s)
         self._server.guard.cut("receiving", "working", "sending")
         self._server.guard.close()
         self._server.server_close()
         self._thread.join()
-
-
-REPLY_GRACE_S = 5.0
-"""On close, how long requests in hand get to send their replies."""
 
 
 class _Server(ThreadingHTTPServer):

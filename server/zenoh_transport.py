@@ -22,6 +22,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -123,20 +124,24 @@ class ZenohServer:
         self.publish(f"plan/progress/{progress.request_id}", progress)
 
     def publish(self, suffix: str, message: Message) -> None:
-        """Put ``message`` on ``<prefix>/<suffix>``."""
-        if not self.session.is_closed():
+        """Put ``message`` on ``<prefix>/<suffix>``; once the session is closing, nobody is told."""
+        try:
             self.session.put(f"{self.prefix}/{suffix}", message.to_json(),
                              encoding=self._zenoh.Encoding.APPLICATION_JSON)
+        except self._zenoh.ZError as exc:  # closed under a flight's final pose: no traceback for it
+            log.debug("%s not published: %s", suffix, exc)
 
-    def close(self) -> None:
-        """Stop flights, take no more queries, give those in hand :data:`REPLY_GRACE_S` to reply, close
-        the session. Close the service first (``server.cli.shut_down``), so that they reply at once."""
-        self.flights.close()
+    def close(self, grace_s: float = REPLY_GRACE_S) -> None:
+        """Stop flights, take no more queries, give flights and the queries in hand ``grace_s`` in all
+        to end and reply, close the session. Close the service first (``server.cli.shut_down``), so
+        that they reply at once."""
+        deadline = time.monotonic() + grace_s
+        self.flights.close(grace_s)
         self._token.undeclare()
         for queryable in self._queryables:
             queryable.undeclare()
         with self._in_hand_lock:
             in_hand = list(self._in_hand)
-        cf.wait(in_hand, timeout=REPLY_GRACE_S)
+        cf.wait(in_hand, timeout=max(0.0, deadline - time.monotonic()))
         self._pool.shutdown(wait=False, cancel_futures=True)
         self.session.close()

@@ -171,3 +171,43 @@ def test_pair_camera_frames_both_ends_from_the_south_west():
     np.testing.assert_allclose(look_at, [150.0, 100.0, 15.0])
     assert position[0] < look_at[0] and position[1] < look_at[1] and position[2] > look_at[2]
     assert np.linalg.norm(position - look_at) > np.linalg.norm(goal - start)
+
+
+def test_the_flight_panel_keeps_a_bounded_number_of_vehicles_and_poses():
+    from console.flight_panel import MAX_TRACK_POSES, MAX_VEHICLES, Track, record_pose
+    from server.messages import VehiclePose
+
+    def pose(vid: str, seq: int, done: bool = False) -> VehiclePose:
+        return VehiclePose(vid, seq, seq * 0.05, [float(seq), 0.0, 10.0], [1.0, 0.0, 0.0, 0.0], done=done)
+
+    tracks: dict[str, Track] = {}
+    for seq in range(3 * MAX_TRACK_POSES):
+        assert record_pose(tracks, pose("long", seq)) == []
+    kept = np.array(tracks["long"].positions)
+    assert len(kept) <= MAX_TRACK_POSES
+    assert kept[0, 0] == 0.0 and kept[-1, 0] == 3 * MAX_TRACK_POSES - 1  # still the whole flight
+    record_pose(tracks, pose("finished", 0, done=True))
+    dropped = [vid for i in range(MAX_VEHICLES + 3) for vid in record_pose(tracks, pose(f"v{i}", 0))]
+    assert len(tracks) == MAX_VEHICLES
+    assert dropped[:2] == ["finished", "long"]  # a finished vehicle goes first, then the one seen first
+
+
+def test_a_terrain_reply_is_inflated_no_further_than_its_declared_shape(small_terrain):
+    import base64
+    import zlib
+
+    from console.terrain_panel import received_terrain
+    from server.messages import TerrainReply
+    from terrains.errors import NoeError
+
+    reply = TerrainReply.of(small_terrain, "t", [], [])
+    np.testing.assert_array_equal(received_terrain(reply).elevations, small_terrain.elevations)
+    bomb = base64.b64encode(zlib.compress(bytes(400_000_000), 9)).decode()  # 400 MB of zeros in about 400 kB
+    for shape, data, message in (([64, 64], bomb, "not the 64 x 64 grid it declares"),
+                                 ([100_000, 100_000], bomb, "not a grid of at most"),
+                                 ([64], bomb, "not a grid"),
+                                 (list(small_terrain.shape), reply.elevations_zlib_b64[:-8] + "AAAAAAAA", "not"),
+                                 (list(small_terrain.shape), "%%%", "not readable")):
+        hostile = TerrainReply("t", 1.0, shape, data, [], [])
+        with pytest.raises(NoeError, match=message):
+            received_terrain(hostile)

@@ -190,3 +190,51 @@ def test_a_burst_of_stop_signals_still_stops_the_serving_loop() -> None:
             if process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+def test_with_a_token_file_noe_serve_asks_for_it_and_slow_flights_stop_within_the_shutdown_budget(
+        tmp_path: Path, small_terrain: ElevationMap, checkpoints: dict[str, Path], free_port) -> None:
+    """A token on both transports, and two flights that sleep 10 s between poses when SIGTERM comes:
+    the server stops within SHUTDOWN_S, quietly (Docker kills it 10 s after SIGTERM)."""
+    from server.cli import SHUTDOWN_S
+    from server.client import ServerError
+    from server.messages import FlightRequest
+
+    terrain = save_terrain(small_terrain, tmp_path / "hills.npy")
+    token = "serve-cli-token-of-some-length"
+    (tmp_path / "token").write_text(token + "\n")
+    zenoh_port, http_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [*NOE, "serve", "--terrain", str(terrain), "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--http-port",
+         str(http_port), "--bc", str(checkpoints["bc"]), "--ours", str(checkpoints["ours"]), "--policy-workers", "1",
+         "--render-workers", "1", "--token-file", str(tmp_path / "token")],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(process.stderr.readline, "")), daemon=True)
+    reader.start()
+    try:
+        _wait_for(lines, "ready", process, 120)
+        assert any("access: a token on every request" in line for line in lines)
+        with pytest.raises(urllib.error.HTTPError, match="401"):
+            urllib.request.urlopen(f"http://127.0.0.1:{http_port}/healthz", timeout=10)
+        request = urllib.request.Request(f"http://127.0.0.1:{http_port}/healthz",
+                                         headers={"Authorization": f"Bearer {token}"})
+        with urllib.request.urlopen(request, timeout=10) as response:
+            assert response.status == 200
+        with NoeClient(f"tcp/127.0.0.1:{zenoh_port}") as client, pytest.raises(ServerError, match="needs a token"):
+            client.health()
+        with NoeClient(f"tcp/127.0.0.1:{zenoh_port}", token=token) as client:
+            for planner in ("ours", "bc"):
+                client.fly(FlightRequest(planner, StartPose(20, 20), GoalPoint(90, 90), rate_hz=1.0, time_scale=0.1))
+            time.sleep(3.0)  # planned, and asleep between poses
+        t0 = time.monotonic()
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=60) == 0
+        took = time.monotonic() - t0
+        reader.join(10)
+        assert took < SHUTDOWN_S + 2.0, f"shutdown took {took:.1f} s"
+        assert not any("Traceback" in line for line in lines), "".join(lines)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
