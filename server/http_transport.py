@@ -57,7 +57,8 @@ class HttpServer:
                  limits: HttpLimits | None = None, access: HttpAccess | None = None) -> None:
         limits = limits or HttpLimits()
         handler = type("NoeHandler", (_Handler,), {"service": service, "access": access or HttpAccess(),
-                                                   "timeout": limits.request_deadline_s})
+                                                   "timeout": limits.request_deadline_s,
+                                                   "terrain_body": _Once(service.terrain)})
         self._server = _Server((host, port), handler, guard=ConnectionGuard(limits))
         self.host, self.port = str(self._server.server_address[0]), int(self._server.server_address[1])
         self._thread = threading.Thread(target=self._server.serve_forever, name="noe-http", daemon=True)
@@ -83,6 +84,22 @@ class HttpServer:
         self._server.guard.close()
         self._server.server_close()
         self._thread.join()
+
+
+class _Once:
+    """A reply encoded on first use and kept: the terrain does not change while the server runs,
+    and compressing the whole grid per ``GET /terrain`` costs a core for as long as it takes."""
+
+    def __init__(self, make: Callable[[], Message]) -> None:
+        self._make = make
+        self._body: bytes | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self) -> bytes:
+        with self._lock:
+            if self._body is None:
+                self._body = self._make().to_json()
+            return self._body
 
 
 class _Server(ThreadingHTTPServer):
@@ -137,6 +154,7 @@ class _Server(ThreadingHTTPServer):
 class _Handler(BaseHTTPRequestHandler):
     service: PlanningService
     access: HttpAccess
+    terrain_body: _Once
     server: _Server
     protocol_version = "HTTP/1.1"
 
@@ -183,7 +201,8 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_GET(self) -> None:  # noqa: N802 (http.server's name)
         url = urlsplit(self.path)
-        routes = {"/healthz": self.service.health, "/terrain": self.service.terrain}
+        routes: dict[str, Callable[[], Message | bytes]] = {"/healthz": self.service.health,
+                                                             "/terrain": self.terrain_body}
         if url.path in routes:
             self._answer(f"GET {url.path}", lambda _request_id: routes[url.path]())
         elif url.path == "/metrics":
@@ -220,12 +239,14 @@ class _Handler(BaseHTTPRequestHandler):
             return
         self._answer("POST /plan", lambda request_id: self.service.plan_payload(body, request_id))
 
-    def _answer(self, what: str, handler: Callable[[str], Message]) -> None:
-        """Reply with ``handler(request_id)``, or with the error :mod:`server.failures` makes of what it raised."""
+    def _answer(self, what: str, handler: Callable[[str], Message | bytes]) -> None:
+        """Reply with ``handler(request_id)`` (a message, or its encoded JSON), or with the error
+        :mod:`server.failures` makes of what it raised."""
         self._phase("working")
         request_id = new_request_id()
         try:
-            body = handler(request_id).to_json()
+            reply = handler(request_id)
+            body = reply if isinstance(reply, bytes) else reply.to_json()
         except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
             status, error = failure_reply(exc, request_id, what)
             self._send(status, error.to_json())

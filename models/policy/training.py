@@ -38,6 +38,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 from torch.utils.data.distributed import DistributedSampler
 
+from terrains.atomic import atomic_path
 from terrains.errors import NoeError
 
 from ..config import Method, NoeConfig, TrainConfig, preset
@@ -235,7 +236,7 @@ def write_history(history: list[dict[str, float]], out: str | Path) -> None:
 
     csv_path, png_path = loss_files(out)
     columns = list(dict.fromkeys(k for row in history for k in row))  # a depth stage logs fewer terms
-    with open(csv_path, "w", newline="") as f:
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:  # a reader never sees half a file
         writer = csv.DictWriter(f, fieldnames=columns, restval="")
         writer.writeheader()
         writer.writerows(history)

@@ -168,3 +168,18 @@ def test_raw_path_under_the_terrain_is_infeasible_over_http(http, small_terrain)
     assert not reply.feasible and "under the terrain" in reply.reason and "m along the path, at (" in reply.reason
     guarded = PlanReply.from_json(_call(f"{http.url}/plan", body.replace(b'"none"', b'"map"'))[1])
     assert guarded.feasible and guarded.guard == "map" and guarded.min_clearance_m > 0
+
+
+def test_get_terrain_is_encoded_once_per_server(service, monkeypatch) -> None:
+    from server.http_transport import HttpServer
+
+    made: list[int] = []
+    terrain = service.terrain
+    monkeypatch.setattr(service, "terrain", lambda: made.append(1) or terrain())
+    server = HttpServer(service, "127.0.0.1", 0)
+    try:
+        bodies = {_call(f"{server.url}/terrain")[1] for _ in range(3)}
+    finally:
+        server.close()
+    assert len(bodies) == 1 and made == [1]
+    assert TerrainReply.from_json(bodies.pop()).terrain_id == service.terrain_id

@@ -443,3 +443,22 @@ def test_torchrun_trains_with_distributed_data_parallel(real_data, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stderr.count("noe train: wrote") == 1  # only rank 0 reports and writes
     assert load_checkpoint(out)["epoch"] == 2  # a depth stage (its gradients averaged by hand) and a joint epoch
+
+
+def test_the_loss_csv_is_replaced_whole_never_rewritten_in_place(tmp_path) -> None:
+    """A reader (a plot, a tail -f) sees the old file or the new one: the new one is a new file renamed
+    over the old, so the old file's inode is gone and no temporary file is left."""
+    from models.policy.training import write_history
+
+    out = tmp_path / "ours.pt"
+    csv_path = loss_files(out)[0]
+    write_history([{"epoch": 1, "train_total": 2.0, "val_total": 3.0}], out)
+    before = csv_path.stat().st_ino
+    held = csv_path.open()  # an open reader keeps the old file's inode alive, so it cannot be reused
+    write_history([{"epoch": 1, "train_total": 2.0, "val_total": 3.0}, {"epoch": 2, "train_total": 1.0,
+                                                                       "val_total": 1.5}], out)
+    assert held.read().count("\n") == 2  # the reader's file is still the whole old one
+    held.close()
+    assert csv_path.stat().st_ino != before
+    assert [row["epoch"] for row in csv.DictReader(csv_path.open())] == ["1", "2"]
+    assert not list(tmp_path.glob("*.tmp"))
