@@ -204,3 +204,23 @@ def test_with_certificates_the_scheduler_and_worker_roles_speak_tls_only(tmp_pat
     done = subprocess.run(["sh", str(DOCKER / "entrypoint.sh"), "worker"], env=broken, capture_output=True,
                           text=True, timeout=30)
     assert done.returncode == 2 and "NOE_DASK_TLS_CERT needs NOE_DASK_TLS_CA_FILE and NOE_DASK_TLS_KEY" in done.stderr
+
+
+def test_the_local_router_takes_a_zenoh_config_file_as_zenohd_does(tmp_path: Path, free_port) -> None:
+    """``-c FILE``: the file's listen endpoint when no flag names one, the flag's when one does."""
+    from_file, from_flag = free_port(), free_port()
+    path = tmp_path / "router.json5"
+    path.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{from_file}"] }} }}\n')
+    router = [sys.executable, str(DOCKER / "zenoh_router.py")]
+    for flags, port in (([], from_file), (["--listen", f"tcp/127.0.0.1:{from_flag}"], from_flag)):
+        proc = subprocess.Popen([*router, "-c", str(path), *flags], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 30
+            while subprocess.run([*router, "--check", f"tcp/127.0.0.1:{port}"], capture_output=True,
+                                 timeout=30).returncode != 0:
+                assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+                time.sleep(0.2)
+        finally:
+            proc.terminate()
+            assert proc.wait(timeout=20) == 0
