@@ -199,8 +199,10 @@ def test_dockerfile_copy_sources_exist_and_are_not_dockerignored() -> None:
 
 
 def test_image_bakes_in_the_default_terrain_and_the_checkpoints_as_package_data() -> None:
-    pyproject = (ROOT / "pyproject.toml").read_text()
-    assert 'terrains = ["data/*"]' in pyproject and 'models = ["checkpoints/*"]' in pyproject
+    import tomllib
+
+    package_data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    assert "data/*" in package_data["terrains"] and "checkpoints/*" in package_data["models"]
     (build,) = [rest for word, rest in stages()["wheel"] if word == "RUN"]
     assert re.search(r"pip wheel (--\S+ )*--wheel-dir /wheels \.$", build), "a regular wheel of the package"
     (install,) = [rest for word, rest in stages()["noe"] if word == "RUN" and "from=wheel" in rest]
