@@ -15,9 +15,15 @@ The edges, all answered with JSON and none with a traceback in the log:
 
 - ``Content-Length`` missing, negative or zero: an empty body (400); not an integer: 400; over
   ``MAX_REQUEST_BYTES``: 413 without reading the body, and the connection is closed.
-- a body that does not arrive within ``READ_TIMEOUT_S`` (the client sent less than it announced,
-  or stalls): the connection is closed without a reply; a client that disconnects mid-request
-  costs only its own thread.
+- a request (line, headers and body) that has not all arrived within
+  :attr:`~server.http_limits.HttpLimits.request_deadline_s`, however slowly its bytes trickle, or a
+  reply not read within ``reply_deadline_s``: the connection is closed without a reply; a client
+  that disconnects mid-request costs only its own thread. Past
+  :attr:`~server.http_limits.HttpLimits.max_connections`, the longest-receiving connection makes
+  room, or the new one gets a 503 with ``Retry-After`` (:mod:`server.http_limits`).
+- a request whose ``Host`` is a name not allowed (DNS rebinding), whose ``Origin`` is not allowed
+  (a web page), or without the bearer token the server was given: 403 / 401, before its body is
+  read (:mod:`server.access`).
 - a request line or headers that are not HTTP: the standard library's 400 / 414 / 431 / 501,
   with an :class:`ErrorReply` body.
 """
@@ -32,22 +38,28 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from .access import HttpAccess
 from .failures import failure_reply, new_request_id
+from .http_limits import ConnectionGuard, HttpLimits, Phase, refuse_busy
 from .messages import MAX_REQUEST_BYTES, ErrorReply, Message
 from .service import PlanningService
 
 log = logging.getLogger(__name__)
 
-READ_TIMEOUT_S = 30.0
-"""How long a connection may stay silent while the server waits for a request or its body."""
+REPLY_GRACE_S = 5.0
+"""On close, how long requests in hand get to send their replies."""
 
 
 class HttpServer:
     """Serves HTTP on ``host:port`` from a background thread until :meth:`close`."""
 
-    def __init__(self, service: PlanningService, host: str = "127.0.0.1", port: int = 8765) -> None:
-        handler = type("NoeHandler", (_Handler,), {"service": service})
-        self._server = _Server((host, port), handler)
+    def __init__(self, service: PlanningService, host: str = "127.0.0.1", port: int = 8765, *,
+                 limits: HttpLimits | None = None, access: HttpAccess | None = None) -> None:
+        limits = limits or HttpLimits()
+        handler = type("NoeHandler", (_Handler,), {"service": service, "access": access or HttpAccess(),
+                                                   "timeout": limits.request_deadline_s,
+                                                   "terrain_body": _Once(service.terrain)})
+        self._server = _Server((host, port), handler, guard=ConnectionGuard(limits))
         self.host, self.port = str(self._server.server_address[0]), int(self._server.server_address[1])
         self._thread = threading.Thread(target=self._server.serve_forever, name="noe-http", daemon=True)
         self._thread.start()
@@ -56,17 +68,38 @@ class HttpServer:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
-    def close(self) -> None:
-        """Stop accepting requests, give those in hand :data:`REPLY_GRACE_S` to reply, free the port.
-        Close the service first (``server.cli.shut_down``), so that they reply at once."""
+    @property
+    def open_connections(self) -> int:
+        """Connections open now (each holds a thread), at most ``limits.max_connections``."""
+        return self._server.guard.open_connections
+
+    def close(self, grace_s: float = REPLY_GRACE_S) -> None:
+        """Stop accepting requests, close the connections that have no request in hand (slow
+        clients, idle kept-alive ones), give the others ``grace_s`` to reply, free the port. Close
+        the service first (``server.cli.shut_down``), so that they reply at once."""
         self._server.shutdown()
-        self._server.wait_idle(REPLY_GRACE_S)
+        self._server.guard.cut("receiving")
+        self._server.wait_idle(grace_s)
+        self._server.guard.cut("receiving", "working", "sending")
+        self._server.guard.close()
         self._server.server_close()
         self._thread.join()
 
 
-REPLY_GRACE_S = 5.0
-"""On close, how long requests in hand get to send their replies."""
+class _Once:
+    """A reply encoded on first use and kept: the terrain does not change while the server runs,
+    and compressing the whole grid per ``GET /terrain`` costs a core for as long as it takes."""
+
+    def __init__(self, make: Callable[[], Message]) -> None:
+        self._make = make
+        self._body: bytes | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self) -> bytes:
+        with self._lock:
+            if self._body is None:
+                self._body = self._make().to_json()
+            return self._body
 
 
 class _Server(ThreadingHTTPServer):
@@ -74,10 +107,22 @@ class _Server(ThreadingHTTPServer):
     """Listen backlog; the standard library's 5 resets connections beyond a handful of clients."""
     daemon_threads = True
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, guard: ConnectionGuard, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.guard = guard
         self._busy = 0
         self._idle = threading.Condition()
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        """A thread for the connection if it is admitted; past the cap, a 503 and no thread."""
+        if not self.guard.admit(request):
+            log.debug("connection from %s refused: %d connections open", client_address[0],
+                      self.guard.open_connections)
+            refuse_busy(request, self.guard.limits.retry_after_s,
+                        ErrorReply("the server is busy: too many connections, try again shortly").to_json())
+            self.shutdown_request(request)
+            return
+        super().process_request(request, client_address)
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
         with self._idle:
@@ -85,6 +130,7 @@ class _Server(ThreadingHTTPServer):
         try:
             super().process_request_thread(request, client_address)
         finally:
+            self.guard.release(request)
             with self._idle:
                 self._busy -= 1
                 self._idle.notify_all()
@@ -107,12 +153,56 @@ class _Server(ThreadingHTTPServer):
 
 class _Handler(BaseHTTPRequestHandler):
     service: PlanningService
+    access: HttpAccess
+    terrain_body: _Once
+    server: _Server
     protocol_version = "HTTP/1.1"
-    timeout = READ_TIMEOUT_S
+
+    # -- limits and access: each request is received under a deadline, then checked ---------
+
+    def handle_one_request(self) -> None:
+        self._phase("receiving")
+        super().handle_one_request()
+
+    def parse_request(self) -> bool:
+        """The request line and headers; then refused if the connection was cut, or by
+        :class:`~server.access.HttpAccess` (before any body is read, so the connection closes)."""
+        if not super().parse_request():
+            return False
+        if self.server.guard.was_cut(self.connection):
+            self.close_connection = True
+            return False
+        refusal = self.access.refusal(self.command, self.headers)
+        if refusal is not None:
+            self.close_connection = True
+            status, message = refusal
+            self._send(status, ErrorReply(message).to_json(),
+                       headers={"WWW-Authenticate": 'Bearer realm="noe"'} if status == 401 else None)
+            return False
+        return True
+
+    def do_OPTIONS(self) -> None:  # noqa: N802 (http.server's name)
+        """A browser's preflight for an allowed origin (any other was refused by :meth:`parse_request`)."""
+        self._send(204, b"", headers={"Access-Control-Allow-Methods": "GET, POST",
+                                      "Access-Control-Allow-Headers": "Authorization, Content-Type",
+                                      "Access-Control-Max-Age": "600"})
+
+    def _phase(self, phase: Phase) -> None:
+        self.server.guard.enter(self.connection, phase)
+
+    def _cors_headers(self) -> dict[str, str]:
+        """For a request from an allowed page: the headers that let its script read the reply."""
+        origin = self.headers.get("Origin") if getattr(self, "headers", None) else None
+        if origin is None or not self.access.origin_allowed(origin):
+            return {}
+        return {"Access-Control-Allow-Origin": origin, "Vary": "Origin"}
+
+    # -- routes -------------------------------------------------------------------------------
 
     def do_GET(self) -> None:  # noqa: N802 (http.server's name)
         url = urlsplit(self.path)
-        routes = {"/healthz": self.service.health, "/terrain": self.service.terrain}
+        routes: dict[str, Callable[[], Message | bytes]] = {"/healthz": self.service.health,
+                                                             "/terrain": self.terrain_body}
         if url.path in routes:
             self._answer(f"GET {url.path}", lambda _request_id: routes[url.path]())
         elif url.path == "/metrics":
@@ -149,11 +239,14 @@ class _Handler(BaseHTTPRequestHandler):
             return
         self._answer("POST /plan", lambda request_id: self.service.plan_payload(body, request_id))
 
-    def _answer(self, what: str, handler: Callable[[str], Message]) -> None:
-        """Reply with ``handler(request_id)``, or with the error :mod:`server.failures` makes of what it raised."""
+    def _answer(self, what: str, handler: Callable[[str], Message | bytes]) -> None:
+        """Reply with ``handler(request_id)`` (a message, or its encoded JSON), or with the error
+        :mod:`server.failures` makes of what it raised."""
+        self._phase("working")
         request_id = new_request_id()
         try:
-            body = handler(request_id).to_json()
+            reply = handler(request_id)
+            body = reply if isinstance(reply, bytes) else reply.to_json()
         except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
             status, error = failure_reply(exc, request_id, what)
             self._send(status, error.to_json())
@@ -163,6 +256,7 @@ class _Handler(BaseHTTPRequestHandler):
     def _metrics(self, form: str) -> None:
         import json
 
+        self._phase("working")
         if form == "prometheus":
             self._send(200, self.service.metrics.prometheus().encode(), "text/plain; version=0.0.4")
         elif form == "json":
@@ -181,11 +275,15 @@ class _Handler(BaseHTTPRequestHandler):
             self.request_version = "HTTP/1.0"
         self._error(code, message or HTTPStatus(code).phrase)
 
-    def _send(self, status: int, body: bytes, content_type: str = "application/json") -> None:
+    def _send(self, status: int, body: bytes, content_type: str = "application/json",
+              headers: dict[str, str] | None = None) -> None:
+        self._phase("sending")
         try:
             self.send_response(status, HTTPStatus(status).phrase)
             self.send_header("Content-Type", content_type)
             self.send_header("Content-Length", str(len(body)))
+            for name, value in {**self._cors_headers(), **(headers or {})}.items():
+                self.send_header(name, value)
             self.end_headers()
             self.wfile.write(body)
         except OSError:
