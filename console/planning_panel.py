@@ -20,7 +20,6 @@ import threading
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 import viser
@@ -30,8 +29,6 @@ from server.messages import (
     GUARD_NAMES,
     MODES,
     GoalPoint,
-    GuardName,
-    Mode,
     Planner,
     PlanProgress,
     PlanReply,
@@ -167,7 +164,7 @@ def add_planning_panel(
                 name, StartPose(float(start[0]), float(start[1])), GoalPoint(float(goal[0]), float(goal[1])),
                 timeout_s=expert_time_s if name == "expert" else None, include_images=policy,
                 observers=None if observers is None else observers.specs(),
-                mode=cast(Mode, mode.value) if policy else None, guard=cast(GuardName, guard.value),
+                mode=mode.value if policy else None, guard=guard.value,
                 request_id=f"console-{uuid.uuid4().hex[:12]}" if policy else None,
             )
             threading.Thread(

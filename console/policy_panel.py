@@ -14,6 +14,7 @@ import numpy as np
 import viser
 from matplotlib import colormaps
 
+from server.images import decode_images
 from server.messages import PlanReply
 
 from .paths import PLANNER_COLORS, PLANNER_LABELS, draw_path
@@ -105,7 +106,7 @@ def show_policy_reply(server: viser.ViserServer, view: PolicyView, reply: PlanRe
     """Fill a policy's folder from its reply and draw its modes in the scene."""
     view.modes.content = modes_markdown(reply)
     if reply.images is not None:
-        images = reply.images.arrays()
+        images = decode_images(reply.images)
         view.rgb_forward.image = enlarged(images["rgb_forward"])
         view.rgb_tilted.image = enlarged(images["rgb_tilted"])
         pair = depth_pair_image(images["depth"], images["predicted_depth"], reply.images.depth_max_m)

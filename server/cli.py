@@ -1,10 +1,11 @@
-"""``noe serve``: the planning server, over zenoh and HTTP, until SIGINT or SIGTERM.
+"""``noe serve``: the planning server, over zenoh and HTTP, until SIGINT or SIGTERM; ``noe schema``: its wire schema.
 
     noe serve                                   # default terrain, shipped checkpoints, loopback only
     noe serve --terrain T.tif --ours ours.pt --bc bc.pt
     noe serve --config noe.toml                 # see server/session.py for the TOML form
     noe serve --mode router --listen tcp/0.0.0.0:7447 --http-port 0   # reachable by others, no HTTP
     noe serve --policy-backend torch            # run the checkpoints on torch (default: onnxruntime)
+    noe schema > noe-schema.json                # the JSON Schema of every request and reply
 
 Flags override the TOML file, which overrides the defaults. Every endpoint is on loopback unless
 configured otherwise.
@@ -55,6 +56,11 @@ def register(subparsers: Any) -> None:
                    help="what runs the policies: onnx (default: onnxruntime on the checkpoints' ONNX exports, "
                         "no torch needed) or torch")
     p.set_defaults(func=run_serve)
+    schema = subparsers.add_parser(
+        "schema", help="print the JSON Schema of every wire message",
+        description="Print the JSON Schema (draft 2020-12) of every request, reply and publication of the planning "
+                    "server, made from server/messages.py: the document GET /schema and <prefix>/schema serve.")
+    schema.set_defaults(func=run_schema)
 
 
 def _render_threads(text: str) -> int | str:
@@ -150,6 +156,13 @@ def run_serve(args: argparse.Namespace) -> int:
         print("noe serve: shutting down", file=sys.stderr)
     finally:
         shut_down(service, zenoh_server, http_server)
+    return 0
+
+
+def run_schema(_args: argparse.Namespace) -> int:
+    from .messages import schema_json
+
+    sys.stdout.buffer.write(schema_json() + b"\n")
     return 0
 
 

@@ -14,6 +14,7 @@ multicast scouting off. Error replies raise :class:`ServerError` carrying the se
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -80,19 +81,26 @@ class NoeClient:
         """The server's elevation grid (``.elevation_map()`` rebuilds the map)."""
         return self._query("terrain", None, TerrainReply, timeout_s)
 
+    def schema(self, timeout_s: float = 5.0) -> dict[str, Any]:
+        """The server's JSON Schema of every message (what ``noe schema`` prints)."""
+        return json.loads(self._get("schema", None, timeout_s))
+
     def fly(self, request: FlightRequest, timeout_s: float = 10.0) -> str:
         """Start a simulated flight; returns its vehicle id. Subscribe before calling to see every pose."""
         return self._query("fly", request.to_json(), FlightStarted, timeout_s).vehicle_id
 
     def _query(self, name: str, payload: bytes | None, reply_type: type[M], timeout_s: float) -> M:
+        try:
+            return reply_type.from_json(self._get(name, payload, timeout_s))
+        except MessageError as exc:
+            raise ServerError(f"{self.prefix}/{name}: unreadable reply: {exc}") from None
+
+    def _get(self, name: str, payload: bytes | None, timeout_s: float) -> bytes:
+        """The first reply's payload; an error reply, or none, is a :class:`ServerError`."""
         key = f"{self.prefix}/{name}"
-        replies = self._session.get(key, payload=payload, timeout=timeout_s)
-        for reply in replies:
+        for reply in self._session.get(key, payload=payload, timeout=timeout_s):
             if reply.ok is not None:
-                try:
-                    return reply_type.from_json(reply.ok.payload.to_bytes())
-                except MessageError as exc:
-                    raise ServerError(f"{key}: unreadable reply: {exc}") from None
+                return bytes(reply.ok.payload.to_bytes())
             raise ServerError(_error_text(reply.err.payload.to_bytes(), key, timeout_s))
         raise ServerError(f"no planning server answered on {key} at {self.endpoint}")
 

@@ -6,7 +6,7 @@
     curl -s localhost:8765/metrics                      # JSON; ?format=prometheus for Prometheus text
 
 Routes: ``POST /plan`` (same JSON as ``noe/plan``), ``GET /healthz``, ``GET /metrics``,
-``GET /terrain``. Errors are an :class:`ErrorReply` with a status code: 400 bad request,
+``GET /terrain``, ``GET /schema`` (the JSON Schema of every message). Errors are an :class:`ErrorReply` with a status code: 400 bad request,
 404/405 wrong route or method, 413 oversized body, 503 planner not loaded, 504 timeout, 500 bug
 (:mod:`server.failures` decides, and logs a bug once, in one line). Each request gets its own
 thread, so a slow expert plan holds up nobody else.
@@ -33,7 +33,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from .failures import failure_reply, new_request_id
-from .messages import MAX_REQUEST_BYTES, ErrorReply, Message
+from .messages import MAX_REQUEST_BYTES, ErrorReply, Message, schema_json
 from .service import PlanningService
 
 log = logging.getLogger(__name__)
@@ -117,10 +117,12 @@ class _Handler(BaseHTTPRequestHandler):
             self._answer(f"GET {url.path}", lambda _request_id: routes[url.path]())
         elif url.path == "/metrics":
             self._metrics(parse_qs(url.query).get("format", ["json"])[0])
+        elif url.path == "/schema":
+            self._send(200, schema_json())
         elif url.path == "/plan":
             self._error(405, "use POST /plan with a JSON plan request")
         else:
-            self._error(404, f"no route {url.path[:100]}: use POST /plan, GET /healthz, /metrics, /terrain")
+            self._error(404, f"no route {url.path[:100]}: use POST /plan, GET /healthz, /metrics, /terrain, /schema")
 
     def do_POST(self) -> None:  # noqa: N802 (http.server's name)
         if urlsplit(self.path).path != "/plan":

@@ -53,6 +53,7 @@ from terrains import ElevationLayers, ElevationMap, Observer, TerrainSplit, chec
 from terrains.errors import NoeError
 from terrains.render_pool import Renderer, RenderError, RenderTimeout, default_workers, make_renderer
 
+from .images import encode_depth_png, encode_png
 from .messages import (
     MAX_REQUEST_BYTES,
     PLANNERS,
@@ -72,8 +73,6 @@ from .messages import (
     StartPose,
     TerrainReply,
     check_bounds,
-    encode_depth_png,
-    encode_png,
 )
 from .metrics import Metrics
 from .scaleout import new_server_id

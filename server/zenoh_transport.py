@@ -5,6 +5,7 @@ Key expressions under the prefix (default ``noe``), JSON payloads from :mod:`ser
 - ``noe/plan``    queryable: :class:`PlanRequest` -> :class:`PlanReply`
 - ``noe/health``  queryable: -> :class:`Health`
 - ``noe/terrain`` queryable: -> :class:`TerrainReply`
+- ``noe/schema``  queryable: -> the JSON Schema of every message (:func:`server.messages.schema_json`)
 - ``noe/fly``     queryable: :class:`FlightRequest` -> :class:`FlightStarted`
 - ``noe/vehicle/<id>/pose`` and ``noe/vehicle/<id>/plan``: publications of each flight
 - ``noe/plan/progress/<request_id>``: a :class:`PlanProgress` after each plan of a policy rollout
@@ -27,7 +28,15 @@ from typing import Any
 
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
-from .messages import MAX_REQUEST_BYTES, FlightRequest, FlightStarted, Message, MessageError, PlanProgress
+from .messages import (
+    MAX_REQUEST_BYTES,
+    FlightRequest,
+    FlightStarted,
+    Message,
+    MessageError,
+    PlanProgress,
+    schema_json,
+)
 from .scaleout import announce_server, instance_key
 from .service import PlanningService, RequestError
 from .session import ZenohSettings
@@ -39,8 +48,8 @@ QUERY_WORKERS = 32
 REPLY_GRACE_S = 5.0
 """On close, how long queries in hand get to send their replies (503s, once the service is closed)."""
 
-Handler = Callable[[bytes | None, str], Message]
-"""Answers a query from its payload and request id."""
+Handler = Callable[[bytes | None, str], Message | bytes]
+"""Answers a query from its payload and request id (a message, or JSON already encoded)."""
 
 
 class ZenohServer:
@@ -63,6 +72,7 @@ class ZenohServer:
             "health": lambda _payload, _id: service.health(),
             "terrain": lambda _payload, _id: service.terrain(),
             "fly": self._fly,
+            "schema": lambda _payload, _id: schema_json(),
         }
         # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
@@ -94,7 +104,8 @@ class ZenohServer:
         try:
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else None
-                reply = handler(payload, request_id).to_json()
+                answer = handler(payload, request_id)
+                reply = answer if isinstance(answer, bytes) else answer.to_json()
             except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
                 _status, error = failure_reply(exc, request_id, str(query.key_expr))
                 query.reply_err(error.to_json(), encoding=encoding)

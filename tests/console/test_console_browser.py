@@ -32,6 +32,7 @@ from console.policy_panel import enlarged
 from console.terrain_panel import overview_camera
 from models.config import PRESETS
 from models.policy.checkpoint import save_untrained_checkpoint
+from server.images import decode_images
 from terrains import ElevationMap, save_terrain, terrain_id
 
 pytestmark = pytest.mark.browser
@@ -278,7 +279,7 @@ def test_policy_views_show_images_depth_and_modes(page, console):
         reply = console.planning.replies[name]
         assert reply.modes is not None and len(reply.modes) == len(reply.mode_costs)
         assert "flown" in view.modes.content
-        seen = reply.images.arrays()["rgb_forward"]
+        seen = decode_images(reply.images)["rgb_forward"]
         np.testing.assert_array_equal(view.rgb_forward.image, enlarged(seen))
         assert seen.std() > 1.0, f"{name}'s forward image is blank"
         assert view.depth.image.shape[1] > 2 * view.rgb_forward.image.shape[1] - 1

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
-import types
-import typing
 
+import msgspec
 import numpy as np
 import pytest
 
+from server.images import decode_images, encode_depth_png, encode_png
 from server.messages import (
+    API_VERSION,
     MAX_REQUEST_BYTES,
+    REPLIES,
+    REQUESTS,
+    ErrorReply,
     FlightRequest,
     GoalPoint,
     Health,
@@ -24,8 +27,7 @@ from server.messages import (
     TerrainReply,
     VehiclePlan,
     VehiclePose,
-    encode_depth_png,
-    encode_png,
+    check_bounds,
 )
 from terrains import ElevationMap
 
@@ -89,21 +91,23 @@ def test_replies_round_trip() -> None:
 
 
 @pytest.mark.parametrize(("bad", "expected"), [
-    (float("nan"), "waypoints[1][2] must be a finite number, got nan"),
-    (True, "waypoints[1][2] must be a finite number, got True"),
-    ("1", "waypoints[1][2] must be a finite number, got '1'"),
+    ("NaN", "waypoints[1][2] must be a finite number, got NaN"),
+    ("-Infinity", "waypoints[1][2] must be a finite number, got -Infinity"),
+    ("true", "waypoints[1][2] must be a finite number, got True"),
+    ('"1"', "waypoints[1][2] must be a finite number, got '1'"),
 ])
-def test_a_bad_number_deep_in_a_list_is_named_where_it_is(bad, expected: str) -> None:
-    """Lists of valid floats decode at once (a reply's coordinates); one bad element still gets its
-    own place in the error, and integers among floats still decode as floats."""
+def test_a_bad_number_deep_in_a_list_is_named_where_it_is(bad: str, expected: str) -> None:
+    """One bad element of a reply's coordinates gets its own place in the error (NaN and Infinity,
+    which are not JSON, too), and integers among floats still decode as floats."""
     raw = json.loads(PlanReply("abc", "ours", True, [[0.0, 0.0, 10.0], [10.0, 0.0, 11.0]], 10.05, 10.5, 4.0,
                                0.02).to_json())
     raw["waypoints"][1][0] = 10  # an integer where floats are
     decoded = PlanReply.from_dict(raw)
     assert decoded.waypoints == [[0.0, 0.0, 10.0], [10.0, 0.0, 11.0]] and type(decoded.waypoints[1][0]) is float
-    raw["waypoints"][1][2] = bad
+    assert PlanReply.from_json(json.dumps(raw)) == decoded
+    raw["waypoints"][1][2] = "__BAD__"
     with pytest.raises(MessageError, match=re.escape(expected)):
-        PlanReply.from_dict(raw)
+        PlanReply.from_json(json.dumps(raw).replace('"__BAD__"', bad))
 
 
 def test_infeasible_reply_allows_null_metrics() -> None:
@@ -127,7 +131,7 @@ def test_images_decode_to_what_was_encoded() -> None:
     depth = rng.uniform(0.5, 900.0, (8, 12)).astype(np.float32)
     images = PlanImages(encode_png(rgb), encode_png(rgb[::-1].copy()), encode_depth_png(depth, 1000.0),
                         encode_depth_png(np.full((8, 12), 2000.0), 1000.0), 1000.0)
-    arrays = PlanImages.from_json(images.to_json()).arrays()
+    arrays = decode_images(PlanImages.from_json(images.to_json()))
     assert np.array_equal(arrays["rgb_forward"], rgb)
     assert np.array_equal(arrays["rgb_tilted"], rgb[::-1])
     assert np.abs(arrays["depth"] - depth).max() < 1000.0 / 65535
@@ -137,37 +141,34 @@ def test_images_decode_to_what_was_encoded() -> None:
 # -- bounds and limits before any work -----------------------------------------------------------
 
 
-def _base(tp):
-    """The type under ``Optional`` and ``Annotated``."""
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        (tp,) = [a for a in typing.get_args(tp) if a is not type(None)]
-    return typing.get_args(tp)[0] if typing.get_origin(tp) is typing.Annotated else tp
+def _fields(node, prefix: str = ""):
+    """(dotted name, msgspec type) of every field of a message and of the messages (and lists of them) in it."""
+    for field in node.fields:
+        tp = field.type
+        if isinstance(tp, msgspec.inspect.UnionType):
+            (tp,) = [t for t in tp.types if not isinstance(t, msgspec.inspect.NoneType)]
+        yield f"{prefix}{field.name}", tp
+        inner = tp.item_type if isinstance(tp, msgspec.inspect.ListType) else tp
+        if isinstance(inner, msgspec.inspect.StructType):
+            yield from _fields(inner, f"{prefix}{field.name}.")
 
 
-def _request_fields(cls: type, prefix: str = ""):
-    """(dotted name, annotation) of every field of a message and of the messages (and lists of them) in it."""
-    for name, tp in typing.get_type_hints(cls, include_extras=True).items():
-        yield f"{prefix}{name}", tp
-        base = _base(tp)
-        inner = _base(typing.get_args(base)[0]) if typing.get_origin(base) is list else base
-        if dataclasses.is_dataclass(inner):
-            yield from _request_fields(inner, f"{prefix}{name}.")
+def _bounded(tp) -> bool:
+    if isinstance(tp, (msgspec.inspect.FloatType, msgspec.inspect.IntType)):
+        return (tp.ge is not None or tp.gt is not None) and (tp.le is not None or tp.lt is not None)
+    if isinstance(tp, (msgspec.inspect.StrType, msgspec.inspect.ListType)):
+        return tp.max_length is not None
+    return isinstance(tp, (msgspec.inspect.BoolType, msgspec.inspect.LiteralType, msgspec.inspect.StructType))
 
 
 def test_every_number_string_and_list_of_a_request_is_bounded() -> None:
-    """A new request field (mode, guard, observers, ...) must declare its bound to pass."""
-    from server.messages import REQUESTS, field_bound
-
-    def needs_bound(tp) -> bool:
-        base = _base(tp)
-        return base in (int, float, str) or typing.get_origin(base) is list
-
-    fields_seen = [name for cls in REQUESTS for name, _ in _request_fields(cls)]
-    assert "start.x" in fields_seen and "goal.z" in fields_seen and "rate_hz" in fields_seen
-    unbounded = [name for cls in REQUESTS for name, tp in _request_fields(cls)
-                 if needs_bound(tp) and field_bound(tp) is None]
+    """A new request field (mode, guard, observers, ...) must declare its bound to pass: numbers
+    on both sides, strings and lists a length; anything else is a choice, a flag or a message."""
+    fields = {name: tp for cls in REQUESTS for name, tp in _fields(msgspec.inspect.type_info(cls))}
+    assert {"start.x", "goal.z", "rate_hz", "observers", "observers.range_m", "request_id"} <= set(fields)
+    unbounded = [name for name, tp in fields.items() if not _bounded(tp)]
     assert not unbounded, f"request fields without a bound: {unbounded}"
-    assert field_bound(typing.get_type_hints(PlanRequest, include_extras=True)["timeout_s"]).hi == 600
+    assert fields["timeout_s"].le == 600 and fields["observers"].max_length == 16
 
 
 @pytest.mark.parametrize(("payload", "expected"), [
@@ -175,19 +176,25 @@ def test_every_number_string_and_list_of_a_request_is_bounded() -> None:
     (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4, "z": -1e308}}', "goal.z must be in"),
     (b'{"planner": "bc", "start": {"x": 1e999, "y": 2}, "goal": {"x": 3, "y": 4}}', "start.x must be a finite"),
     (b'{"planner": "bc", "start": {"x": ' + b"9" * 400 + b', "y": 2}, "goal": {"x": 3, "y": 4}}',
-     "start.x must be a finite number, got an integer of about 400 digits"),
+     "start.x must be a finite number in [-10000000000, 10000000000]"),
     (b'{"planner": "bc", "start": {"x": ' + b"9" * 5000 + b', "y": 2}, "goal": {"x": 3, "y": 4}}',
-     "malformed JSON: Exceeds the limit"),
+     "start.x must be a finite number in ["),
     (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "seed": -1}', "seed must be in [0, "),
     (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "seed": ' + b"9" * 40 + b"}",
      "seed must be in [0, 2147483647]"),
     (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "timeout_s": 0}',
-     "timeout_s must be in (0, 600], got 0.0"),
+     "timeout_s must be in (0, 600], got 0"),
     (b'{"planner": "bc", "start": {"x": 1, "y": 2, "yaw": 9}, "goal": {"x": 3, "y": 4}}', "start.yaw must be in"),
-    (b"[" * 17 + b"]" * 17, "JSON nested deeper than 16 levels"),
+    (b"[" * 17 + b"]" * 17, "PlanRequest must be a JSON object, got [[[["),
     (b"[" * 100_000, "exceeds the limit"),
-    (b"[" * 60_000, "JSON nested deeper than 16 levels"),
-    (b'{"planner": "bc", "start": ' + b'{"a": ' * 20 + b"1" + b"}" * 20 + b"}", "JSON nested deeper"),
+    (b"[" * 60_000, "PlanRequest must be a JSON object, got a list"),  # not JSON: no value to show
+    (b'{"planner": "bc", "start": ' + b'{"a": ' * 20 + b"1" + b"}" * 20 + b"}", "start: unknown field 'a'"),
+    (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "observers": ' + b"[" * 30_000
+     + b"]" * 30_000 + b"}", "observers[0] must be a JSON object, got a list"),
+    (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "request_id": "a b"}',
+     "request_id must match ^[A-Za-z0-9_-]{1,64}$, got 'a b'"),
+    (b'{"planner": "bc", "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}, "seed": 1.5}',
+     "seed must be an integer, got 1.5"),
     (b'{"planner": ["bc"], "start": {"x": 1, "y": 2}, "goal": {"x": 3, "y": 4}}', "planner must be one of"),
     (b'\xff\xfe{"planner": 1}', "malformed JSON"),
 ])
@@ -216,27 +223,40 @@ def test_flight_rates_are_bounded_by_the_schema() -> None:
             FlightRequest.from_json(json.dumps({**base, field: value}), max_bytes=MAX_REQUEST_BYTES)
 
 
-def test_json_depth_is_exact_on_valid_json_and_ignores_strings() -> None:
-    from server.messages import json_depth
+def test_replies_ignore_unknown_fields_and_deep_nesting_is_an_error() -> None:
+    """A client reads a newer server's replies (fields it does not know are skipped), and a skipped
+    value nested 30,000 deep is a clear error, not a crash (msgspec bounds its recursion)."""
+    health = Health("0.1.0", ["expert"], {}, "abcd", [120.0, 120.0], "noe", 0, 1.0)
+    raw = health.to_json()
+    assert Health.from_json(raw[:-1] + b', "wind": {"east_mps": 1}}') == health
+    with pytest.raises(MessageError, match="nested too deeply"):
+        Health.from_json(raw[:-1] + b', "deep": ' + b"[" * 30_000 + b"]" * 30_000 + b"}")
 
-    def depth(value) -> int:
-        if isinstance(value, list):
-            return 1 + max((depth(v) for v in value), default=0)
-        if isinstance(value, dict):
-            return 1 + max((depth(v) for v in value.values()), default=0)
-        return 0
 
-    rng = np.random.default_rng(0)
+def test_every_reply_carries_the_api_version() -> None:
+    replies = [PlanReply("abc", "ours", True, [], 0.0, None, None, 0.0),
+               Health("0.1.0", ["expert"], {}, "abcd", [120.0, 120.0], "noe", 0, 1.0), ErrorReply("bad")]
+    assert {cls.__name__ for cls in REPLIES} == {"PlanReply", "Health", "TerrainReply", "FlightStarted", "ErrorReply"}
+    for cls in REPLIES:
+        assert msgspec.structs.fields(cls)[-1].name == "api_version", cls.__name__
+    for reply in replies:
+        assert json.loads(reply.to_json())["api_version"] == API_VERSION
 
-    def make(level: int):
-        r = rng.random()
-        if level > 20 or r < 0.3:
-            return ["[", "\\\"{[", "\\", '"', "]}", 1.5, None][int(rng.integers(7))]
-        if r < 0.65:
-            return [make(level + 1) for _ in range(int(rng.integers(0, 3)))]
-        return {f'k{i}["\\': make(level + 1) for i in range(int(rng.integers(0, 3)))}
 
-    for _ in range(500):
-        value = make(0)
-        assert json_depth(json.dumps(value), 0) == depth(value)
-    assert json_depth(b'{"a": "' + b"[" * 1000 + b'"}', 16) == 1
+def test_check_bounds_checks_a_request_built_in_python() -> None:
+    check_bounds(PlanRequest("ours", StartPose(np.float64(1.0), 2), GoalPoint(3.0, 4.0), seed=np.int64(3)))
+    for request, expected in [
+        (PlanRequest("ours", StartPose(1e308, 20.0), GoalPoint(90.0, 90.0)), "start.x must be in"),
+        (PlanRequest("ours", StartPose(1.0, float("nan")), GoalPoint(90.0, 90.0)), "start.y must be in"),
+        (FlightRequest("bc", StartPose(1.0, 2.0), GoalPoint(9.0, 9.0), rate_hz=0.0), "rate_hz must be in (0, "),
+        (PlanRequest("ours", StartPose(1.0, 2.0), GoalPoint(9.0, 9.0), guard="maps"), "guard must be one of"),  # type: ignore[arg-type]
+    ]:
+        with pytest.raises(MessageError, match=re.escape(expected)):
+            check_bounds(request)
+
+
+def test_numpy_scalars_encode_as_numbers() -> None:
+    reply = PlanReply("abc", "ours", True, [[np.float64(0.5), 1.0, np.float32(2.0)]], np.float64(1.0), None, None,
+                      0.02, plans=np.int64(3))
+    back = PlanReply.from_json(reply.to_json())
+    assert back.waypoints == [[0.5, 1.0, 2.0]] and back.plans == 3 and back.length_m == 1.0

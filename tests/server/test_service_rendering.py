@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from server.images import decode_images
 from server.messages import GoalPoint, PlanRequest, StartPose
 from server.service import PlanningService, RequestError
 from terrains import ElevationMap
@@ -34,8 +35,8 @@ def test_pool_plans_equal_the_single_renderers(service: PlanningService, small_t
         single = [serial.plan(r) for r in requests]
     for a, b in zip(pooled, single, strict=True):
         assert a.waypoints == b.waypoints and a.mode_costs == b.mode_costs
-        for name, image in a.images.arrays().items():
-            assert np.array_equal(image, b.images.arrays()[name]), name
+        for name, image in decode_images(a.images).items():
+            assert np.array_equal(image, decode_images(b.images)[name]), name
 
 
 def test_a_renderer_lost_mid_plan_is_a_clear_error_for_that_request(small_terrain: ElevationMap,

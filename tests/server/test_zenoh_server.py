@@ -13,6 +13,7 @@ from models.expert.verification import verify_path
 from models.flight import RolloutConfig
 from models.path import path_metrics
 from server.client import NoeClient, ServerError
+from server.images import decode_images
 from server.messages import (
     ErrorReply,
     FlightRequest,
@@ -64,7 +65,7 @@ def test_policy_plan_single_unguarded_is_the_papers_plan(client: NoeClient, smal
     assert np.allclose(modes[reply.chosen_mode], waypoints[1:], atol=1e-3)
     assert reply.render_ms > 0 and reply.inference_ms > 0  # both inside the plan's time, inside the round trip
     assert reply.render_ms + reply.inference_ms <= 1e3 * reply.planning_time_s + 0.01 <= 1e3 * round_trip_s + 0.01
-    images = reply.images.arrays()
+    images = decode_images(reply.images)
     assert images["rgb_forward"].shape == (64, 64, 3) and images["depth"].shape == (64, 64)
     assert 0 < images["depth"].min() <= images["depth"].max() <= reply.images.depth_max_m
 
@@ -112,7 +113,7 @@ def test_rollout_progress_is_published(client: NoeClient) -> None:
         time.sleep(0.05)
     assert [p.plans for p in got][-1] == reply.plans
     assert got[-1].remaining_m < 1e-6 and got[-1].flown_m == pytest.approx(reply.length_m, rel=1e-3)
-    with pytest.raises(ServerError, match="request_id must be"):
+    with pytest.raises(ServerError, match="request_id must"):
         client.plan(PlanRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), request_id="a/b"))
 
 
@@ -153,7 +154,7 @@ def test_a_request_naming_observers_gets_the_exposure_of_its_path(client: NoeCli
      "start.z = 500 m is above the ceiling"),
     (b'{"planner": "expert", "start": {"x": 10, "y": 10, "z": 1e308}, "goal": {"x": 30, "y": 40}}',
      "start.z must be in"),
-    (b"[" * 5000, "JSON nested deeper than 16 levels"),
+    (b"[" * 5000, "PlanRequest must be a JSON object, got a list"),  # not JSON: no value to show
     (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, "seed": 1e3}',
      "seed must be an integer"),
     (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, "timeout_s": -1}',
