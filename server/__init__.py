@@ -2,10 +2,11 @@
 
 Built on ``models`` and ``terrains``; ``console`` and any other program talk to it over the wire.
 
-- ``messages``: the wire schema (the only one); ``client``: :class:`NoeClient` over zenoh;
+- ``messages``: the wire schema (the only one), ``codec``: its JSON by msgspec, ``images``: a reply's
+  PNGs; ``client``: :class:`NoeClient` over zenoh;
 - ``service``: the transport-agnostic :class:`~server.service.PlanningService`; ``flight``: simulated vehicles;
 - ``zenoh_transport`` / ``http_transport``: the adapters; ``session``: settings and TOML;
-  ``render_detail``: the level of detail the policy cameras are rendered with; ``cli``: ``noe serve``.
+  ``render_detail``: the level of detail the policy cameras are rendered with; ``cli``: ``noe serve``, ``noe schema``.
 """
 
 from .client import NoeClient as NoeClient

@@ -6,8 +6,9 @@ msgspec (what viser uses for its own messages) decodes a payload straight into t
 float as an integer, NaN and Infinity are not JSON, and a number beyond float range (``1e999``, a
 400-digit integer) is out of range. Requests (:class:`Request`) refuse unknown fields; replies
 ignore them, so a client reads a newer server's replies. A :class:`MessageError` names the field
-by its dotted path (``start.x must be in [-1e+10, 1e+10]``), so an error reply can say exactly
-what was wrong.
+by its dotted path and shows the value (``observers[0].y must be a finite number, got NaN``), so
+an error reply can say exactly what was wrong. Encoding writes a non-finite float as ``null`` (JSON
+has no NaN), and numpy scalars as the numbers they hold.
 
 Only the payload's size is checked before parsing. Nesting needs no guard: a request's decoder
 stops at the first value of the wrong type, so it never descends deeper than the schema does, and
@@ -64,7 +65,7 @@ class Message(msgspec.Struct, frozen=True):
         try:
             return msgspec.convert(raw, cls)
         except msgspec.ValidationError as exc:
-            raise MessageError(describe(exc, cls, raw)) from None
+            raise MessageError(_describe(exc, cls, raw)) from None
         except RecursionError:
             raise MessageError(f"{cls.__name__} nested too deeply") from None
 
@@ -78,7 +79,7 @@ class Message(msgspec.Struct, frozen=True):
         try:
             return _decoder(cls).decode(payload)
         except msgspec.ValidationError as exc:
-            raise MessageError(describe(exc, cls, _parsed(payload))) from None
+            raise MessageError(_describe(exc, cls, _parsed(payload))) from None
         except msgspec.DecodeError as exc:
             raise MessageError(_not_json(payload, cls, exc)) from None
         except RecursionError:
@@ -117,7 +118,7 @@ class _Token(str):
     """A NaN or Infinity token, as Python's JSON parser reads it for :func:`_not_json`."""
 
 
-def describe(exc: msgspec.ValidationError, cls: type[Message], raw: Any = None) -> str:
+def _describe(exc: msgspec.ValidationError, cls: type[Message], raw: Any = None) -> str:
     """msgspec's error as one line that starts with the field's dotted path (``observers[0].y``);
     ``raw``: the parsed payload (``None``: unknown), to show the value the error is about."""
     text = str(exc)
@@ -239,7 +240,7 @@ def _not_json(payload: bytes | str, cls: type[Message], exc: msgspec.DecodeError
         raw = json.loads(payload, parse_constant=_Token)
         msgspec.convert(raw, cls)
     except msgspec.ValidationError as err:
-        return describe(err, cls, raw)
+        return _describe(err, cls, raw)
     except (ValueError, RecursionError):  # not JSON to Python either (int digit limit included)
         pass
     text = str(exc).removeprefix("JSON is malformed: ")
