@@ -14,7 +14,12 @@ there (or, if even that circle is not safe, holds where it is), and the flight e
 Simulated time stops while a plan is being made (poses resume from where the vehicle was), so the
 published trajectory does not depend on how loaded the server is. Poses go out at ``rate_hz`` of
 simulated time, ``time_scale`` times faster than real time, numbered without gaps; the last has
-``done = True`` and says why the flight ended.
+``done = True`` and says why the flight ended. Between two poses a flight waits on the manager's
+stop event, so shutdown ends every flight at once, however slow its replay.
+
+What one flight may cost is bounded before it starts, from the straight line start to goal (the
+least it can fly): at most :data:`MAX_FLIGHT_POSES` poses and :data:`MAX_FLIGHT_S` of wall-clock
+time; the schema bounds speed, rate and time scale on their own.
 """
 
 from __future__ import annotations
@@ -22,7 +27,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import itertools
 import threading
-import time
 import uuid
 from collections.abc import Callable
 from typing import Any
@@ -49,6 +53,11 @@ from .service import PlanningService, RequestError, ResolvedPlan
 
 MAX_FLIGHTS = 16
 """Vehicles flying at once; more are refused."""
+MAX_FLIGHT_POSES = 100_000
+"""Most poses a flight may publish (about 20 MB of JSON): 20 Hz at 5 m/s over 25 km, or 200 Hz at
+0.5 m/s over 250 m. Each plan's stretch is interpolated at the pose spacing, so this also bounds memory."""
+MAX_FLIGHT_S = 3600.0
+"""Longest flight in wall-clock time: an hour holds one of the :data:`MAX_FLIGHTS` slots long enough."""
 
 Publish = Callable[[str, Message], None]
 """Sends a message on ``<prefix>/<suffix>``; given the suffix (``vehicle/<id>/pose``) and the message."""
@@ -68,6 +77,7 @@ class FlightManager:
         """Validate, start the vehicle, return its id; a bad request is a :class:`RequestError`."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
         speed = request.speed_mps or self.service.expert_config.cruise_speed_mps
+        check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
         with self._lock:
             self._threads = {k: t for k, t in self._threads.items() if t.is_alive()}
             if len(self._threads) >= MAX_FLIGHTS:
@@ -91,6 +101,10 @@ class FlightManager:
     @property
     def stopping(self) -> bool:
         return self._stop.is_set()
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep ``seconds``, or less if the flights are told to stop; whether they are."""
+        return self._stop.wait(seconds)
 
     def stop(self) -> None:
         """Tell every flight to end at its next step (with a final ``done`` pose); returns at once."""
@@ -204,7 +218,8 @@ class _Flight:
             if point[2] <= ground:
                 return f"hit the terrain at ({point[0]:.1f}, {point[1]:.1f})"
             self._pose()
-            time.sleep(self.period_s)
+            if self.manager.wait(self.period_s):
+                return "server shutting down"
         return ""
 
     def _pose(self, done: bool = False, reason: str = "") -> None:
@@ -215,6 +230,19 @@ class _Flight:
     def _announce(self, reply: PlanReply) -> None:
         self.manager.publish(f"vehicle/{self.vehicle_id}/plan",
                              VehiclePlan(self.vehicle_id, next(self.plan_seq), round(self.t, 6), reply))
+
+
+def check_cost(distance_m: float, speed_mps: float, rate_hz: float, time_scale: float) -> None:
+    """Refuse a flight of ``distance_m`` (the straight line: its least) that would publish more than
+    :data:`MAX_FLIGHT_POSES` poses or last more than :data:`MAX_FLIGHT_S` of wall-clock time."""
+    poses = distance_m * rate_hz / speed_mps
+    if poses > MAX_FLIGHT_POSES:
+        raise RequestError(f"the flight would publish at least {poses:,.0f} poses ({distance_m:.0f} m x {rate_hz:g} Hz "
+                           f"/ {speed_mps:g} m/s), over the limit of {MAX_FLIGHT_POSES:,}: fly faster or lower rate_hz")
+    wall_s = distance_m / speed_mps / time_scale
+    if wall_s > MAX_FLIGHT_S:
+        raise RequestError(f"the flight would take at least {wall_s:,.0f} s ({distance_m:.0f} m / {speed_mps:g} m/s / "
+                           f"time_scale {time_scale:g}), over the limit of {MAX_FLIGHT_S:g} s: raise time_scale or speed_mps")
 
 
 def travel_quaternion(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -54,6 +54,14 @@ MAX_TIMEOUT_S = 600.0
 """Largest per-request budget accepted."""
 MAX_SEED = 2**31 - 1
 """Largest expert seed (OMPL's generator takes 32-bit seeds)."""
+MIN_SPEED_MPS = 0.5
+"""Slowest flight: a tenth of the expert's 5 m/s cruise, slow enough to watch a vehicle creep along a
+ridge; slower only multiplies the poses (poses = path length x rate / speed)."""
+MIN_RATE_HZ = 1.0
+"""Fewest poses a simulated second: one a second still draws a track; fewer leaves gaps of up to
+100 m (the largest speed) between poses."""
+MIN_TIME_SCALE = 0.1
+"""Slowest replay, ten times slower than real time: with :data:`MIN_RATE_HZ`, at most 10 s between two poses."""
 
 Coordinate = Annotated[float, Meta(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
 """Any x, y, z, height or distance in metres; what the terrain allows is checked by the service."""
@@ -153,12 +161,13 @@ class FlightRequest(Request, frozen=True):
     """Start pose."""
     goal: GoalPoint
     """Goal point; the flight ends within the goal tolerance of it."""
-    speed_mps: Annotated[float, Meta(gt=0.0, le=100.0)] | None = None
+    speed_mps: Annotated[float, Meta(ge=MIN_SPEED_MPS, le=100.0)] | None = None
     """Flight speed; ``None``: the expert's cruise speed (5 m/s)."""
-    rate_hz: Annotated[float, Meta(gt=0.0, le=200.0)] = 20.0
+    rate_hz: Annotated[float, Meta(ge=MIN_RATE_HZ, le=200.0)] = 20.0
     """Pose publications per second of simulated time."""
-    time_scale: Annotated[float, Meta(gt=0.0, le=100.0)] = 1.0
-    """Simulated seconds per wall-clock second (``> 1`` flies faster than real time)."""
+    time_scale: Annotated[float, Meta(ge=MIN_TIME_SCALE, le=100.0)] = 1.0
+    """Simulated seconds per wall-clock second (``> 1`` flies faster than real time). A flight's
+    poses and its wall-clock time are capped too (``server.flight``)."""
     timeout_s: Timeout | None = None
     """Budget of each plan the flight makes. ``None``: server default."""
     guard: GuardName = "map"

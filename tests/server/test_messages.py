@@ -217,10 +217,16 @@ def test_a_huge_key_or_value_is_not_echoed_back() -> None:
 
 
 def test_flight_rates_are_bounded_by_the_schema() -> None:
+    """Floors too: a crawl at 1 mm/s, a pose every 1000 s or a replay a million times slower than
+    real time would hold a flight slot for hours and build millions of poses."""
     base = {"planner": "ours", "start": {"x": 1, "y": 2}, "goal": {"x": 30, "y": 40}}
-    for field, value in (("rate_hz", 0), ("rate_hz", 201), ("time_scale", 1e308), ("speed_mps", -1)):
-        with pytest.raises(MessageError, match=f"{field} must be in"):
+    for field, value, bound in (("rate_hz", 0, "[1, 200]"), ("rate_hz", 201, "[1, 200]"), ("rate_hz", 1e-3, "[1, 200]"),
+                                ("time_scale", 1e308, "[0.1, 100]"), ("time_scale", 1e-6, "[0.1, 100]"),
+                                ("speed_mps", -1, "[0.5, 100]"), ("speed_mps", 1e-3, "[0.5, 100]")):
+        with pytest.raises(MessageError, match=re.escape(f"{field} must be in {bound}, got {value}")):
             FlightRequest.from_json(json.dumps({**base, field: value}), max_bytes=MAX_REQUEST_BYTES)
+    slowest = FlightRequest.from_json(json.dumps({**base, "speed_mps": 0.5, "rate_hz": 1, "time_scale": 0.1}))
+    assert (slowest.speed_mps, slowest.rate_hz, slowest.time_scale) == (0.5, 1.0, 0.1)
 
 
 def test_replies_ignore_unknown_fields_and_deep_nesting_is_an_error() -> None:
@@ -238,7 +244,7 @@ def test_every_reply_carries_the_api_version() -> None:
                Health("0.1.0", ["expert"], {}, "abcd", [120.0, 120.0], "noe", 0, 1.0), ErrorReply("bad")]
     assert {cls.__name__ for cls in REPLIES} == {"PlanReply", "Health", "TerrainReply", "FlightStarted", "ErrorReply"}
     for cls in REPLIES:
-        assert msgspec.structs.fields(cls)[-1].name == "api_version", cls.__name__
+        assert any(f.name == "api_version" and f.default == API_VERSION for f in msgspec.structs.fields(cls)), cls
     for reply in replies:
         assert json.loads(reply.to_json())["api_version"] == API_VERSION
 
@@ -248,7 +254,7 @@ def test_check_bounds_checks_a_request_built_in_python() -> None:
     for request, expected in [
         (PlanRequest("ours", StartPose(1e308, 20.0), GoalPoint(90.0, 90.0)), "start.x must be in"),
         (PlanRequest("ours", StartPose(1.0, float("nan")), GoalPoint(90.0, 90.0)), "start.y must be in"),
-        (FlightRequest("bc", StartPose(1.0, 2.0), GoalPoint(9.0, 9.0), rate_hz=0.0), "rate_hz must be in (0, "),
+        (FlightRequest("bc", StartPose(1.0, 2.0), GoalPoint(9.0, 9.0), rate_hz=0.0), "rate_hz must be in [1, "),
         (PlanRequest("ours", StartPose(1.0, 2.0), GoalPoint(9.0, 9.0), guard="maps"), "guard must be one of"),  # type: ignore[arg-type]
     ]:
         with pytest.raises(MessageError, match=re.escape(expected)):
