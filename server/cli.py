@@ -1,4 +1,4 @@
-"""``noe serve``: the planning server, over zenoh and HTTP, until SIGINT or SIGTERM.
+"""``noe serve``: the planning server, over zenoh and HTTP, until SIGINT or SIGTERM; ``noe schema``: its wire schema.
 
     noe serve                                   # default terrain, shipped checkpoints, loopback only
     noe serve --terrain T.tif --ours ours.pt --bc bc.pt
@@ -7,6 +7,7 @@
     noe serve --policy-backend torch            # run the checkpoints on torch (default: onnxruntime)
     noe serve --token-file token.txt            # every HTTP request and zenoh query must carry the token
     noe serve --zenoh-config zenoh.json5        # zenoh's own config (TLS, access control) as the base
+    noe schema > noe-schema.json                # the JSON Schema of every request and reply
 
 Flags override the TOML file, which overrides the defaults. Every endpoint is on loopback unless
 configured otherwise; HTTP refuses web pages (Origin) and names (Host) not allowed: see
@@ -59,6 +60,11 @@ def register(subparsers: Any) -> None:
                         "no torch needed) or torch")
     _add_access_arguments(p)
     p.set_defaults(func=run_serve)
+    schema = subparsers.add_parser(
+        "schema", help="print the JSON Schema of every wire message",
+        description="Print the JSON Schema (draft 2020-12) of every request, reply and publication of the planning "
+                    "server, made from server/messages.py: the document GET /schema and <prefix>/schema serve.")
+    schema.set_defaults(func=run_schema)
 
 
 def _add_access_arguments(p: argparse.ArgumentParser) -> None:
@@ -182,6 +188,13 @@ def http_access(args: argparse.Namespace) -> Any:
 
 SHUTDOWN_S = 8.0
 """The whole shutdown's budget: within the 10 s Docker (and systemd's default) leave between SIGTERM and SIGKILL."""
+
+
+def run_schema(_args: argparse.Namespace) -> int:
+    from .messages import schema_json
+
+    sys.stdout.buffer.write(schema_json() + b"\n")
+    return 0
 
 
 def shut_down(service: Any, zenoh_server: Any, http_server: Any) -> None:
