@@ -20,7 +20,15 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from server.client import NoeClient
-from server.messages import FlightRequest, GoalPoint, Planner, StartPose, VehiclePlan, VehiclePose
+from server.messages import (
+    BackupLoiter,
+    FlightRequest,
+    GoalPoint,
+    Planner,
+    StartPose,
+    VehiclePlan,
+    VehiclePose,
+)
 from terrains import ElevationMap
 from terrains.errors import NoeError
 from terrains.polyline import arc_length
@@ -36,6 +44,15 @@ AIRCRAFT_SPAN_M = 8.0
 
 TRACK_COLOR = (200, 30, 200)
 """The flown track."""
+
+BACKUP_COLOR = (0, 200, 230)
+"""The verified backup loiter of a vehicle."""
+
+INTERVENTION_COLOR = (230, 40, 40)
+"""Where a vehicle had to fly its backup."""
+
+MAX_MARKS = 100
+"""Intervention marks kept per vehicle."""
 
 MAX_VEHICLES = 16
 """Vehicles kept on the page."""
@@ -56,6 +73,10 @@ class Track:
     """Why the flight ended."""
     dirty: bool = True
     """New poses since the last redraw."""
+    backup: BackupLoiter | None = None
+    """The verified loiter the vehicle can fly now (the server's gatekeeper)."""
+    interventions: list[np.ndarray] = field(default_factory=list)
+    """Where the vehicle was each time it had to fly its backup."""
 
 
 @dataclass
@@ -96,7 +117,26 @@ def record_pose(tracks: dict[str, Track], pose: VehiclePose) -> list[str]:
     if len(track.positions) > MAX_TRACK_POSES:
         track.positions = [*track.positions[:-1:2], track.positions[-1]]
     track.done, track.reason, track.dirty = pose.done, pose.reason, True
+    track.backup = pose.backup
+    while len(track.interventions) < min(pose.interventions, MAX_MARKS):
+        track.interventions.append(track.positions[-1])
     return dropped
+
+
+def draw_safety(server: viser.ViserServer, vehicle_id: str, backup: BackupLoiter | None,
+                interventions: list[np.ndarray]) -> None:
+    """The vehicle's current backup loiter (a cyan circle) and where it had to fly one (red points)."""
+    name = f"/vehicles/{vehicle_id}"
+    if backup is None:
+        server.scene.remove_by_name(f"{name}/backup")
+    else:
+        angle = np.linspace(0.0, 2.0 * np.pi, 97)
+        circle = np.column_stack([backup.x + backup.radius_m * np.cos(angle), backup.y + backup.radius_m * np.sin(angle),
+                                  np.full(len(angle), backup.z)])
+        draw_path(server, f"{name}/backup", circle, BACKUP_COLOR, thickness_px=2.0)
+    if interventions:
+        server.scene.add_point_cloud(f"{name}/interventions", np.asarray(interventions, dtype=np.float32),
+                                     colors=INTERVENTION_COLOR, point_size=1.5, point_shape="circle")
 
 
 def aircraft_mesh() -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +191,7 @@ def add_flight_panel(
         with panel.lock:
             for vehicle_id in record_pose(panel.tracks, pose):
                 panel.aircraft.pop(vehicle_id, None)
-                for part in ("aircraft", "track", "plan"):
+                for part in ("aircraft", "track", "plan", "backup", "interventions"):
                     server.scene.remove_by_name(f"/vehicles/{vehicle_id}/{part}")
             marker = panel.aircraft.get(pose.vehicle_id)
             if marker is None:
@@ -201,10 +241,12 @@ def _redraw_loop(server: viser.ViserServer, emap: ElevationMap, panel: FlightPan
     """Redraw each vehicle's track, and the profile of the latest-updated one, until stopped."""
     while not panel.stop.wait(REDRAW_PERIOD_S):
         with panel.lock:
-            dirty = [(vid, np.array(t.positions), t.done, t.reason) for vid, t in panel.tracks.items() if t.dirty]
+            dirty = [(vid, np.array(t.positions), t.done, t.reason, t.backup, list(t.interventions))
+                     for vid, t in panel.tracks.items() if t.dirty]
             for vid, *_ in dirty:
                 panel.tracks[vid].dirty = False
-        for vehicle_id, positions, done, reason in dirty:
+        for vehicle_id, positions, done, reason, backup, interventions in dirty:
+            draw_safety(server, vehicle_id, backup, interventions)
             if len(positions) >= 2:
                 draw_path(server, f"/vehicles/{vehicle_id}/track", positions, TRACK_COLOR, thickness_px=3.0)
                 title = f"vehicle {vehicle_id}" + (f": {reason}" if done else "")

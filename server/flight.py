@@ -26,21 +26,37 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import itertools
+import math
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from models.expert.verification import verify_path
-from models.flight import RolloutResult, holding_circle
+from models.config import ExpertConfig
+from models.flight import RolloutResult, RolloutStep
+from models.flight.closed_loop import (
+    Candidate,
+    ClosedLoop,
+    FlightSettings,
+    path_headings,
+    path_proposer,
+    planning_limits,
+    rollout_proposer,
+    tube_layer,
+)
+from models.flight.fixed_wing import AircraftState, Wind
+from models.flight.gatekeeper import Loiter
 from models.path import PlannedPath
-from terrains.camera import euler_from_quaternion, quaternion_from_euler
-from terrains.polyline import arc_length, densify, points_at
+from terrains.camera import quaternion_from_euler
+from terrains.elevation_map import ElevationMap
+from terrains.errors import NoeError
 
 from .messages import (
+    BackupLoiter,
     FlightRequest,
     GoalPoint,
     Message,
@@ -52,6 +68,8 @@ from .messages import (
 )
 from .service import PlanningService, RequestError, ResolvedPlan
 
+MODEL_STEP_S = 0.05
+"""Longest step of the vehicle model; poses are published every so many steps."""
 MAX_FLIGHTS = 16
 """Vehicles flying at once; more are refused."""
 MAX_FLIGHT_POSES = 100_000
@@ -73,18 +91,25 @@ class FlightManager:
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}
         self._lock = threading.Lock()
+        self._tube: ElevationMap | None = None
 
     def start(self, request: FlightRequest) -> str:
         """Validate, start the vehicle, return its id; a bad request is a :class:`RequestError`."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
         speed = request.speed_mps or self.service.expert_config.cruise_speed_mps
         check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
+        vehicle = replace(self.service.expert_config, cruise_speed_mps=speed)
+        settings = flight_settings(request)
+        try:
+            settings.wind.check_against(speed)
+        except NoeError as exc:
+            raise RequestError(str(exc)) from None
         with self._lock:
             self._threads = {k: t for k, t in self._threads.items() if t.is_alive()}
             if len(self._threads) >= MAX_FLIGHTS:
                 raise RequestError(f"{MAX_FLIGHTS} vehicles are flying already; try again later", 503)
             vehicle_id = uuid.uuid4().hex[:8]
-            flight = _Flight(self, vehicle_id, job, speed, request)
+            flight = _Flight(self, vehicle_id, job, vehicle, settings, request)
             thread = threading.Thread(target=flight.run, name=f"noe-flight-{vehicle_id}", daemon=True)
             self._threads[vehicle_id] = thread
             self.service.flights_active = len(self._threads)
@@ -93,6 +118,13 @@ class FlightManager:
 
     def publish(self, suffix: str, message: Message) -> None:
         self._publish(suffix, message)
+
+    def tube(self) -> ElevationMap:
+        """The terrain's tracking-tube layer (``models.flight.closed_loop.tube_layer``), built once."""
+        with self._lock:
+            if self._tube is None:
+                self._tube = tube_layer(self.service.emap, self.service.expert_config)
+            return self._tube
 
     def finished(self) -> None:
         with self._lock:
@@ -120,62 +152,65 @@ class FlightManager:
 
 
 class _Flight:
-    """One vehicle: plan, fly part of it publishing poses, repeat."""
+    """One vehicle: the fixed-wing model flying what the gatekeeper commits, publishing its poses."""
 
-    def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, speed: float,
-                 request: FlightRequest) -> None:
+    def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, vehicle: ExpertConfig,
+                 settings: FlightSettings, request: FlightRequest) -> None:
         self.manager = manager
         self.vehicle_id = vehicle_id
         self.job = job
-        self.step_m = speed / request.rate_hz
+        self.vehicle = vehicle
+        """The limits flown with (the server's, at the request's speed)."""
+        self.settings = settings
+        self.publish_every = round(1.0 / (request.rate_hz * settings.dt_s))
         self.period_s = 1.0 / (request.rate_hz * request.time_scale)
-        self.dt = 1.0 / request.rate_hz
         self.timeout_s = request.timeout_s
         self.seq = itertools.count()
         self.plan_seq = itertools.count()
+        self.steps = 0
         self.t = 0.0
         self.position = job.start.astype(np.float64)
-        self.quaternion = travel_quaternion(job.start, job.goal)
+        self.quaternion = quaternion_from_euler(0.0, 0.0, self.start_yaw)
+        self.cross_track_m = 0.0
+        self.backup: Loiter | None = None
+        self.interventions = 0
+
+    @property
+    def start_yaw(self) -> float:
+        return float(np.arctan2(*(self.job.goal[1::-1] - self.job.start[1::-1])))
 
     def run(self) -> None:
         reason = "reached goal"
         try:
-            self._pose()
-            reason = self._fly_expert() if self.job.planner == "expert" else self._fly_policy()
+            reason = self._fly()
         except Exception as exc:  # noqa: BLE001 (a flight thread must always publish its end)
             reason = "server shutting down" if self.manager.stopping else f"stopped: {exc}"
         finally:
+            if self.steps == 0:  # it never took off: its start, then its end there
+                self._pose()
             self._pose(done=True, reason=reason)
             self.manager.finished()
 
-    def _fly_expert(self) -> str:
+    def _fly(self) -> str:
         service = self.manager.service
-        x, y, z = map(float, self.job.start)
-        request = PlanRequest("expert", StartPose(x, y, z, yaw=self.job.start_yaw),
-                              GoalPoint(*map(float, self.job.goal)), timeout_s=self.timeout_s, seed=self.job.seed)
-        reply = service.plan(request)
-        self._announce(reply)
-        if not reply.feasible:
-            return f"no plan: {reply.reason}"
-        return self._follow(np.asarray(reply.waypoints)) or "reached goal"
-
-    def _fly_policy(self) -> str:
-        """The rollout, one committed step at a time; an unsafe step is not flown (the vehicle holds)."""
-        service = self.manager.service
-        name, guard = self.job.planner, self.job.guard
-        rollout = service.rollout(name, guard, plan_at=self._plan_at)
-        run = rollout.start(self.position, self.job.goal)
-        for step in run:
-            result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
-                                   step.raw, [step], step.final, check=step.check)
-            self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path, check=result.check,
-                                             **service.rollout_extras(result, "rollout", guard)))
-            if step.crashed or not step.safe and guard != "none":
-                return self._hold(f"no safe plan: step {step.index + 1} {step.check.unsafe_reason()}")
-            stop = self._follow(step.positions)
-            if stop:
-                return stop
-        return "reached goal" if run.reached_goal else self._hold(run.reason)
+        loop = ClosedLoop(service.emap, service.layers, self.vehicle, self.settings, on_pose=self._on_pose,
+                          on_plan=self._on_plan, on_intervention=self._on_intervention,
+                          stopping=lambda: self.manager.stopping, tube=self.manager.tube())
+        if self.job.planner == "expert":
+            x, y, z = map(float, self.job.start)
+            request = PlanRequest("expert", StartPose(x, y, z, yaw=self.job.start_yaw),
+                                  GoalPoint(*map(float, self.job.goal)), timeout_s=self.timeout_s, seed=self.job.seed)
+            reply = service.plan(request)
+            self._announce(reply)
+            if not reply.feasible:
+                return f"no plan: {reply.reason}"
+            path = np.asarray(reply.waypoints, dtype=np.float64)
+            propose = path_proposer(path, service.emap, service.layers, self.vehicle, self.settings.wind,
+                                    service.rollout_config.execute_m)
+            return loop.fly(path[0], float(path_headings(path)[0]), propose).reason
+        rollout = service.rollout(self.job.planner, self.job.guard, plan_at=self._plan_at,
+                                  expert=planning_limits(self.vehicle, self.settings.wind))
+        return loop.fly(self.position, self.start_yaw, rollout_proposer(rollout, self.job.start, self.job.goal)).reason
 
     def _plan_at(self, position: np.ndarray, goal: np.ndarray) -> tuple[Any, Any, Any, float]:
         """One policy plan on the policy pool (flights must not render on their own thread)."""
@@ -187,51 +222,54 @@ class _Flight:
             future.cancel()
             raise RequestError(f"the {self.job.planner} plan took longer than {wait_s:g} s") from None
 
-    def _hold(self, reason: str) -> str:
-        """Climb into the band on a circle at the turn radius and hold there, if that circle is
-        safe; else hold where the vehicle is. Returns the flight's final reason."""
-        service = self.manager.service
-        x, y, z = self.position
-        middle = float(service.layers.middle(x, y))
-        _, _, yaw = euler_from_quaternion(self.quaternion)
-        positions, _ = holding_circle(self.position, yaw, middle - z, service.expert_config)
-        if verify_path(positions, service.emap, service.expert_config, service.layers).safe:
-            stop = self._follow(positions[1:])
-            if stop:
-                return stop
-            return f"{reason}; climbed to {self.position[2]:.1f} m and holding"
-        return f"{reason}; holding at ({x:.1f}, {y:.1f}, {z:.1f})"
+    def _on_pose(self, t: float, state: AircraftState, cross_track_m: float, backup: Loiter | None) -> None:
+        """Take-off and every model step; take-off and every ``publish_every``-th step are published,
+        paced by the time scale."""
+        self.t, self.position, self.cross_track_m, self.backup = t, state.position.copy(), cross_track_m, backup
+        self.quaternion = quaternion_from_euler(state.bank_rad, state.flight_path_rad, state.course)
+        self.steps += 1
+        if (self.steps - 1) % self.publish_every:
+            return
+        if (self.steps - 1) // self.publish_every > MAX_FLIGHT_POSES:
+            raise RequestError(f"the flight reached the limit of {MAX_FLIGHT_POSES:,} poses")
+        self._pose()
+        self.manager.wait(self.period_s)
 
-    def _follow(self, positions: np.ndarray) -> str:
-        """Fly along ``positions``; a non-empty return ends the flight."""
-        dense = densify(np.vstack([self.position, positions]), self.step_m)
-        arc = arc_length(dense)
-        end = arc[-1]
-        emap = self.manager.service.emap
-        marks = np.arange(self.step_m, end, self.step_m)
-        for s in np.append(marks, end) if end > 1e-9 else marks:  # end exactly where the path ends
-            if self.manager.stopping:
-                return "server shutting down"
-            point = points_at(dense, arc, s)
-            heading = travel_quaternion(self.position, point)
-            self.position, self.quaternion = point, heading
-            self.t += self.dt
-            ground = float(emap.elevation(point[0], point[1]))
-            if point[2] <= ground:
-                return f"hit the terrain at ({point[0]:.1f}, {point[1]:.1f})"
-            self._pose()
-            if self.manager.wait(self.period_s):
-                return "server shutting down"
-        return ""
+    def _on_plan(self, candidate: Candidate) -> None:
+        """A committed policy step, announced as ``noe/plan`` would answer it (the expert's path was)."""
+        step = candidate.plan
+        if not isinstance(step, RolloutStep):
+            return
+        service, name, guard = self.manager.service, self.job.planner, self.job.guard
+        result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
+                               step.raw, [step], step.final, check=step.check)
+        self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path, check=result.check,
+                                         **service.rollout_extras(result, "rollout", guard)))
+
+    def _on_intervention(self, reason: str) -> None:
+        self.interventions += 1
 
     def _pose(self, done: bool = False, reason: str = "") -> None:
+        ended_on_it = not done or reason.startswith("loitering")
+        backup = BackupLoiter(**self.backup.to_wire()) if self.backup is not None and ended_on_it else None
         self.manager.publish(f"vehicle/{self.vehicle_id}/pose", VehiclePose(
             self.vehicle_id, next(self.seq), round(self.t, 6), self.position.tolist(),
-            np.asarray(self.quaternion, dtype=np.float64).tolist(), done, reason))
+            np.asarray(self.quaternion, dtype=np.float64).tolist(), done, reason, round(self.cross_track_m, 4),
+            backup, self.interventions))
 
     def _announce(self, reply: PlanReply) -> None:
         self.manager.publish(f"vehicle/{self.vehicle_id}/plan",
                              VehiclePlan(self.vehicle_id, next(self.plan_seq), round(self.t, 6), reply))
+
+
+def flight_settings(request: FlightRequest) -> FlightSettings:
+    """The model's conditions for a request: its wind and pose noise, and a step that divides the
+    time between two published poses into pieces of at most ``MODEL_STEP_S``."""
+    spec = request.wind
+    wind = Wind() if spec is None else Wind(spec.east_mps, spec.north_mps, spec.gust_mps, spec.seed)
+    period = 1.0 / request.rate_hz
+    return FlightSettings(wind=wind, pose_noise_m=request.pose_noise_m, noise_seed=wind.seed,
+                          dt_s=period / math.ceil(period / MODEL_STEP_S - 1e-9))
 
 
 def check_cost(distance_m: float, speed_mps: float, rate_hz: float, time_scale: float) -> None:
@@ -245,9 +283,3 @@ def check_cost(distance_m: float, speed_mps: float, rate_hz: float, time_scale: 
     if wall_s > MAX_FLIGHT_S:
         raise RequestError(f"the flight would take at least {wall_s:,.0f} s ({distance_m:.0f} m / {speed_mps:g} m/s / "
                            f"time_scale {time_scale:g}), over the limit of {MAX_FLIGHT_S:g} s: raise time_scale or speed_mps")
-
-
-def travel_quaternion(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Attitude flying from ``a`` to ``b``: yaw and flight-path pitch of the segment, no roll."""
-    d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
-    return quaternion_from_euler(0.0, float(np.arctan2(d[2], np.hypot(d[0], d[1]))), float(np.arctan2(d[1], d[0])))

@@ -40,7 +40,7 @@ from .codec import PayloadTooLarge as PayloadTooLarge
 from .codec import Request, json_schema
 from .codec import check_bounds as check_bounds
 
-API_VERSION = "3.0"
+API_VERSION = "3.1"
 """Version of this wire interface, carried by health and every reply. The minor number grows when
 a message gains an optional field (old clients and servers keep working with new ones); the major
 number when something a client relies on changes: a field removed, renamed or retyped, a default or
@@ -63,6 +63,10 @@ MIN_RATE_HZ = 1.0
 MIN_TIME_SCALE = 0.1
 """Slowest replay, ten times slower than real time: with :data:`MIN_RATE_HZ`, at most 10 s between two poses."""
 
+MAX_WIND_MPS = 100.0
+"""Largest wind component accepted by the schema (the vehicle's own limit is checked at take-off)."""
+MAX_POSE_NOISE_M = 100.0
+"""Largest pose noise accepted."""
 Coordinate = Annotated[float, Meta(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
 """Any x, y, z, height or distance in metres; what the terrain allows is checked by the service."""
 Timeout = Annotated[float, Meta(gt=0.0, le=MAX_TIMEOUT_S)]
@@ -152,6 +156,19 @@ class PlanRequest(Request, frozen=True):
     after each plan. ``None``: the server picks the reply's id and publishes no progress."""
 
 
+class WindSpec(Request, frozen=True):
+    """The wind a simulated flight is flown in: a mean field and seeded gusts (``models.flight.fixed_wing``)."""
+
+    east_mps: Annotated[float, Meta(ge=-MAX_WIND_MPS, le=MAX_WIND_MPS)] = 0.0
+    """Mean wind towards the east, m/s."""
+    north_mps: Annotated[float, Meta(ge=-MAX_WIND_MPS, le=MAX_WIND_MPS)] = 0.0
+    """Mean wind towards the north, m/s."""
+    gust_mps: Annotated[float, Meta(ge=0.0, le=MAX_WIND_MPS)] = 0.0
+    """Standard deviation of each horizontal gust component (the vertical one has half), m/s."""
+    seed: Annotated[int, Meta(ge=0, le=MAX_SEED)] = 0
+    """Seed of the gusts: the same seed, the same flight."""
+
+
 class FlightRequest(Request, frozen=True):
     """``noe/fly`` (zenoh only: HTTP cannot stream the poses): a simulated vehicle flies from start to goal."""
 
@@ -173,6 +190,11 @@ class FlightRequest(Request, frozen=True):
     guard: GuardName = "map"
     """Policies only: the guard around every plan flown (a flight never flies under the terrain:
     a plan that would is not flown, whatever the guard)."""
+    wind: WindSpec | None = None
+    """The wind flown in; ``None``: still air. A mean plus three gust sigmas over 60 % of the
+    airspeed is refused (the vehicle could not make headway, nor keep a loiter)."""
+    pose_noise_m: Annotated[float, Meta(ge=0.0, le=MAX_POSE_NOISE_M)] = 0.0
+    """Standard deviation, per axis, of the error in the position the planners see."""
 
 
 REQUESTS: tuple[type[Message], ...] = (PlanRequest, FlightRequest)
@@ -378,7 +400,28 @@ class VehiclePose(Message, frozen=True):
     done: bool = False
     """True on the last pose of the flight."""
     reason: str = ""
-    """On the last pose: ``reached goal`` or why the flight stopped."""
+    """On the last pose: ``reached goal``; ``loitering: ...`` when the flight ended on its verified
+    backup, saying why no plan could be committed; else why it stopped."""
+    cross_track_m: float = 0.0
+    """Horizontal distance from the vehicle to the stretch it is flying (the path-following error)."""
+    backup: BackupLoiter | None = None
+    """The verified loiter the vehicle can fly from the end of what it has committed; on the last
+    pose, the one it ends on when it ends ``loitering``, else ``None``."""
+    interventions: int = 0
+    """Backups flown so far: times no candidate plan could be committed."""
+
+
+class BackupLoiter(Message, frozen=True):
+    """A verified loiter circle (``models.flight.gatekeeper``)."""
+
+    x: float
+    """East of the centre, metres."""
+    y: float
+    """North of the centre, metres."""
+    z: float
+    """Altitude once any climb-out is done."""
+    radius_m: float
+    """Ground radius: the turn radius grown for the wind."""
 
 
 class VehiclePlan(Message, frozen=True):

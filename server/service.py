@@ -446,16 +446,17 @@ class PlanningService:
         return self._policy_pool.submit(self.policy_plan, name, start, goal)
 
     def rollout(self, name: str, guard: GuardName, plan_at: PlanAt | None = None, *,
-                timeout_s: float | None = None) -> Rollout:
+                timeout_s: float | None = None, expert: ExpertConfig | None = None) -> Rollout:
         """The rollout of policy ``name`` with ``guard`` (``models.flight``), planning with ``plan_at``
         (default: :meth:`policy_plan` on the calling thread, each plan waiting at most ``timeout_s``
-        for a renderer)."""
+        for a renderer) and the limits of ``expert`` (default: the server's; a flight in wind makes
+        its plans flyable at a wider turn)."""
         policy = self.policies[name]
 
         def plan_here(position: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, Any, Any, float]:
             return self.policy_plan(name, position, goal, timeout_s=timeout_s)
 
-        return Rollout(plan_at or plan_here, self.emap, self.expert_config,
+        return Rollout(plan_at or plan_here, self.emap, expert or self.expert_config,
                        guard=guard, config=self.rollout_config, layers=self.layers,
                        fov_deg=policy.config.camera.fov_deg, name=name)
 

@@ -5,15 +5,16 @@
 - ``guard`` — the ``none``, ``onboard`` (map-free: the policy's predicted terrain and costs) and
   ``map`` (the expert's band) guards (:func:`make_guard` by name), and :class:`Repairs`, what they
   changed; ``predicted_terrain`` — what the onboard guard knows of the ground on one flight;
-- ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's,
-  and the holding circle a flight falls back on.
+- ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's;
+- ``fixed_wing`` — the vehicle a flight simulates: bank-limited turns, climb limits, an L1 autopilot, wind;
+- ``gatekeeper`` — the verified loiter a committed stretch must end in;
+- ``closed_loop`` — a flight: the model flying what the gatekeeper commits, plan after plan.
 
 Importing this package does not import torch.
 """
 
 from .flyable import FlyablePath as FlyablePath
 from .flyable import flyable_path as flyable_path
-from .flyable import holding_circle as holding_circle
 from .guard import GUARDS as GUARDS
 from .guard import Guard as Guard
 from .guard import GuardName as GuardName

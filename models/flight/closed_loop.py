@@ -146,8 +146,8 @@ def flight_summary(reports: list[FlightReport]) -> dict[str, float | int]:
     }
 
 
-OnPose = Callable[[float, np.ndarray, float, float, "Loiter | None"], None]
-"""``on_pose(t, position (3,), course over the ground, cross-track error, current backup)`` after every step."""
+OnPose = Callable[[float, AircraftState, float, "Loiter | None"], None]
+"""``on_pose(t, the vehicle's state, cross-track error, current backup)`` at take-off and after every step."""
 
 
 class ClosedLoop:
@@ -176,6 +176,8 @@ class ClosedLoop:
         self.backup = self._backup(state.position, yaw)
         if self.backup is None and self.settings.gatekeeper:
             return self._end(f"no verified backup at the start ({start[0]:.1f}, {start[1]:.1f}): not taking off")
+        if self._on_pose is not None:
+            self._on_pose(0.0, state, 0.0, self.backup)
         index, turns_on_backup = 0, 0.0
         while index < self.settings.max_candidates:
             if self._stopping():
@@ -301,7 +303,7 @@ class ClosedLoop:
             report.near_miss_s += dt * (agl < floor)
             report.without_backup_s += dt * (self.backup is None)
             if self._on_pose is not None:
-                self._on_pose(report.time_s, state.position, state.course, cross_track, self.backup)
+                self._on_pose(report.time_s, state, cross_track, self.backup)
             if agl <= 0:
                 report.strikes += 1
                 return f"hit the terrain at ({x:.1f}, {y:.1f})"

@@ -16,8 +16,6 @@ Repairs, each counted (``Repairs``):
   point stays where it is (on 2-12 m hops with climbs up to 80 m one of the turns always worked);
   a point none reaches would be *dropped*.
 
-:func:`holding_circle` is the backup a flight falls back on when no plan can be made safe: a
-climbing (or level) circle at the turn radius, verified before it is flown.
 """
 
 from __future__ import annotations
@@ -30,8 +28,6 @@ import numpy as np
 from ..config import ExpertConfig
 from ..expert.owen import owen_space, owen_state, sample_quaternions, sample_states, segment_length
 
-HOLD_CLIMB_FRACTION = 0.9
-"""The holding circle climbs at this fraction of the steepest flight-path angle."""
 CLIMB_MARGIN = 1e-3
 """Owen curves climb at most ``(1 - CLIMB_MARGIN)`` times the limit, a guard's profile at most
 ``(1 - CLIMB_MARGIN / 2)`` times: the straight chord between two 0.15 m samples of a climbing turn
@@ -150,19 +146,3 @@ def _reach(space: object, start: object, target: np.ndarray, yaw: float) -> tupl
         if length is not None:
             return state, length
     return state, None
-
-
-def holding_circle(position: np.ndarray, yaw: float, climb_m: float, expert: ExpertConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Positions (T, 3) and quaternions (T, 4) of a left circle at the turn radius from a pose,
-    climbing ``climb_m`` at the steepest allowed angle, then one more level turn (the hold)."""
-    r, step = expert.turn_radius_m, expert.step_m
-    k = math.tan(climb_limit_rad(expert)) * HOLD_CLIMB_FRACTION
-    horizontal = max(climb_m, 0.0) / k + 2 * math.pi * r
-    s = np.append(np.arange(0.0, horizontal, step * math.cos(math.atan(k))), horizontal)
-    heading = yaw + s / r
-    centre = np.asarray(position[:2], dtype=np.float64) + r * np.array([-math.sin(yaw), math.cos(yaw)])
-    x = centre[0] + r * np.sin(heading)
-    y = centre[1] - r * np.cos(heading)
-    z = position[2] + np.minimum(k * s, max(climb_m, 0.0))
-    positions = np.column_stack([x, y, z])
-    return positions, sample_quaternions(positions, heading)

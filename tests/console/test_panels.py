@@ -192,6 +192,24 @@ def test_the_flight_panel_keeps_a_bounded_number_of_vehicles_and_poses():
     assert dropped[:2] == ["finished", "long"]  # a finished vehicle goes first, then the one seen first
 
 
+def test_the_flight_panel_keeps_the_backup_and_marks_each_intervention():
+    from console.flight_panel import Track, record_pose
+    from server.messages import BackupLoiter, VehiclePose
+
+    loiter = BackupLoiter(10.0, 20.0, 30.0, 4.0)
+    tracks: dict[str, Track] = {}
+    record_pose(tracks, VehiclePose("v", 0, 0.0, [0.0, 0.0, 30.0], [1.0, 0, 0, 0], backup=loiter))
+    record_pose(tracks, VehiclePose("v", 1, 0.1, [1.0, 0.0, 30.0], [1.0, 0, 0, 0], backup=loiter, interventions=2))
+    track = tracks["v"]
+    assert track.backup == loiter and [p.tolist() for p in track.interventions] == [[1.0, 0.0, 30.0]] * 2
+    record_pose(tracks, VehiclePose("v", 2, 0.2, [1.0, 0.0, 30.0], [1.0, 0, 0, 0], done=True,
+                                    reason="loitering: no verified loiter", backup=loiter, interventions=2))
+    assert track.backup == loiter  # it ends on its backup: keep drawing it
+    record_pose(tracks, VehiclePose("w", 0, 0.0, [0.0, 0.0, 30.0], [1.0, 0, 0, 0], backup=loiter))
+    record_pose(tracks, VehiclePose("w", 1, 0.0, [0.0, 0.0, 30.0], [1.0, 0, 0, 0], done=True, reason="reached goal"))
+    assert tracks["w"].backup is None and tracks["w"].interventions == []
+
+
 def test_a_terrain_reply_is_inflated_no_further_than_its_declared_shape(small_terrain):
     import base64
     import zlib

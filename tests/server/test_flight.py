@@ -3,6 +3,7 @@ ends even the slowest replay at once (real expert flights, no transport)."""
 
 from __future__ import annotations
 
+import json
 import re
 import threading
 import time
@@ -10,8 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from server.codec import MessageError
 from server.flight import MAX_FLIGHT_POSES, MAX_FLIGHT_S, FlightManager
-from server.messages import FlightRequest, GoalPoint, Message, StartPose, VehiclePose
+from server.messages import FlightRequest, GoalPoint, Message, StartPose, VehiclePose, WindSpec
 from server.service import PlanningService, RequestError
 from terrains import ElevationMap
 
@@ -87,3 +89,25 @@ def test_stop_ends_the_slowest_replay_at_once(expert_service) -> None:
     assert time.monotonic() - t0 < 2.0
     assert last.reason == "server shutting down" and [p.seq for p in poses.poses] == list(range(len(poses.poses)))
     flights.close()
+
+
+@pytest.mark.parametrize(("wind", "message"), [
+    (WindSpec(east_mps=3.5), "past 60% of the airspeed 5 m/s"),
+    (WindSpec(north_mps=2.0, gust_mps=0.5), "with 0.5 m/s gusts is past 60%"),
+])
+def test_a_wind_the_vehicle_cannot_fly_in_is_refused_before_take_off(wide_service: PlanningService, wind: WindSpec,
+                                                                     message: str) -> None:
+    poses = Poses()
+    flights = FlightManager(wide_service, poses.publish)
+    with pytest.raises(RequestError, match=re.escape(message)) as refused:
+        flights.start(FlightRequest("expert", StartPose(100.0, 100.0), GoalPoint(300.0, 300.0), wind=wind))
+    assert refused.value.status == 400 and poses.poses == []
+
+
+def test_wind_and_pose_noise_settings_are_bounded_by_the_schema() -> None:
+    base = {"planner": "expert", "start": {"x": 1, "y": 2}, "goal": {"x": 50, "y": 60}}
+    for extra, fragment in (({"wind": {"gust_mps": -1}}, "wind.gust_mps"), ({"pose_noise_m": -0.1}, "pose_noise_m"),
+                            ({"wind": {"east_mps": float("nan")}}, "wind.east_mps"),
+                            ({"wind": {"spin": 1}}, "spin")):
+        with pytest.raises(MessageError, match=re.escape(fragment)):
+            FlightRequest.from_json(json.dumps({**base, **extra}))

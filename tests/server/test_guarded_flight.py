@@ -2,7 +2,7 @@
 
 An untrained policy flies its straight, level prior toward the goal; from (20, 20) to (90, 90) at
 the start's mid-band altitude that line runs into the 25 m hill at (36, 48). Raw, the plan goes
-under the terrain; guarded, it goes over it.
+under the terrain and is never committed; guarded, it goes over it.
 """
 
 from __future__ import annotations
@@ -14,18 +14,28 @@ import pytest
 
 from models.expert.verification import verify_path
 from server.client import NoeClient, ServerError
-from server.messages import FlightRequest, GoalPoint, PlanRequest, StartPose, VehiclePlan, VehiclePose
+from server.messages import (
+    FlightRequest,
+    GoalPoint,
+    PlanRequest,
+    StartPose,
+    VehiclePlan,
+    VehiclePose,
+    WindSpec,
+)
 from terrains import ElevationLayers, ElevationMap
 
 START, GOAL = (20.0, 20.0), (90.0, 90.0)
 
 
-def _fly(client: NoeClient, guard: str, timeout_s: float = 90.0) -> tuple[list[VehiclePose], list[VehiclePlan]]:
+def _fly(client: NoeClient, guard: str, timeout_s: float = 90.0, **request: object
+         ) -> tuple[list[VehiclePose], list[VehiclePlan]]:
     poses: dict[str, list[VehiclePose]] = {}
     plans: dict[str, list[VehiclePlan]] = {}
     client.subscribe_poses("*", lambda p: poses.setdefault(p.vehicle_id, []).append(p))
     client.subscribe_plans("*", lambda p: plans.setdefault(p.vehicle_id, []).append(p))
-    vehicle = client.fly(FlightRequest("ours", StartPose(*START), GoalPoint(*GOAL), time_scale=100.0, guard=guard))
+    vehicle = client.fly(FlightRequest("ours", StartPose(*START), GoalPoint(*GOAL), time_scale=100.0, guard=guard,
+                                       **request))  # type: ignore[arg-type]
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         got = poses.get(vehicle, [])
@@ -40,21 +50,30 @@ def _above_terrain(poses: list[VehiclePose], emap: ElevationMap) -> np.ndarray:
     return xyz[:, 2] - np.asarray(emap.elevation(xyz[:, 0], xyz[:, 1]))
 
 
-def test_raw_flight_into_a_hill_holds_instead_of_hitting_it(client: NoeClient, small_terrain: ElevationMap) -> None:
-    poses, plans = _fly(client, "none")
+def test_raw_plan_into_a_hill_in_a_tailwind_is_not_committed_and_the_vehicle_loiters(
+        client: NoeClient, small_terrain: ElevationMap) -> None:
+    """The gatekeeper: the raw plan runs into the hill, so it is never committed; the vehicle flies
+    its verified backup (a loiter at the start, grown for the wind) and the flight ends on it."""
+    tailwind = WindSpec(1.0, 1.0, 0.2, seed=3)  # towards the goal, 28 % of the airspeed, with gusts
+    poses, plans = _fly(client, "none", wind=tailwind, pose_noise_m=0.1)
     reason = poses[-1].reason
-    assert "no safe plan" in reason and "under the terrain" in reason, reason
-    assert "holding" in reason
-    assert _above_terrain(poses, small_terrain).min() > 0  # never under the terrain
-    assert plans and not plans[-1].plan.feasible and plans[-1].plan.guard == "none"
-    assert np.hypot(poses[-1].position[0] - GOAL[0], poses[-1].position[1] - GOAL[1]) > 20.0
+    assert reason.startswith("loitering: the plan goes under the terrain"), reason
+    assert _above_terrain(poses, small_terrain).min() > 2.5  # never near the terrain
+    assert not plans  # nothing was committed, so nothing was announced
+    assert poses[-2].interventions >= 1 and all(p.backup is not None for p in poses)  # the last: the one it ends on
+    backup = poses[0].backup
+    assert backup is not None and backup.radius_m > 3.0 * (1 + 1.4 / 5.0) ** 2  # the turn radius grown for the wind
+    track = np.asarray([p.position for p in poses])
+    assert np.hypot(*(track[:, :2] - (backup.x, backup.y)).T).max() < backup.radius_m + 2.0  # on the backup
+    assert max(p.cross_track_m for p in poses) < 2.5
 
 
 def test_guarded_flight_over_the_hill_reaches_the_goal(client: NoeClient, small_terrain: ElevationMap) -> None:
     poses, plans = _fly(client, "map")
     assert poses[-1].reason == "reached goal"
-    assert np.hypot(poses[-1].position[0] - GOAL[0], poses[-1].position[1] - GOAL[1]) < 0.5
-    assert _above_terrain(poses, small_terrain).min() > 4.0
+    assert np.hypot(poses[-1].position[0] - GOAL[0], poses[-1].position[1] - GOAL[1]) < 1.0
+    assert _above_terrain(poses, small_terrain).min() > 3.5  # the band's 5 m floor, less the tracking error
+    assert all(p.backup is not None for p in poses[:-1]) and poses[-1].backup is None
     assert [p.seq for p in poses] == list(range(len(poses)))
     assert len(plans) >= 2 and all(p.plan.feasible and p.plan.guard == "map" for p in plans)
     track = np.asarray([p.position for p in poses])

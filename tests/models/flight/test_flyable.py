@@ -12,7 +12,7 @@ import pytest
 from models.config import ExpertConfig
 from models.evaluation.metrics import dynamic_infeasible_share
 from models.expert.verification import verify_path
-from models.flight.flyable import climb_limit_rad, flyable_path, holding_circle, spaced
+from models.flight.flyable import climb_limit_rad, flyable_path, spaced
 
 EXPERT = ExpertConfig()
 
@@ -85,12 +85,3 @@ def test_a_steep_short_climb_is_reached_with_the_heading_turned() -> None:
 def test_a_plan_that_does_not_move_gives_none() -> None:
     points = np.array([[0.0, 0, 20], [0.2, 0, 20], [0.3, 0.1, 20]])
     assert flyable_path(0.0, points, EXPERT, min_spacing_m=6.0) is None
-
-
-def test_holding_circle_climbs_within_the_limits(flat_terrain) -> None:
-    positions, quaternions = holding_circle(np.array([50.0, 50, 15]), 0.3, 6.0, EXPERT)
-    radius, climb = measured_limits(positions)
-    assert radius == pytest.approx(3.0, rel=0.02) and climb <= 0.6
-    assert positions[-1, 2] == pytest.approx(21.0) and len(quaternions) == len(positions)
-    assert np.hypot(*(positions[:, :2] - [50.0, 50.0 + 0.0]).T).max() <= 6.0 + 1e-6
-    assert verify_path(positions, flat_terrain).within_limits
