@@ -132,11 +132,11 @@ def flight_summary(reports: list[FlightReport]) -> dict[str, float | int]:
     cross = np.concatenate([np.asarray(r.cross_track_m) for r in reports if r.cross_track_m] or [np.zeros(1)])
     return {
         "flights": len(reports),
-        "at_goal": sum(r.reached_goal for r in reports),
-        "strikes": sum(r.strikes for r in reports),
-        "near_miss_flights": sum(r.near_miss_s > 0 for r in reports),
+        "at_goal": sum(bool(r.reached_goal) for r in reports),
+        "strikes": sum(int(r.strikes) for r in reports),
+        "near_miss_flights": sum(bool(r.near_miss_s > 0) for r in reports),
         "without_backup_s": float(sum(r.without_backup_s for r in reports)),
-        "unsafe_holds": sum(r.unsafe_holds for r in reports),
+        "unsafe_holds": sum(int(r.unsafe_holds) for r in reports),
         "loitering": sum(r.reason.startswith("loitering") for r in reports),
         "interventions": sum(len(r.interventions) for r in reports),
         "cross_track_p50_m": float(np.percentile(cross, 50)),
