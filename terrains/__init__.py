@@ -15,7 +15,11 @@ from .errors import NoeError as NoeError
 from .errors import Refusal as Refusal
 from .generation import DEFAULT_SEED as DEFAULT_SEED
 from .generation import generate_terrain as generate_terrain
+from .geo import GeoError as GeoError
+from .geo import GeoReference as GeoReference
+from .geo import map_xy as map_xy
 from .io import default_terrain as default_terrain
+from .io import import_dem as import_dem
 from .io import load_terrain as load_terrain
 from .io import rescale_terrain as rescale_terrain
 from .io import save_terrain as save_terrain

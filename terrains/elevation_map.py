@@ -14,10 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import NoeError
+
+if TYPE_CHECKING:
+    from .geo import GeoReference
 
 MAX_CELLS = 50_000_000
 """Largest grid we accept: a 100-million-cell map is a typo, not a terrain."""
@@ -35,6 +39,8 @@ class ElevationMap:
     """(ny, nx) float32 heights in metres; row 0 is the southern edge (y = 0)."""
     resolution_m: float
     """Grid spacing in metres, the same along x and y."""
+    geo: GeoReference | None = None
+    """Where the map lies on the Earth (:mod:`terrains.geo`); None for a map in a local frame only."""
 
     def __post_init__(self) -> None:
         z = np.ascontiguousarray(self.elevations, dtype=np.float32)
@@ -46,6 +52,11 @@ class ElevationMap:
             raise TerrainError("elevations contain NaN or infinite values")
         if not (np.isfinite(self.resolution_m) and self.resolution_m > 0):
             raise TerrainError(f"resolution_m must be a positive number, got {self.resolution_m}")
+        if self.geo is not None:
+            from .geo import GeoReference
+
+            if not isinstance(self.geo, GeoReference):
+                raise TerrainError(f"geo must be a GeoReference or None, got {type(self.geo).__name__}")
         z.setflags(write=False)
         object.__setattr__(self, "elevations", z)
         object.__setattr__(self, "resolution_m", float(self.resolution_m))
@@ -107,8 +118,8 @@ class ElevationMap:
         return np.arctan(np.hypot(gx, gy)).astype(np.float32)
 
     def with_elevations(self, elevations: np.ndarray) -> ElevationMap:
-        """A map on the same grid with other heights (a clearance layer, a rescaled DEM)."""
-        return ElevationMap(elevations, self.resolution_m)
+        """A map on the same grid and place with other heights (a clearance layer)."""
+        return ElevationMap(elevations, self.resolution_m, self.geo)
 
 
 def bilinear(grid: np.ndarray, resolution_m: float, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray | float:

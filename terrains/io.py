@@ -3,13 +3,12 @@
 Registration: our grid is node-registered (``elevations[i, j]`` at ``x = j * res``,
 ``y = i * res``), so a GeoTIFF we write has its *pixel centres* on the nodes: the transform's
 origin is half a pixel west and north of the north-west node, and rows run north to south as
-GeoTIFF expects. Reading takes pixel centres as nodes and puts the south-west pixel centre at
-the origin: absolute georeferencing is dropped (noe works in a local metric frame), the metric
-pixel size is kept. Rasters in degrees are converted to metres at their centre latitude
-(equirectangular: good to a fraction of a percent over a few kilometres); non-square pixels are
-resampled to square ones at the finer spacing. Nodata cells take the height of the nearest valid
-cell. ``.npy`` holds heights only (rows south to north, resolution given by the caller); ``.npz``
-holds ``elevations`` and ``resolution_m``.
+GeoTIFF expects. A geo-referenced map is written in its CRS (the transform places the south-west
+node at ``GeoReference.origin``) with its vertical datum and nodata count as tags; one without is
+written in the local metric frame. ``.npy`` holds heights only (rows south to north, resolution
+given by the caller); ``.npz`` holds ``elevations`` and ``resolution_m``, and ``crs_wkt``,
+``origin``, ``vertical_datum`` and ``nodata_filled`` when geo-referenced. Reading any DEM, ours or
+not, is :mod:`terrains.dem`'s.
 
 Every write goes to a temporary name in the target directory and is renamed into place, so a
 failure never leaves a half-written file.
@@ -21,18 +20,19 @@ import hashlib
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .atomic import atomic_path
-from .elevation_map import MAX_CELLS, ElevationMap, TerrainError, bilinear
+from .dem import Bbox, BboxCrs, Raster, bbox_window, check_cells, open_raster, read_kept, read_projected
+from .elevation_map import ElevationMap, TerrainError, bilinear
+from .geo import parse_crs
 
 SUFFIXES = (".tif", ".tiff", ".npy", ".npz")
 """File types noe reads and writes."""
 DEFAULT_TERRAIN_PATH = Path(__file__).parent / "data" / "default.npz"
 """The embedded default terrain: ``generate_terrain()`` at ``DEFAULT_SEED``."""
-_M_PER_DEG_LAT = 110_574.0
-_M_PER_DEG_LON_EQUATOR = 111_320.0
 
 
 def terrain_id(emap: ElevationMap) -> str:
@@ -52,112 +52,71 @@ def terrain_suffix(path: Path) -> str:
     return suffix
 
 
-def fill_nodata(z: np.ndarray, valid: np.ndarray, source: str = "raster") -> np.ndarray:
-    """Give every invalid cell the height of its nearest valid cell; refuse a raster with none."""
-    if not valid.any():
-        raise TerrainError(f"{source} has no valid cells (all nodata or NaN)")
-    if valid.all():
-        return z
-    from scipy.ndimage import distance_transform_edt
-
-    _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
-    return z[ii, jj]
-
-
-def _square_pixels(z: np.ndarray, dx: float, dy: float) -> tuple[np.ndarray, float]:
-    """Resample a grid of dx x dy pixels to square pixels of min(dx, dy), bilinearly."""
-    if np.isclose(dx, dy, rtol=1e-6):
-        return z, dx
-    res = min(dx, dy)
-    ny, nx = z.shape
-    nx2 = int(round((nx - 1) * dx / res)) + 1
-    ny2 = int(round((ny - 1) * dy / res)) + 1
-    _check_cells(ny2, nx2, "square-pixel resampling")
-    xs = np.arange(nx2) * res / dx
-    ys = np.arange(ny2) * res / dy
-    u, v = np.meshgrid(xs, ys)
-    return np.asarray(bilinear(z, 1.0, u, v), dtype=np.float32), res
-
-
-def _check_cells(ny: int, nx: int, what: str) -> None:
-    if ny * nx > MAX_CELLS:
-        raise TerrainError(f"{what} would make a {ny}x{nx} = {ny * nx:,}-cell grid, over the limit of {MAX_CELLS:,}")
-
-
-def _read_geotiff(path: Path) -> ElevationMap:
-    import warnings
-
-    import rasterio
-    from rasterio.enums import Resampling
-    from rasterio.errors import CRSError, NotGeoreferencedWarning, RasterioError
-    from rasterio.transform import Affine
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            src = rasterio.open(path)
-        with src:
-            # A DEM over the cell limit is read averaged down to fit, rather than refused.
-            factor = int(np.ceil(np.sqrt(src.height * src.width / MAX_CELLS)))
-            shape = (max(2, src.height // factor), max(2, src.width // factor))
-            band = src.read(1, masked=True, out_shape=shape, resampling=Resampling.average).astype(np.float64)
-            transform = src.transform @ Affine.scale(src.width / shape[1], src.height / shape[0])
-            crs = src.crs
-            centre_y = (src.bounds.bottom + src.bounds.top) / 2.0
-    except RasterioError as exc:
-        raise TerrainError(f"{path}: not a readable GeoTIFF ({exc})") from exc
-    z = np.ma.filled(band, np.nan)
-    if abs(transform.b) > 1e-12 or abs(transform.d) > 1e-12:
-        raise TerrainError(f"{path}: rotated rasters are not supported (transform {tuple(transform)[:6]})")
-    dx, dy = abs(transform.a), abs(transform.e)
-    if crs is not None and crs.is_geographic:
-        dx *= _M_PER_DEG_LON_EQUATOR * np.cos(np.radians(centre_y))
-        dy *= _M_PER_DEG_LAT
-    elif crs is not None:
-        try:
-            to_m = float(crs.linear_units_factor[1])
-        except CRSError as exc:
-            raise TerrainError(f"{path}: CRS {crs} has neither degrees nor linear units ({exc})") from exc
-        dx, dy = dx * to_m, dy * to_m
-    if transform.e < 0 or transform.is_identity:  # north-up (or a bare image): row 0 is the north edge
-        z = z[::-1]
-    if transform.a < 0:
-        z = z[:, ::-1]
-    z = fill_nodata(z, np.isfinite(z), str(path))
-    z, res = _square_pixels(z.astype(np.float32), dx, dy)
-    return ElevationMap(z, res)
-
-
 def load_terrain(path: str | os.PathLike, resolution_m: float = 1.0) -> ElevationMap:
-    """Read a terrain file; ``resolution_m`` applies only to ``.npy`` (which stores none)."""
+    """Read a terrain file (or any DEM :func:`import_dem` reads, with its defaults); ``resolution_m``
+    applies only to ``.npy`` (which stores none)."""
+    return import_dem(path, source_resolution_m=resolution_m)
+
+
+def import_dem(
+    path: str | os.PathLike,
+    *,
+    crs: str | None = None,
+    bbox: Bbox | None = None,
+    bbox_crs: BboxCrs = "lonlat",
+    resolution_m: float | None = None,
+    vertical_datum: str | None = None,
+    source_resolution_m: float = 1.0,
+) -> ElevationMap:
+    """A DEM at its true size: a projected source keeps its CRS and grid, a source in degrees is
+    projected to its UTM zone, ``crs`` (``EPSG:N``, WKT) moves it to that CRS.
+
+    ``bbox`` (W, S, E, N; in lon/lat, or in the source CRS with ``bbox_crs="source"``) crops with a
+    windowed read; ``resolution_m`` is the output grid spacing (default: the source's, in metres);
+    ``vertical_datum`` names what the heights are above when the file does not say (or says wrong).
+    """
     path = Path(path)
     suffix = terrain_suffix(path)
     if not path.is_file():
         raise TerrainError(f"{path}: no such terrain file")
-    if suffix in (".tif", ".tiff"):
-        return _read_geotiff(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise TerrainError(f"{path}: not a readable {suffix} file ({exc})") from exc
-    if suffix == ".npz":
-        with data:
-            if "elevations" not in data:
-                raise TerrainError(f"{path}: .npz has no 'elevations' array (keys: {', '.join(data.files)})")
-            z = data["elevations"]
-            resolution_m = float(data["resolution_m"]) if "resolution_m" in data else resolution_m
-    else:
-        z = data
-    if z.ndim != 2 or not np.issubdtype(z.dtype, np.number):
-        raise TerrainError(f"{path}: expected a 2D numeric array, got {z.dtype} of shape {z.shape}")
-    z = z.astype(np.float64)
-    if not np.isfinite(z).all():
-        raise TerrainError(f"{path}: elevations contain NaN or infinite values")
-    return ElevationMap(z.astype(np.float32), resolution_m)
+    if resolution_m is not None and not (np.isfinite(resolution_m) and resolution_m > 0):
+        raise TerrainError(f"resolution_m must be a positive number, got {resolution_m}")
+    target = None if crs is None else parse_crs(crs).to_wkt()
+    if vertical_datum is not None and not vertical_datum.strip():
+        raise TerrainError("vertical_datum must be a non-empty name")
+    with open_raster(path, suffix, source_resolution_m) as src:
+        if target is not None and src.crs is None:
+            raise TerrainError(f"{path} has no CRS to project from: --crs needs a geo-referenced source")
+        window = bbox_window(src, bbox, bbox_crs) if bbox is not None else _full_window(src)
+        if src.crs is not None and (target is not None and not _same_crs(target, src.crs)
+                                    or _is_geographic(src.crs)):
+            return read_projected(src, window, target, resolution_m, vertical_datum)
+        emap = read_kept(src, window, vertical_datum)
+    return emap if resolution_m is None else rescale_terrain(emap, resolution_m=resolution_m)
+
+
+def _full_window(src: Raster) -> Any:
+    from rasterio.windows import Window
+
+    return Window(0, 0, src.width, src.height)
+
+
+def _is_geographic(crs_wkt: str) -> bool:
+    from pyproj import CRS
+
+    return bool(CRS.from_user_input(crs_wkt).is_geographic)
+
+
+def _same_crs(a: str, b: str) -> bool:
+    from pyproj import CRS
+
+    return bool(CRS.from_user_input(a) == CRS.from_user_input(b))
 
 
 def save_terrain(emap: ElevationMap, path: str | os.PathLike) -> Path:
-    """Write ``emap`` as GeoTIFF, ``.npy`` or ``.npz`` (by suffix), atomically; returns the path."""
+    """Write ``emap`` as GeoTIFF, ``.npy`` or ``.npz`` (by suffix), atomically; returns the path.
+
+    ``.npy`` keeps no geo-reference (it holds heights only)."""
     path = Path(path)
     suffix = terrain_suffix(path)
     with atomic_path(path) as tmp:
@@ -168,8 +127,17 @@ def save_terrain(emap: ElevationMap, path: str | os.PathLike) -> Path:
                 if suffix == ".npy":
                     np.save(fh, emap.elevations)
                 else:
-                    np.savez_compressed(fh, elevations=emap.elevations, resolution_m=np.float64(emap.resolution_m))
+                    np.savez_compressed(fh, **_npz_fields(emap))
     return path
+
+
+def _npz_fields(emap: ElevationMap) -> dict[str, Any]:
+    fields: dict[str, Any] = {"elevations": emap.elevations, "resolution_m": np.float64(emap.resolution_m)}
+    if emap.geo is not None:
+        fields.update(crs_wkt=np.array(emap.geo.crs_wkt), origin=np.array(emap.geo.origin, dtype=np.float64),
+                      vertical_datum=np.array(emap.geo.vertical_datum),
+                      nodata_filled=np.int64(emap.geo.nodata_filled))
+    return fields
 
 
 def _write_geotiff(emap: ElevationMap, path: Path) -> None:
@@ -177,14 +145,24 @@ def _write_geotiff(emap: ElevationMap, path: Path) -> None:
     from rasterio.transform import Affine
 
     ny, nx = emap.shape
-    res = emap.resolution_m
+    geo = emap.geo
+    k = 1.0 if geo is None else geo.metres_per_unit
+    x0, y0 = (0.0, 0.0) if geo is None else geo.origin
+    r = emap.resolution_m / k
     # Pixel centres on the nodes: the north-west corner is half a pixel beyond the NW node.
-    transform = Affine(res, 0.0, -0.5 * res, 0.0, -res, (ny - 1) * res + 0.5 * res)
+    transform = Affine(r, 0.0, x0 - 0.5 * r, 0.0, -r, y0 + (ny - 0.5) * r)
     profile = dict(driver="GTiff", width=nx, height=ny, count=1, dtype="float32", transform=transform,
-                   compress="deflate", predictor=3, tiled=nx >= 256 and ny >= 256)
+                   compress="deflate", predictor=3, tiled=nx >= 256 and ny >= 256,
+                   crs=None if geo is None else rasterio.crs.CRS.from_wkt(geo.crs_wkt))
+    tags = {"AREA_OR_POINT": "Area"}
+    if geo is None:
+        tags["NOE_FRAME"] = "local metric, origin at the south-west node"
+    else:
+        tags.update(NOE_FRAME="map x, y = metres east and north of the south-west pixel centre",
+                    NOE_VERTICAL_DATUM=geo.vertical_datum, NOE_NODATA_FILLED=str(geo.nodata_filled))
     with rasterio.open(path, "w", **profile) as dst:
         dst.write(emap.elevations[::-1], 1)
-        dst.update_tags(AREA_OR_POINT="Area", NOE_FRAME="local metric, origin at the south-west node")
+        dst.update_tags(**tags)
 
 
 def rescale_terrain(
@@ -197,7 +175,9 @@ def rescale_terrain(
     """Scale a DEM so its longer side spans ``size_m`` and its heights ``[0, relief_m]``, on a new grid.
 
     Any argument left ``None`` keeps that property of ``emap``. Shrinking pre-smooths the grid
-    (a Gaussian of half the shrink factor) so that the coarser grid does not alias.
+    (a Gaussian of half the shrink factor) so that the coarser grid does not alias. A new
+    ``resolution_m`` alone keeps the geo-reference (the south-west node stays where it is); a
+    rescaled size or relief drops it: the map is then a model of the place, not the place.
     """
     for name, value in (("size_m", size_m), ("relief_m", relief_m), ("resolution_m", resolution_m)):
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -207,7 +187,7 @@ def rescale_terrain(
     res = emap.resolution_m if resolution_m is None else resolution_m
     nx = int(round(sx * scale / res)) + 1
     ny = int(round(sy * scale / res)) + 1
-    _check_cells(ny, nx, f"size_m {size_m} at resolution_m {res}")
+    check_cells(ny, nx, f"size_m {size_m} at resolution_m {res}")
     if nx < 2 or ny < 2:
         raise TerrainError(f"resolution_m {res} is coarser than the terrain's extent {sx * scale:.1f} m")
     z = emap.elevations.astype(np.float64)
@@ -223,7 +203,8 @@ def rescale_terrain(
         if span <= 0:
             raise TerrainError("the terrain is flat: it has no relief to rescale to relief_m")
         z = (z - z.min()) * (relief_m / span)
-    return ElevationMap(z.astype(np.float32), res)
+    geo = emap.geo if size_m is None and relief_m is None else None
+    return ElevationMap(z.astype(np.float32), res, geo)
 
 
 @lru_cache(maxsize=1)

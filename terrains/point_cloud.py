@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dem import fill_nodata
 from .elevation_map import MAX_CELLS, ElevationMap, TerrainError
-from .io import fill_nodata
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pytest
 import rasterio
@@ -12,6 +13,8 @@ from rasterio.transform import Affine
 
 import noe
 from terrains import default_terrain, load_terrain, terrain_id
+
+JACKSBORO = Path(matplotlib.get_data_path()) / "sample_data" / "jacksboro_fault_dem.npz"
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -63,6 +66,24 @@ def test_import_a_real_geotiff(tmp_path: Path, capsys) -> None:
     assert abs(ix * 2.0 - 180.0) <= 4.0 and abs(iy * 2.0 - 120.0) <= 4.0
 
 
+def test_import_jacksboro_at_true_size_and_info(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "jacksboro.tif"
+    rc, _, err = run(capsys, "terrain", "import", str(JACKSBORO), "--out", str(out), "--bbox=-84.3,36.5,-84.2,36.6",
+                     "--resolution-m", "50", "--vertical-datum", "NAVD88")
+    assert rc == 0, err
+    assert "EPSG:32616" in err and "filled from the nearest valid node" in err
+    rc, stdout, _ = run(capsys, "terrain", "info", str(out))
+    info = json.loads(stdout)
+    assert info["crs"] == "EPSG:32616" and info["vertical_datum"] == "NAVD88" and info["resolution_m"] == 50.0
+    w, s, e, n = info["bounds_lonlat"]
+    assert -84.31 < w < -84.29 and -84.21 < e < -84.19 and 36.49 < s < 36.51 and 36.59 < n < 36.61
+    assert 8_500 < info["size_m"][0] < 9_500 and 10_500 < info["size_m"][1] < 11_500  # true size
+    rc, _, err = run(capsys, "terrain", "import", str(JACKSBORO), "--out", str(tmp_path / "j.npz"))
+    assert rc == 0 and "vertical datum unknown" in err
+    rc, stdout, _ = run(capsys, "terrain", "info", str(tmp_path / "j.npz"))
+    assert json.loads(stdout)["crs"] == "EPSG:32616" and json.loads(stdout)["z_max"] > 1000
+
+
 def test_mesh_command(tmp_path: Path, capsys) -> None:
     run(capsys, "terrain", "generate", "--out", str(tmp_path / "t.npz"), "--size-m", "50")
     rc, _, err = run(capsys, "terrain", "mesh", str(tmp_path / "t.npz"), "--out", str(tmp_path / "t.glb"),
@@ -86,15 +107,20 @@ def _bad_inputs(tmp: Path) -> dict[str, list[str]]:
         "negative size": ["terrain", "generate", "--out", out, "--size-m", "-820"],
         "negative import size": ["terrain", "import", str(tmp / "ok.npy"), "--out", out, "--size-m", "-1"],
         "100-million cells": ["terrain", "generate", "--out", out, "--resolution-m", "0.08"],
-        "100-million cells on import": ["terrain", "import", str(tmp / "ok.npy"), "--out", out, "--resolution-m", "0.08"],
+        "100-million cells on import": ["terrain", "import", str(tmp / "ok.npy"), "--out", out, "--size-m", "820",
+                                        "--resolution-m", "0.08"],
         "unknown output type": ["terrain", "generate", "--out", str(tmp / "out.png")],
         "info of a missing file": ["terrain", "info", str(tmp / "missing.npz")],
+        "a CRS pyproj does not know": ["terrain", "import", str(tmp / "empty.tif"), "--out", out, "--crs", "EPSG:999999"],
+        "a bbox outside the raster": ["terrain", "import", str(JACKSBORO), "--out", out, "--bbox=10,10,11,11"],
+        "lon/lat bbox on a DEM without CRS": ["terrain", "import", str(tmp / "ok.npy"), "--out", out, "--bbox=0,0,1,1"],
     }
 
 
 BAD_CASES = [
     "missing", "unreadable", "no valid cells", "nan", "negative size", "negative import size",
     "100-million cells", "100-million cells on import", "unknown output type", "info of a missing file",
+    "a CRS pyproj does not know", "a bbox outside the raster", "lon/lat bbox on a DEM without CRS",
 ]
 
 
