@@ -14,7 +14,7 @@ import importlib
 import os
 import sys
 
-COMMAND_MODULES = ("terrains.cli", "models.cli.expert", "models.cli.collect", "models.cli.train", "models.cli.evaluate", "server.cli", "console.cli")
+COMMAND_MODULES = ("terrains.cli", "models.cli.expert", "models.cli.mission", "models.cli.collect", "models.cli.train", "models.cli.evaluate", "server.cli", "console.cli")
 """The modules that register sub-commands, lowest layer first."""
 
 
