@@ -16,13 +16,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pyproj import CRS, Transformer
-from pyproj.exceptions import CRSError
 
 from .errors import NoeError
+
+if TYPE_CHECKING:  # pyproj is imported where it is used: `import terrains` stays fast
+    from pyproj import CRS, Transformer
 
 WGS84 = "EPSG:4326"
 """The CRS of every longitude and latitude noe takes or gives."""
@@ -38,6 +39,9 @@ class GeoError(NoeError):
 def parse_crs(text: str) -> CRS:
     """A CRS from ``EPSG:N``, WKT or a PROJ string, its horizontal part if compound; refuses what pyproj
     does not know and geographic (degree) CRSs, which cannot hold a metric grid."""
+    from pyproj import CRS
+    from pyproj.exceptions import CRSError
+
     try:
         crs = CRS.from_user_input(text)
     except CRSError as exc:
@@ -52,6 +56,9 @@ def parse_crs(text: str) -> CRS:
 
 def vertical_datum_of(crs_text: str) -> str | None:
     """The vertical datum a compound CRS names, if any."""
+    from pyproj import CRS
+    from pyproj.exceptions import CRSError
+
     try:
         crs = CRS.from_user_input(crs_text)
     except CRSError:
@@ -64,6 +71,7 @@ def vertical_datum_of(crs_text: str) -> str | None:
 
 def utm_crs(west: float, south: float, east: float, north: float) -> CRS:
     """The WGS84 UTM zone of an area given in longitude and latitude (the zone of its centre)."""
+    from pyproj import CRS
     from pyproj.aoi import AreaOfInterest
     from pyproj.database import query_utm_crs_info
 
@@ -77,6 +85,8 @@ def utm_crs(west: float, south: float, east: float, north: float) -> CRS:
 @lru_cache(maxsize=64)
 def _transformer(wkt: str, inverse: bool) -> Transformer:
     """Map CRS -> WGS84 (or back); pyproj keeps one native transformer per thread inside it."""
+    from pyproj import Transformer
+
     src, dst = (WGS84, parse_crs(wkt)) if inverse else (parse_crs(wkt), WGS84)
     return Transformer.from_crs(src, dst, always_xy=True)
 
