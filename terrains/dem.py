@@ -225,22 +225,25 @@ def check_cells(ny: int, nx: int, what: str) -> None:
         raise TerrainError(f"{what} would make a {ny}x{nx} = {ny * nx:,}-cell grid, over the limit of {MAX_CELLS:,}")
 
 
-def _decimated_shape(window: Any) -> tuple[int, int] | None:
-    """A smaller read shape for a window over the cell limit (read averaged down), else None."""
+def _read(src: Raster, window: Any) -> tuple[np.ndarray, Any]:
+    """The window's heights and the transform of what was read: a window over the cell limit is read
+    averaged down to fit (a GeoTIFF's; an in-memory grid comes whole, and the map refuses it if too big)."""
+    from rasterio.transform import Affine
+    from rasterio.windows import transform as window_transform
+
     cells = int(window.height) * int(window.width)
-    if cells <= MAX_CELLS:
-        return None
-    factor = int(np.ceil(np.sqrt(cells / MAX_CELLS)))
-    return max(2, int(window.height) // factor), max(2, int(window.width) // factor)
+    shape = None
+    if cells > MAX_CELLS:
+        factor = int(np.ceil(np.sqrt(cells / MAX_CELLS)))
+        shape = max(2, int(window.height) // factor), max(2, int(window.width) // factor)
+    z = src.read(window, shape)
+    return z, window_transform(window, src.transform) @ Affine.scale(window.width / z.shape[1],
+                                                                       window.height / z.shape[0])
 
 
 def read_kept(src: Raster, window: Any, vertical_datum: str | None) -> ElevationMap:
     """The window on the source's own grid and CRS: pixel centres as nodes, the SW one at the origin."""
-    from rasterio.transform import Affine
-    from rasterio.windows import transform as window_transform
-
-    z = src.read(window, _decimated_shape(window))
-    t = window_transform(window, src.transform) @ Affine.scale(window.width / z.shape[1], window.height / z.shape[0])
+    z, t = _read(src, window)
     if abs(t.b) > 1e-12 or abs(t.d) > 1e-12:
         raise TerrainError(f"rotated rasters are not supported (transform {tuple(t)[:6]})")
     k = 1.0 if src.crs is None else float(parse_crs(src.crs).axis_info[0].unit_conversion_factor)
@@ -263,14 +266,12 @@ def read_kept(src: Raster, window: Any, vertical_datum: str | None) -> Elevation
 def read_projected(src: Raster, window: Any, target: str | None, resolution_m: float | None,
                    vertical_datum: str | None) -> ElevationMap:
     """The window warped onto a square grid in ``target`` (default: the UTM zone of its centre)."""
-    from rasterio.transform import Affine, from_origin
+    from rasterio.transform import from_origin
     from rasterio.warp import Resampling, reproject, transform_bounds
-    from rasterio.windows import transform as window_transform
 
     assert src.crs is not None
-    z = src.read(window, _decimated_shape(window))
+    z, t = _read(src, window)
     rows, cols = z.shape
-    t = window_transform(window, src.transform) @ Affine.scale(window.width / cols, window.height / rows)
     xs, ys = t @ (np.array([0.5, cols - 0.5]), np.array([0.5, rows - 0.5]))  # outer pixel centres
     centres = (min(xs), min(ys), max(xs), max(ys))
     lonlat = transform_bounds(src.crs, WGS84, *centres, densify_pts=21)
