@@ -31,6 +31,7 @@ import numpy as np
 
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
+from terrains.geo import path_geo, require_geo
 from terrains.layers import ElevationLayers
 from terrains.polyline import densify
 
@@ -53,7 +54,8 @@ LEG_KINDS = ("outside the map", "under the terrain", "outside the elevation laye
 
 
 class MissionError(NoeError):
-    """A mission that cannot be made: no geo-reference, a path outside the band, an unknown format."""
+    """A mission that cannot be made: a path outside the band, an unknown format (a terrain without
+    geo-reference is :class:`terrains.geo.GeoError`'s)."""
 
 
 @dataclass(frozen=True)
@@ -97,9 +99,7 @@ def build_mission(path: dict[str, Any], emap: ElevationMap, altitude: str = "ams
     """Reduce ``path`` (a ``path.json`` dict) to checked straight legs and place them on the Earth."""
     if altitude not in ALTITUDES:
         raise MissionError(f"unknown altitude reference {altitude!r}: use one of {', '.join(ALTITUDES)}")
-    if emap.geo is None:
-        raise MissionError("the terrain has no geo-reference (no CRS): a mission needs lon/lat; import the DEM "
-                           "with its CRS (noe terrain import)")
+    geo = require_geo(emap)
     config = ExpertConfig() if config is None else config
     radius = config.turn_radius_m if acceptance_radius_m is None else acceptance_radius_m
     if not (math.isfinite(radius) and radius > 0):
@@ -109,15 +109,16 @@ def build_mission(path: dict[str, Any], emap: ElevationMap, altitude: str = "ams
     _check(positions, emap, config, layers, "the path")
     waypoints = positions[reduce_to_legs(positions, layers)]
     _check(waypoints, emap, config, layers, "the mission's legs")
-    lon, lat = emap.geo.to_lonlat(waypoints[:, 0], waypoints[:, 1])
-    ground = np.asarray(emap.elevation(waypoints[:, 0], waypoints[:, 1]), dtype=np.float64)
+    placed, agl = path_geo(emap, waypoints)
+    lon, lat = placed[:, 0], placed[:, 1]
+    ground = waypoints[:, 2] - agl
     reference = {"amsl": 0.0, "relative": ground[0], "terrain": ground}[altitude]
     properties: dict[str, Any] = {k: path[k] for k in ("length_m", "mean_z_m", "min_clearance_m", "planning_time_s", "feasible")
                   if k in path}
     return Mission(str(path.get("planner", "unknown")), waypoints, np.column_stack([lon, lat]),
                    waypoints[:, 2] - reference, altitude,  # type: ignore[arg-type]
                    (float(lon[0]), float(lat[0]), float(ground[0])), float(radius), config.cruise_speed_mps,
-                   emap.geo.crs_label, emap.geo.vertical_datum, properties)
+                   geo.crs_label, geo.vertical_datum, properties)
 
 
 def _path_positions(path: Any) -> np.ndarray:

@@ -186,16 +186,29 @@ def map_xy(emap: Any, lon: float, lat: float) -> tuple[float, float]:
             raise GeoError(f"{name} must be a finite number of degrees, got {value!r}")
     if not (-180.0 <= lon <= 180.0 and -90.0 <= lat <= 90.0):
         raise GeoError(f"lat {lat}, lon {lon} is not a place on the Earth (lat within +-90, lon within +-180)")
-    geo: GeoReference | None = emap.geo
-    if geo is None:
-        raise GeoError("this terrain has no geo-reference (no CRS): give points as map x, y in metres, or import "
-                       "the DEM with its CRS")
+    geo = require_geo(emap)
     x, y = geo.from_lonlat(lon, lat)
     if not (np.isfinite(x) and np.isfinite(y)) or not emap.contains(float(x), float(y)):
         w, s, e, n = geo.bounds_lonlat(emap.size_m)
         raise GeoError(f"lat {lat:.6f}, lon {lon:.6f} is outside the map (lon {w:.5f}..{e:.5f}, "
                        f"lat {s:.5f}..{n:.5f})")
     return float(x), float(y)
+
+
+def require_geo(emap: Any) -> GeoReference:
+    """The map's geo-reference; a one-line error for a map in a local frame only."""
+    if emap.geo is None:
+        raise GeoError("this terrain has no geo-reference (no CRS): give points as map x, y in metres, or import "
+                       "the DEM with its CRS (noe terrain import)")
+    return emap.geo
+
+
+def path_geo(emap: Any, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) [lon, lat, altitude above the datum] and (N,) height above the terrain of map positions (N, 3)."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    lon, lat = require_geo(emap).to_lonlat(p[:, 0], p[:, 1])
+    agl = p[:, 2] - np.asarray(emap.elevation(p[:, 0], p[:, 1]), dtype=np.float64)
+    return np.column_stack([lon, lat, p[:, 2]]), agl
 
 
 def _short(text: str) -> str:

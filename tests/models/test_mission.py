@@ -15,7 +15,7 @@ from pyproj import Geod
 import noe
 from models.config import ExpertConfig
 from models.mission import FORMATS, MissionError, build_mission, export_mission, reduce_to_legs
-from terrains import ElevationLayers, ElevationMap, GeoReference, save_terrain
+from terrains import ElevationLayers, ElevationMap, GeoReference, NoeError, save_terrain
 from terrains.polyline import densify
 
 GEOD = Geod(ellps="WGS84")
@@ -148,7 +148,7 @@ def test_a_real_expert_path_becomes_a_mission(placed: ElevationMap) -> None:
 def test_bad_requests_are_one_line(placed: ElevationMap, small_terrain: ElevationMap, change: dict, match: str) -> None:
     args = {"path": weaving_path(placed), "emap": placed, "fmt": "qgc", "altitude": "amsl", "radius": None} | change
     emap = small_terrain if args["emap"] == "local" else args["emap"]
-    with pytest.raises(MissionError, match=match) as info:
+    with pytest.raises(NoeError, match=match) as info:
         export_mission(args["path"], emap, args["fmt"], args["altitude"], acceptance_radius_m=args["radius"])
     assert "\n" not in str(info.value)
 

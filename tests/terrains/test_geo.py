@@ -12,6 +12,7 @@ from pyproj import Geod
 from rasterio.transform import from_origin, xy
 
 from terrains import ElevationMap, GeoError, GeoReference, NoeError, import_dem, map_xy
+from terrains.geo import path_geo
 
 JACKSBORO = Path(matplotlib.get_data_path()) / "sample_data" / "jacksboro_fault_dem.npz"
 GEOD = Geod(ellps="WGS84")
@@ -99,6 +100,16 @@ def test_map_xy_and_its_errors(jacksboro: ElevationMap) -> None:
         map_xy(jacksboro, float("nan"), 36.6)
     with pytest.raises(GeoError, match="no geo-reference"):
         map_xy(ElevationMap(np.zeros((3, 3)), 1.0), -84.25, 36.6)
+
+
+def test_path_geo_places_each_waypoint(jacksboro: ElevationMap) -> None:
+    positions = np.array([[1000.0, 2000.0, 900.0], [15000.0, 16000.0, 700.0]])
+    placed, agl = path_geo(jacksboro, positions)
+    lon, lat = jacksboro.geo.to_lonlat(positions[:, 0], positions[:, 1])
+    np.testing.assert_array_equal(placed, np.column_stack([lon, lat, positions[:, 2]]))
+    np.testing.assert_allclose(agl, positions[:, 2] - jacksboro.elevation(positions[:, 0], positions[:, 1]))
+    with pytest.raises(GeoError, match="no geo-reference"):
+        path_geo(ElevationMap(np.zeros((3, 3)), 1.0), positions)
 
 
 @pytest.mark.parametrize(
