@@ -195,6 +195,25 @@ def map_xy(emap: Any, lon: float, lat: float) -> tuple[float, float]:
     return float(x), float(y)
 
 
+def point_xyz(emap: Any, name: str, point: Any) -> tuple[float, float, float | None]:
+    """Map x, y and absolute z (None: not given) of a request's point, given as map ``x, y[, z]`` or as
+    WGS84 ``lat, lon[, alt_m]`` (any object with those attributes, missing ones read as None)."""
+    x, y, z = (getattr(point, k, None) for k in ("x", "y", "z"))
+    lat, lon, alt = (getattr(point, k, None) for k in ("lat", "lon", "alt_m"))
+    metric, geographic = (x is not None or y is not None), (lat is not None or lon is not None)
+    if metric == geographic:
+        raise GeoError(f"{name} needs either x and y (map metres) or lat and lon (degrees), "
+                       f"{'not both' if metric else 'got neither'}")
+    if metric:
+        if x is None or y is None or alt is not None:
+            raise GeoError(f"{name} in map metres is x, y and optionally z (alt_m goes with lat, lon)")
+        return float(x), float(y), z
+    if lat is None or lon is None or z is not None:
+        raise GeoError(f"{name} in degrees is lat, lon and optionally alt_m (z goes with x, y)")
+    gx, gy = map_xy(emap, lon, lat)
+    return gx, gy, alt
+
+
 def require_geo(emap: Any) -> GeoReference:
     """The map's geo-reference; a one-line error for a map in a local frame only."""
     if emap.geo is None:

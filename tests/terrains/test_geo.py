@@ -12,7 +12,7 @@ from pyproj import Geod
 from rasterio.transform import from_origin, xy
 
 from terrains import ElevationMap, GeoError, GeoReference, NoeError, import_dem, map_xy
-from terrains.geo import path_geo
+from terrains.geo import path_geo, point_xyz
 
 JACKSBORO = Path(matplotlib.get_data_path()) / "sample_data" / "jacksboro_fault_dem.npz"
 GEOD = Geod(ellps="WGS84")
@@ -100,6 +100,23 @@ def test_map_xy_and_its_errors(jacksboro: ElevationMap) -> None:
         map_xy(jacksboro, float("nan"), 36.6)
     with pytest.raises(GeoError, match="no geo-reference"):
         map_xy(ElevationMap(np.zeros((3, 3)), 1.0), -84.25, 36.6)
+
+
+def test_point_xyz_takes_map_metres_or_degrees(jacksboro: ElevationMap) -> None:
+    from types import SimpleNamespace as P
+
+    assert point_xyz(jacksboro, "start", P(x=10.0, y=20.0)) == (10.0, 20.0, None)
+    assert point_xyz(jacksboro, "start", P(x=10.0, y=20.0, z=900.0)) == (10.0, 20.0, 900.0)
+    x, y, z = point_xyz(jacksboro, "goal", P(lat=36.6, lon=-84.25, alt_m=800.0))
+    assert (x, y) == map_xy(jacksboro, -84.25, 36.6) and z == 800.0
+    bad = {"not both": P(x=1.0, y=2.0, lat=36.6, lon=-84.25), "got neither": P(z=3.0),
+           "alt_m goes with": P(x=1.0, y=2.0, alt_m=3.0), "z goes with": P(lat=36.6, lon=-84.25, z=3.0),
+           "lat, lon and optionally": P(lat=36.6), "outside the map": P(lat=36.6, lon=-90.0)}
+    for match, point in bad.items():
+        with pytest.raises(GeoError, match=match):
+            point_xyz(jacksboro, "start", point)
+    with pytest.raises(GeoError, match="no geo-reference"):
+        point_xyz(ElevationMap(np.zeros((3, 3)), 1.0), "start", P(lat=36.6, lon=-84.25))
 
 
 def test_path_geo_places_each_waypoint(jacksboro: ElevationMap) -> None:
