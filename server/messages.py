@@ -69,6 +69,10 @@ MAX_POSE_NOISE_M = 100.0
 """Largest pose noise accepted."""
 Coordinate = Annotated[float, Meta(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
 """Any x, y, z, height or distance in metres; what the terrain allows is checked by the service."""
+Latitude = Annotated[float, Meta(ge=-90.0, le=90.0)]
+"""WGS84 latitude in degrees; on the map or not is checked by the service."""
+Longitude = Annotated[float, Meta(ge=-180.0, le=180.0)]
+"""WGS84 longitude in degrees."""
 Timeout = Annotated[float, Meta(gt=0.0, le=MAX_TIMEOUT_S)]
 """A request's budget in seconds."""
 
@@ -91,41 +95,57 @@ GUARD_NAMES: tuple[GuardName, ...] = typing.get_args(GuardName)
 
 
 class StartPose(Request, frozen=True):
-    """Where a plan starts."""
+    """Where a plan starts: map ``x, y[, z]``, or on a geo-referenced terrain ``lat, lon[, alt_m]``."""
 
-    x: Coordinate
-    """East, metres from the map's south-west corner."""
-    y: Coordinate
+    x: Coordinate | None = None
+    """East, metres from the map's south-west corner (with ``y``; or give ``lat, lon``)."""
+    y: Coordinate | None = None
     """North, metres from the map's south-west corner."""
     z: Coordinate | None = None
     """Absolute altitude; ``None`` puts it at the middle of the two elevation layers."""
     yaw: Annotated[float, Meta(ge=-2 * math.pi, le=2 * math.pi)] | None = None
     """Expert only: heading from +x, counter-clockwise; ``None`` faces the goal. Policies always face
     the goal at the start (the paper's protocol, and how they were trained)."""
+    lat: Latitude | None = None
+    """WGS84 latitude instead of ``x, y`` (with ``lon``); the terrain must be geo-referenced."""
+    lon: Longitude | None = None
+    """WGS84 longitude."""
+    alt_m: Coordinate | None = None
+    """With ``lat, lon``: altitude above the terrain file's vertical datum (``z`` of the map)."""
 
 
 class GoalPoint(Request, frozen=True):
-    """Where a plan ends."""
+    """Where a plan ends: map ``x, y[, z]``, or ``lat, lon[, alt_m]``."""
 
-    x: Coordinate
-    """East, metres."""
-    y: Coordinate
+    x: Coordinate | None = None
+    """East, metres (with ``y``; or give ``lat, lon``)."""
+    y: Coordinate | None = None
     """North, metres."""
     z: Coordinate | None = None
     """Absolute altitude; ``None`` puts it at the middle of the two elevation layers."""
+    lat: Latitude | None = None
+    """WGS84 latitude instead of ``x, y`` (with ``lon``)."""
+    lon: Longitude | None = None
+    """WGS84 longitude."""
+    alt_m: Coordinate | None = None
+    """With ``lat, lon``: altitude above the vertical datum."""
 
 
 class ObserverSpec(Request, frozen=True):
     """Someone on the ground the flight hides from (``terrains.observers``; at most 16 a request)."""
 
-    x: Coordinate
-    """East, metres; must be on the map."""
-    y: Coordinate
+    x: Coordinate | None = None
+    """East, metres; must be on the map (with ``y``; or give ``lat, lon``)."""
+    y: Coordinate | None = None
     """North, metres; must be on the map."""
     height_m: Coordinate = 2.0
     """Eye height above the terrain, at least 0 (``terrains.observers`` says why not, below)."""
     range_m: Coordinate | None = None
     """Farthest horizontal distance seen, positive; ``None``: no limit."""
+    lat: Latitude | None = None
+    """WGS84 latitude instead of ``x, y`` (with ``lon``); the terrain must be geo-referenced."""
+    lon: Longitude | None = None
+    """WGS84 longitude."""
 
 
 class PlanRequest(Request, frozen=True):
@@ -340,6 +360,11 @@ class PlanReply(Message, frozen=True):
     """Policies: what the guard and the flyable-path step changed."""
     raw_waypoints: list[list[float]] | None = None
     """Policies: (K, 3) the policy's own waypoints for the stretches flown, before the guard."""
+    waypoints_geo: list[list[float]] | None = None
+    """(T, 3) [lon, lat, altitude above the vertical datum] of each waypoint, WGS84 degrees; only on a
+    geo-referenced terrain."""
+    agl_m: list[float] | None = None
+    """(T,) height of each waypoint above the terrain under it; only on a geo-referenced terrain."""
     api_version: str = API_VERSION
     """The wire interface's version (:data:`API_VERSION`) that the server speaks."""
 
@@ -369,6 +394,10 @@ class Health(Message, frozen=True):
     """This server among those sharing the prefix; ``<prefix>/server/<server_id>/plan`` reaches it alone."""
     api_version: str = API_VERSION
     """The wire interface's version (:data:`API_VERSION`) that the server speaks."""
+    crs: str | None = None
+    """The terrain's CRS (``EPSG:N``); ``None`` for a terrain in a local frame only."""
+    bounds_lonlat: list[float] | None = None
+    """(4,) west, south, east, north of the terrain in WGS84 degrees; ``None`` without a CRS."""
 
 
 class FlightStarted(Message, frozen=True):
@@ -454,17 +483,36 @@ class TerrainReply(Message, frozen=True):
     """(K, 4) rectangles of the unseen region (the rest of the map), where policies are evaluated."""
     api_version: str = API_VERSION
     """The wire interface's version (:data:`API_VERSION`) that the server speaks."""
+    crs: str | None = None
+    """The terrain's CRS (``EPSG:N``); ``None`` for a terrain in a local frame only."""
+    bounds_lonlat: list[float] | None = None
+    """(4,) west, south, east, north in WGS84 degrees; ``None`` without a CRS."""
+    crs_wkt: str | None = None
+    """The CRS as WKT, for a client that maps x, y to lon/lat itself (``terrains.geo.GeoReference``)."""
+    origin: list[float] | None = None
+    """(2,) the south-west node's coordinates in the CRS: world = origin + (x, y) in the CRS's units."""
+    vertical_datum: str | None = None
+    """What altitudes are above (``"unknown"`` when the source did not say); ``None`` without a CRS."""
 
     @classmethod
     def of(cls, emap: ElevationMap, terrain_id: str, train_rects: Any, unseen_rects: Any) -> TerrainReply:
         raw = np.ascontiguousarray(emap.elevations, dtype="<f4").tobytes()
+        geo = emap.geo
+        place: dict[str, Any] = {} if geo is None else {
+            "crs": geo.crs_label, "bounds_lonlat": list(geo.bounds_lonlat(emap.size_m)), "crs_wkt": geo.crs_wkt,
+            "origin": list(geo.origin), "vertical_datum": geo.vertical_datum}
         return cls(terrain_id, emap.resolution_m, list(emap.shape), base64.b64encode(zlib.compress(raw, 6)).decode(),
-                   [list(map(float, r)) for r in train_rects], [list(map(float, r)) for r in unseen_rects])
+                   [list(map(float, r)) for r in train_rects], [list(map(float, r)) for r in unseen_rects], **place)
 
     def elevation_map(self) -> ElevationMap:
         raw = zlib.decompress(base64.b64decode(self.elevations_zlib_b64))
         grid = np.frombuffer(raw, dtype="<f4").reshape(self.shape)
-        return ElevationMap(grid.astype(np.float32), self.resolution_m)
+        geo = None
+        if self.crs_wkt is not None and self.origin is not None:
+            from terrains.geo import GeoReference
+
+            geo = GeoReference(self.crs_wkt, (self.origin[0], self.origin[1]), self.vertical_datum or "unknown")
+        return ElevationMap(grid.astype(np.float32), self.resolution_m, geo)
 
 
 REPLIES: tuple[type[Message], ...] = (PlanReply, Health, TerrainReply, FlightStarted, ErrorReply)

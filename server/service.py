@@ -51,6 +51,7 @@ from models.policy.inference import BACKENDS, PolicyBackend, PolicyPlanner
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
 from terrains import ElevationLayers, ElevationMap, Observer, TerrainSplit, check_observers, terrain_id
 from terrains.errors import NoeError
+from terrains.geo import path_geo, point_xyz
 from terrains.render_pool import Renderer, RenderError, RenderTimeout, default_workers, make_renderer
 
 from .images import encode_depth_png, encode_png
@@ -270,9 +271,12 @@ class PlanningService:
             noe_version = version("noe")
         except PackageNotFoundError:
             noe_version = "unknown"
+        geo = self.emap.geo
+        place: dict[str, Any] = {} if geo is None else {"crs": geo.crs_label,
+                                                        "bounds_lonlat": list(geo.bounds_lonlat(self.emap.size_m))}
         return Health(noe_version, self.planners, dict(self.missing), self.terrain_id, list(self.emap.size_m),
                       self.prefix, self.flights_active, round(time.monotonic() - self._started, 3), self.preset,
-                      self.server_id)
+                      self.server_id, **place)
 
     def terrain(self) -> TerrainReply:
         split = TerrainSplit.of(self.emap)
@@ -361,7 +365,9 @@ class PlanningService:
     def _observers(self, specs: list[Any] | None) -> tuple[Observer, ...]:
         """The request's observers, each on the map with a valid height and range, not too many."""
         try:
-            return check_observers(self.emap, [Observer(o.x, o.y, o.height_m, o.range_m) for o in specs or ()])
+            places = [point_xyz(self.emap, f"observers[{i}]", o) for i, o in enumerate(specs or ())]
+            return check_observers(self.emap, [Observer(x, y, o.height_m, o.range_m)
+                                               for (x, y, _), o in zip(places, specs or (), strict=True)])
         except NoeError as exc:
             raise RequestError(f"observers: {exc}") from None
 
@@ -392,7 +398,12 @@ class PlanningService:
         return float(z)
 
     def _point(self, name: str, point: StartPose | GoalPoint) -> np.ndarray:
-        return np.array([point.x, point.y, self.altitude(name, point.x, point.y, point.z)])
+        """Map x, y, z of a point given as ``x, y[, z]`` or, on a geo-referenced terrain, ``lat, lon[, alt_m]``."""
+        try:
+            x, y, z = point_xyz(self.emap, name, point)
+        except NoeError as exc:
+            raise RequestError(str(exc)) from None
+        return np.array([x, y, self.altitude(name, x, y, z)])
 
     # -- planners ---------------------------------------------------------------------------
 
@@ -530,6 +541,10 @@ class PlanningService:
                 reason = reason or f"the path goes {check.unsafe_reason()}"
         elif feasible is False and not reason:
             reason = "no path"
+        if self.emap.geo is not None and len(path.positions):
+            placed, agl = path_geo(self.emap, path.positions)
+            lonlat_alt = np.column_stack([np.round(placed[:, :2], 9), np.round(placed[:, 2], 6)])
+            extra.update(waypoints_geo=lonlat_alt.tolist(), agl_m=np.round(agl, 6).tolist())
         return PlanReply(
             request_id=request_id, planner=cast(Planner, path.planner), feasible=feasible, waypoints=doc["waypoints"],
             length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],

@@ -63,7 +63,7 @@ def test_the_docs_show_every_request_and_reply() -> None:
 
 @pytest.mark.parametrize("change", [
     {"planner": "rrt"}, {"seed": -1}, {"seed": 1.5}, {"timeout_s": 0}, {"timeout_s": 601}, {"speed": 2},
-    {"start": {"x": 1e11, "y": 2}}, {"start": {"x": 1}}, {"observers": [{"x": 1, "y": 2}] * 17},
+    {"start": {"x": 1e11, "y": 2}}, {"start": {"lat": 95, "lon": 2}}, {"observers": [{"x": 1, "y": 2}] * 17},
     {"request_id": "a/b"}, {"request_id": "x" * 65}, {"guard": "maps"}, {"mode": None, "include_images": "yes"},
 ])
 def test_the_schema_refuses_what_the_decoder_refuses(change: dict) -> None:

@@ -170,7 +170,7 @@ def test_a_request_naming_observers_gets_the_exposure_of_its_path(client: NoeCli
     (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, "observers": ['
      + b",".join([b'{"x": 5, "y": 5}'] * 17) + b"]}", "observers must have at most 16 items, got 17"),
     (b'{"planner": "ours", "start": {"x": 10, "y": 10}, "goal": {"x": 30, "y": 40}, '
-     b'"observers": [{"x": 5}]}', "missing field 'observers[0].y'"),
+     b'"observers": [{"x": 5}]}', "observers: observers[0] in map metres is x, y"),
 ])
 def test_bad_requests_get_error_replies(zenoh_server, request_json: bytes | None, expected: str) -> None:
     """Raw zenoh, as a client in another language would send it; the server answers and lives on."""
