@@ -44,6 +44,9 @@ FORMATS: tuple[str, ...] = get_args(MissionFormat)
 ALTITUDES: tuple[str, ...] = get_args(AltitudeReference)
 SUFFIXES = {"qgc": ".plan", "wpl": ".waypoints", "geojson": ".geojson", "kml": ".kml"}
 """The file name ending each format is known by."""
+MEDIA_TYPES = {"qgc": "application/json", "wpl": "text/plain; charset=utf-8", "geojson": "application/geo+json",
+               "kml": "application/vnd.google-earth.kml+xml"}
+"""What a server calls each format's text."""
 MAV_FRAME = {"amsl": 0, "relative": 3, "terrain": 10}
 """MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT."""
 QGC_ALTITUDE_MODE = {"amsl": 2, "relative": 1, "terrain": 4}
@@ -114,7 +117,7 @@ def build_mission(path: dict[str, Any], emap: ElevationMap, altitude: str = "ams
     ground = waypoints[:, 2] - agl
     reference = {"amsl": 0.0, "relative": ground[0], "terrain": ground}[altitude]
     properties: dict[str, Any] = {k: path[k] for k in ("length_m", "mean_z_m", "min_clearance_m", "planning_time_s", "feasible")
-                  if k in path}
+                                  if path.get(k) is not None}
     return Mission(str(path.get("planner", "unknown")), waypoints, np.column_stack([lon, lat]),
                    waypoints[:, 2] - reference, altitude,  # type: ignore[arg-type]
                    (float(lon[0]), float(lat[0]), float(ground[0])), float(radius), config.cruise_speed_mps,

@@ -31,6 +31,7 @@ from .messages import (
     Health,
     Message,
     MessageError,
+    MissionRequest,
     PlanProgress,
     PlanReply,
     PlanRequest,
@@ -91,6 +92,11 @@ class NoeClient:
     def schema(self, timeout_s: float = 5.0) -> dict[str, Any]:
         """The server's JSON Schema of every message (what ``noe schema`` prints)."""
         return json.loads(self._get("schema", None, timeout_s))
+
+    def mission(self, request: MissionRequest, timeout_s: float = 30.0) -> str:
+        """A path as a mission file's text (``noe/mission``); a path that would leave the band is a
+        :class:`ServerError` saying where."""
+        return self._get("mission", request.to_json(), timeout_s).decode()
 
     def fly(self, request: FlightRequest, timeout_s: float = 10.0) -> str:
         """Start a simulated flight; returns its vehicle id. Subscribe before calling to see every pose."""

@@ -5,7 +5,8 @@
                                              "goal": {"x": 560, "y": 540}}'
     curl -s localhost:8765/metrics                      # JSON; ?format=prometheus for Prometheus text
 
-Routes: ``POST /plan`` (same JSON as ``noe/plan``), ``GET /healthz``, ``GET /metrics``,
+Routes: ``POST /plan`` (same JSON as ``noe/plan``), ``POST /mission`` (the file's text, with its
+media type), ``GET /healthz``, ``GET /metrics``,
 ``GET /terrain``, ``GET /schema`` (the JSON Schema of every message). Errors are an :class:`ErrorReply` with a status code: 400 bad request,
 404/405 wrong route or method, 413 oversized body, 503 planner not loaded, 504 timeout, 500 bug
 (:mod:`server.failures` decides, and logs a bug once, in one line). Each request gets its own
@@ -41,7 +42,7 @@ from urllib.parse import parse_qs, urlsplit
 from .access import HttpAccess
 from .failures import failure_reply, new_request_id
 from .http_limits import ConnectionGuard, HttpLimits, Phase, refuse_busy
-from .messages import MAX_REQUEST_BYTES, ErrorReply, Message, schema_json
+from .messages import MAX_MISSION_BYTES, MAX_REQUEST_BYTES, ErrorReply, Message, schema_json
 from .service import PlanningService
 
 log = logging.getLogger(__name__)
@@ -215,45 +216,52 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(404, f"no route {url.path[:100]}: use POST /plan, GET /healthz, /metrics, /terrain, /schema")
 
     def do_POST(self) -> None:  # noqa: N802 (http.server's name)
-        if urlsplit(self.path).path != "/plan":
+        route = urlsplit(self.path).path
+        posts: dict[str, tuple[int, Callable[[bytes, str], Message | bytes | tuple[bytes, str]]]] = {
+            "/plan": (MAX_REQUEST_BYTES, self.service.plan_payload),
+            "/mission": (MAX_MISSION_BYTES, lambda body, _request_id: self.service.mission_payload(body)),
+        }
+        if route not in posts:
             self.close_connection = True  # its body is not read
-            self._error(404, f"no route POST {self.path[:100]}: use POST /plan")
+            self._error(404, f"no route POST {self.path[:100]}: use POST /plan or POST /mission")
             return
+        limit, handler = posts[route]
         try:
             length = int(self.headers.get("Content-Length", "0"))
         except ValueError:
             self.close_connection = True  # where the body ends is unknown: never read it as a request
             self._error(400, "Content-Length must be an integer")
             return
-        if length > MAX_REQUEST_BYTES:
+        if length > limit:
             self.close_connection = True  # do not read a body we refuse
-            self._error(413, f"payload of {length} bytes exceeds the limit of {MAX_REQUEST_BYTES} bytes")
+            self._error(413, f"payload of {length} bytes exceeds the limit of {limit} bytes")
             return
         try:
             body = self.rfile.read(length) if length > 0 else b""
         except OSError as exc:  # timed out or reset: nobody to answer
             self.close_connection = True
-            log.debug("POST /plan: body not received: %s", exc)
+            log.debug("POST %s: body not received: %s", route, exc)
             return
         if len(body) < length:
             self.close_connection = True
-            log.debug("POST /plan: the client closed after %d of %d bytes", len(body), length)
+            log.debug("POST %s: the client closed after %d of %d bytes", route, len(body), length)
             return
-        self._answer("POST /plan", lambda request_id: self.service.plan_payload(body, request_id))
+        self._answer(f"POST {route}", lambda request_id: handler(body, request_id))
 
-    def _answer(self, what: str, handler: Callable[[str], Message | bytes]) -> None:
-        """Reply with ``handler(request_id)`` (a message, or its encoded JSON), or with the error
-        :mod:`server.failures` makes of what it raised."""
+    def _answer(self, what: str, handler: Callable[[str], Message | bytes | tuple[bytes, str]]) -> None:
+        """Reply with ``handler(request_id)`` (a message, its encoded JSON, or a file's bytes and media
+        type), or with the error :mod:`server.failures` makes of what it raised."""
         self._phase("working")
         request_id = new_request_id()
         try:
             reply = handler(request_id)
-            body = reply if isinstance(reply, bytes) else reply.to_json()
+            body, content_type = reply if isinstance(reply, tuple) else (
+                reply if isinstance(reply, bytes) else reply.to_json(), "application/json")
         except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
             status, error = failure_reply(exc, request_id, what)
             self._send(status, error.to_json())
         else:
-            self._send(200, body)
+            self._send(200, body, content_type)
 
     def _metrics(self, form: str) -> None:
         import json

@@ -31,6 +31,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from msgspec import Meta
 
+from models.mission import AltitudeReference, MissionFormat
 from terrains.elevation_map import ElevationMap
 from terrains.observers import MAX_OBSERVERS
 
@@ -47,6 +48,11 @@ number when something a client relies on changes: a field removed, renamed or re
 a meaning changed, a bound tightened so that a request valid before is refused."""
 MAX_REQUEST_BYTES = 64 * 1024
 """Largest request payload accepted; a plan request is a few hundred bytes."""
+MAX_MISSION_BYTES = 16 * 1024 * 1024
+"""Largest mission request: it carries a whole path (an expert's 0.15 m samples: about 150 bytes each
+with a plan reply's other fields)."""
+MAX_PATH_POINTS = 100_000
+"""Most waypoints a mission request's path may hold (15 km of an expert's samples)."""
 MAX_COORDINATE_M = 1e10
 """Largest magnitude of a coordinate: beyond any map (the service says "outside the map" for what
 lies between), and far enough from float32's range that arithmetic on it stays finite."""
@@ -217,7 +223,36 @@ class FlightRequest(Request, frozen=True):
     """Standard deviation, per axis, of the error in the position the planners see."""
 
 
-REQUESTS: tuple[type[Message], ...] = (PlanRequest, FlightRequest)
+class MissionPath(Request, frozen=True, forbid_unknown_fields=False):
+    """The path of a mission request: a :class:`PlanReply` or a ``path.json`` as it is (fields other
+    than these are ignored)."""
+
+    waypoints: Annotated[list[Annotated[list[Coordinate], Meta(min_length=3, max_length=3)]],
+                         Meta(max_length=MAX_PATH_POINTS)]
+    """(T, 3) map positions, metres."""
+    planner: Annotated[str, Meta(max_length=64)] = "unknown"
+    """Who planned it (carried into the file)."""
+    length_m: Coordinate | None = None
+    """The path's length, carried into GeoJSON and KML."""
+    mean_z_m: Coordinate | None = None
+    """Its mean altitude, carried into GeoJSON and KML."""
+    min_clearance_m: Coordinate | None = None
+    """Its smallest height above the terrain, carried into GeoJSON and KML."""
+
+
+class MissionRequest(Request, frozen=True):
+    """``noe/mission`` and ``POST /mission``: a path as a mission file (``models.mission``); the reply is
+    the file's text (HTTP: with its media type), or an error that says where the legs leave the band."""
+
+    path: MissionPath
+    """The path, as a plan reply or ``path.json`` gives it."""
+    format: MissionFormat
+    """``qgc`` (QGroundControl .plan), ``wpl`` (MAVLink QGC WPL 110), ``geojson`` or ``kml``."""
+    altitude: AltitudeReference = "amsl"
+    """Altitudes above the vertical datum (``amsl``), home (``relative``) or the terrain (``terrain``)."""
+
+
+REQUESTS: tuple[type[Message], ...] = (PlanRequest, FlightRequest, MissionRequest)
 """The messages clients send; every number, string and list in them carries a bound."""
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from models.config import PRESETS, ExpertConfig
 from models.expert.verification import PathVerification, verify_path
 from models.flight import PlanAt, Repairs, Rollout, RolloutConfig, RolloutResult, RolloutStep
+from models.mission import MEDIA_TYPES, export_mission
 from models.path import PlannedPath, Waypoint
 from models.policy.inference import BACKENDS, PolicyBackend, PolicyPlanner
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
@@ -56,6 +57,7 @@ from terrains.render_pool import Renderer, RenderError, RenderTimeout, default_w
 
 from .images import encode_depth_png, encode_png
 from .messages import (
+    MAX_MISSION_BYTES,
     MAX_REQUEST_BYTES,
     PLANNERS,
     ExposureReply,
@@ -63,6 +65,7 @@ from .messages import (
     GuardName,
     Health,
     MessageError,
+    MissionRequest,
     Mode,
     PayloadTooLarge,
     PlanImages,
@@ -292,6 +295,19 @@ class PlanningService:
             self.metrics.record("invalid", False, time.perf_counter() - t0)
             raise RequestError.of(exc) from None
         return self.plan(request, request_id, on_progress)
+
+    def mission_payload(self, payload: bytes | None) -> tuple[bytes, str]:
+        """A JSON mission request answered with the file's text and its media type (``models.mission``);
+        a path that would leave the band, or a terrain without geo-reference, is a :class:`RequestError`."""
+        try:
+            request = MissionRequest.from_json(payload, max_bytes=MAX_MISSION_BYTES)
+            path = request.path.to_dict()
+            text = export_mission(path, self.emap, request.format, request.altitude, self.expert_config)
+        except MessageError as exc:
+            raise RequestError.of(exc) from None
+        except NoeError as exc:
+            raise RequestError(str(exc)) from None
+        return text.encode(), MEDIA_TYPES[request.format]
 
     def plan(self, request: PlanRequest, request_id: str | None = None,
              on_progress: Progress | None = None) -> PlanReply:

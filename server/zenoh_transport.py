@@ -6,6 +6,7 @@ Key expressions under the prefix (default ``noe``), JSON payloads from :mod:`ser
 - ``noe/health``  queryable: -> :class:`Health`
 - ``noe/terrain`` queryable: -> :class:`TerrainReply`
 - ``noe/schema``  queryable: -> the JSON Schema of every message (:func:`server.messages.schema_json`)
+- ``noe/mission`` queryable: :class:`MissionRequest` -> the mission file's text (``models.mission``)
 - ``noe/fly``     queryable: :class:`FlightRequest` -> :class:`FlightStarted`
 - ``noe/vehicle/<id>/pose`` and ``noe/vehicle/<id>/plan``: publications of each flight
 - ``noe/plan/progress/<request_id>``: a :class:`PlanProgress` after each plan of a policy rollout
@@ -50,8 +51,9 @@ QUERY_WORKERS = 32
 REPLY_GRACE_S = 5.0
 """On close, how long queries in hand get to send their replies (503s, once the service is closed)."""
 
-Handler = Callable[[bytes | None, str], Message | bytes]
-"""Answers a query from its payload and request id (a message, or JSON already encoded)."""
+Handler = Callable[[bytes | None, str], Message | bytes | tuple[bytes, str]]
+"""Answers a query from its payload and request id (a message, JSON already encoded, or a file's
+bytes and media type)."""
 
 
 class ZenohServer:
@@ -77,6 +79,7 @@ class ZenohServer:
             "terrain": lambda _payload, _id: service.terrain(),
             "fly": self._fly,
             "schema": lambda _payload, _id: schema_json(),
+            "mission": lambda payload, _id: service.mission_payload(payload),
         }
         # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
@@ -111,6 +114,9 @@ class ZenohServer:
                     raise RequestError(refusal, 401)
                 payload = query.payload.to_bytes() if query.payload is not None else None
                 answer = handler(payload, request_id)
+                if isinstance(answer, tuple):  # a file's text and its media type
+                    answer, media = answer
+                    encoding = self._zenoh.Encoding(media)
                 reply = answer if isinstance(answer, bytes) else answer.to_json()
             except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
                 _status, error = failure_reply(exc, request_id, str(query.key_expr))

@@ -128,3 +128,51 @@ def test_a_terrain_without_geo_reference_refuses_lat_lon(service) -> None:
     with pytest.raises(RequestError, match="observers: .*no geo-reference"):
         service.resolve(observers)
     assert service.health().crs is None and service.terrain().crs is None
+
+
+def test_missions_over_zenoh_and_http(placed: ElevationMap, transports, tmp_path: Path) -> None:
+    from pymavlink import mavwp
+
+    from server.messages import MissionRequest
+
+    client, url = transports
+    plan = client.plan(PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 95.0), timeout_s=2.0, seed=1))
+    assert plan.feasible, plan.reason
+    body = {"path": plan.to_dict(), "format": "wpl", "altitude": "relative"}
+    by_zenoh = client.mission(MissionRequest.from_dict(body))
+    request = urllib.request.Request(f"{url}/mission", data=json.dumps(body).encode())
+    with urllib.request.urlopen(request, timeout=60) as response:
+        by_http, media = response.read().decode(), response.headers["Content-Type"]
+    assert by_http == by_zenoh and media.startswith("text/plain")
+    (tmp_path / "m.waypoints").write_text(by_http)
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(tmp_path / "m.waypoints")) >= 3 and loader.wp(1).frame == 3
+    wp = loader.wp(loader.count() - 1)
+    x, y = placed.geo.from_lonlat(wp.y, wp.x)
+    assert np.hypot(x - 100.0, y - 95.0) < 0.5  # the last waypoint is the goal
+    for fmt in ("qgc", "geojson", "kml"):
+        text = client.mission(MissionRequest.from_dict({**body, "format": fmt, "altitude": "amsl"}))
+        assert text.startswith("{" if fmt != "kml" else "<kml")
+
+
+@pytest.mark.parametrize(
+    ("change", "status", "match"),
+    [({"format": "gpx"}, 400, "format"), ({"path": {"waypoints": [[1, 2, 3]]}}, 400, "at least two"),
+     ({"path": {"waypoints": [[20, 20, 1], [90, 90, 1]]}}, 400, "cannot be flown in the band")],
+)
+def test_bad_missions_are_one_line(transports, change: dict, status: int, match: str) -> None:
+    _, url = transports
+    body = {"path": {"waypoints": [[20, 20, 40], [30, 30, 40]]}, "format": "qgc"} | change
+    request = urllib.request.Request(f"{url}/mission", data=json.dumps(body).encode())
+    with pytest.raises(urllib.error.HTTPError) as info:
+        urllib.request.urlopen(request, timeout=60)
+    error = json.loads(info.value.read())["error"]
+    assert info.value.code == status and match in error and "\n" not in error, error
+
+
+def test_a_mission_on_a_terrain_without_geo_reference_is_refused(service) -> None:
+    from server.service import RequestError
+
+    body = b'{"path": {"waypoints": [[20, 20, 40], [30, 30, 40]]}, "format": "qgc"}'
+    with pytest.raises(RequestError, match="no geo-reference"):
+        service.mission_payload(body)
