@@ -6,8 +6,8 @@
     console.close()
 
 It asks the server for its health (which planners are loaded) and its terrain grid at start-up,
-then draws the terrain, and adds the panels: start and goal, observers, plan and compare, what
-each policy saw, and fly. Nothing here imports ``models``: a planner missing from the server's health is
+then draws the terrain, and adds the panels: start and goal, observers, plan and compare, fly,
+what each policy saw, and missions to download. Nothing here imports ``models``: a planner missing from the server's health is
 simply not offered.
 """
 
@@ -23,6 +23,7 @@ from server.messages import PLANNERS, Health, Planner, PlanReply, TerrainReply
 from terrains.errors import NoeError
 
 from .flight_panel import FlightPanel, add_flight_panel
+from .mission_panel import MissionPanel, add_mission_panel
 from .observer_panel import ObserverPanel, add_observer_panel
 from .page_access import open_page
 from .picking import Picker, add_picker
@@ -56,6 +57,8 @@ class NoeConsole:
     """Fly and watch."""
     observers: ObserverPanel
     """Observers, their viewshed and what they see of each path."""
+    mission: MissionPanel
+    """Download a planner's path as a mission file."""
 
     @classmethod
     def connect(
@@ -118,8 +121,9 @@ class NoeConsole:
         flight = add_flight_panel(server, client, emap, picker.picks, planners, expert_time_s=expert_time_s,
                                   guard=panels[0].guard)
         policies.update(add_policy_views(server, [p for p in planners if p != "expert"]))
+        mission = add_mission_panel(server, client, panels[0], planners, emap.geo is not None)
         terrain = add_terrain_panel(server, emap, reply.train_rects, reply.unseen_rects)
-        return cls(server, client, health, terrain, picker, panels[0], policies, flight, observers[0])
+        return cls(server, client, health, terrain, picker, panels[0], policies, flight, observers[0], mission)
 
     @property
     def url(self) -> str:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
-from terrains import ElevationMap
+from terrains import ElevationMap, GeoReference
 
 from .raycast import intersect_heightfield
 
@@ -72,10 +72,13 @@ class Picker:
     """Moves the clicking browser's camera to frame start and goal."""
 
 
-def describe(picks: StartGoal) -> str:
-    """The readout text for the current pair."""
+def describe(picks: StartGoal, geo: GeoReference | None = None) -> str:
+    """The readout text for the current pair; with ``geo``, each end's latitude and longitude too."""
     def fmt(p: np.ndarray | None) -> str:
-        return "click the terrain" if p is None else f"({p[0]:.1f}, {p[1]:.1f}) m, ground {p[2]:.1f} m"
+        if p is None:
+            return "click the terrain"
+        place = "" if geo is None else f" · {lat_lon(geo, p[0], p[1])}"
+        return f"({p[0]:.1f}, {p[1]:.1f}) m{place}, ground {p[2]:.1f} m"
 
     with picks.lock:
         start, goal = picks.start, picks.goal
@@ -83,6 +86,12 @@ def describe(picks: StartGoal) -> str:
     if start is not None and goal is not None:
         text += f"  \nDistance {np.linalg.norm(goal[:2] - start[:2]):.1f} m"
     return text
+
+
+def lat_lon(geo: GeoReference, x: float, y: float) -> str:
+    """``36.581234 N, 84.284377 W`` of a map point: six decimals, about 0.1 m."""
+    lon, lat = (float(v) for v in geo.to_lonlat(x, y))
+    return f"{abs(lat):.6f} {'N' if lat >= 0 else 'S'}, {abs(lon):.6f} {'E' if lon >= 0 else 'W'}"
 
 
 def pair_camera(start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +114,7 @@ def add_picker(
     picks = StartGoal()
     radius = MARKER_SIZE * max(emap.size_m)
     with server.gui.add_folder("Start and goal"):
-        readout = server.gui.add_markdown(describe(picks))
+        readout = server.gui.add_markdown(describe(picks, emap.geo))
         reset_button = server.gui.add_button("Reset start and goal", icon=viser.Icon.X)
         zoom_button = server.gui.add_button("Zoom to start and goal", icon=viser.Icon.ZOOM_IN)
 
@@ -121,7 +130,7 @@ def add_picker(
         server.scene.add_icosphere(f"/picks/{end}", radius, color, position=tuple(point))
         if end == "start":
             server.scene.remove_by_name("/picks/goal")
-        readout.content = describe(picks)
+        readout.content = describe(picks, emap.geo)
         on_change()
 
     @reset_button.on_click
@@ -129,7 +138,7 @@ def add_picker(
         picks.reset()
         server.scene.remove_by_name("/picks/start")
         server.scene.remove_by_name("/picks/goal")
-        readout.content = describe(picks)
+        readout.content = describe(picks, emap.geo)
         on_reset()
 
     @zoom_button.on_click

@@ -22,6 +22,7 @@ from server.messages import TerrainReply
 from terrains import ElevationMap
 from terrains.elevation_map import MAX_CELLS
 from terrains.errors import NoeError
+from terrains.geo import UNKNOWN_DATUM, GeoReference
 from terrains.mesh import terrain_mesh
 
 MAX_BROWSER_FACES = 32_000
@@ -51,7 +52,49 @@ def received_terrain(reply: TerrainReply) -> ElevationMap:
         raise NoeError(f"the server's terrain is not readable: {exc}") from None
     if len(raw) != expected or not inflate.eof:
         raise NoeError(f"the server's terrain is not the {shape[0]} x {shape[1]} grid it declares")
-    return ElevationMap(np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32), reply.resolution_m)
+    geo = None
+    if reply.crs_wkt is not None and reply.origin is not None and len(reply.origin) == 2:
+        geo = GeoReference(reply.crs_wkt, (reply.origin[0], reply.origin[1]), reply.vertical_datum or UNKNOWN_DATUM)
+    return ElevationMap(np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32), reply.resolution_m, geo)
+
+
+def scale_length_m(span_m: float) -> float:
+    """A round length (1, 2 or 5 times a power of ten) of about a fifth of ``span_m``, for the scale bar."""
+    target = span_m / 5.0
+    power = 10.0 ** np.floor(np.log10(target))
+    return float(max(m * power for m in (1.0, 2.0, 5.0) if m * power <= target))
+
+
+def _length(metres: float) -> str:
+    return f"{metres / 1000:g} km" if metres >= 1000 else f"{metres:g} m"
+
+
+def place_markdown(emap: ElevationMap) -> str:
+    """The terrain's extent and, when geo-referenced, its CRS, bounds and vertical datum."""
+    sx, sy = emap.size_m
+    lines = [f"{sx:.0f} m x {sy:.0f} m at {emap.resolution_m:g} m, z {emap.z_min:.1f} to {emap.z_max:.1f} m"]
+    if emap.geo is not None:
+        w, s, e, n = emap.geo.bounds_lonlat(emap.size_m)
+        lines += [f"CRS {emap.geo.crs_label} ({emap.geo.crs.name}), heights above {emap.geo.vertical_datum}",
+                  f"lon {w:.5f} to {e:.5f}, lat {s:.5f} to {n:.5f}"]
+    else:
+        lines.append("No geo-reference: a local map (x east, y north of the south-west corner)")
+    lines.append(f"Scale bar (south-west corner): {_length(scale_length_m(max(sx, sy)))}")
+    return "  \n".join(lines)
+
+
+def add_scale_bar(server: viser.ViserServer, emap: ElevationMap) -> viser.LineSegmentsHandle:
+    """A white bar of :func:`scale_length_m` along x near the south-west corner, labelled, just above the ground."""
+    sx, sy = emap.size_m
+    length = scale_length_m(max(sx, sy))
+    x0, y0 = 0.04 * sx, 0.04 * sy
+    xs = np.linspace(x0, x0 + length, 64)
+    z = np.max(np.asarray(emap.elevation(xs, np.full_like(xs, y0)))) + 0.01 * max(sx, sy)
+    points = np.array([[[x0, y0, z], [x0 + length, y0, z]]], dtype=np.float32)
+    bar = server.scene.add_line_segments("/terrain/scale_bar", points, (255, 255, 255), thickness=4.0,
+                                         thickness_units="screen")
+    server.scene.add_label("/terrain/scale_bar/label", _length(length), position=(x0 + length / 2, y0, z))
+    return bar
 
 
 @dataclass
@@ -102,12 +145,9 @@ def add_terrain_panel(
             f"/terrain/{name}", lifted, faces[mask] if mask.any() else faces[:1], color=color,
             opacity=0.35, cast_shadow=False, receive_shadow=False, visible=False,
         )
+    add_scale_bar(server, emap)
     with server.gui.add_folder("Terrain"):
-        sx, sy = emap.size_m
-        server.gui.add_markdown(
-            f"{sx:.0f} m x {sy:.0f} m at {emap.resolution_m:g} m, z {emap.z_min:.1f} to {emap.z_max:.1f} m  \n"
-            "Blue: training quarter. Orange: unseen region (evaluation)."
-        )
+        server.gui.add_markdown(place_markdown(emap) + "  \nBlue: training quarter. Orange: unseen region (evaluation).")
         show_train = server.gui.add_checkbox("Show training quarter", initial_value=False)
         show_unseen = server.gui.add_checkbox("Show unseen region", initial_value=False)
     show_train.on_update(lambda _: setattr(overlays["train"], "visible", show_train.value))

@@ -31,7 +31,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from msgspec import Meta
 
-from models.mission import AltitudeReference, MissionFormat
+from models.mission import SUFFIXES, AltitudeReference, MissionFormat
 from terrains.elevation_map import ElevationMap
 from terrains.observers import MAX_OBSERVERS
 
@@ -221,6 +221,12 @@ class FlightRequest(Request, frozen=True):
     airspeed is refused (the vehicle could not make headway, nor keep a loiter)."""
     pose_noise_m: Annotated[float, Meta(ge=0.0, le=MAX_POSE_NOISE_M)] = 0.0
     """Standard deviation, per axis, of the error in the position the planners see."""
+
+
+MISSION_FORMATS: tuple[MissionFormat, ...] = typing.get_args(MissionFormat)
+ALTITUDE_REFERENCES: tuple[AltitudeReference, ...] = typing.get_args(AltitudeReference)
+MISSION_SUFFIXES: dict[str, str] = SUFFIXES
+"""The file name ending of each mission format (``.plan``, ``.waypoints``, ...), for clients that save one."""
 
 
 class MissionPath(Request, frozen=True, forbid_unknown_fields=False):
