@@ -87,7 +87,7 @@ def add_mission_panel(server: viser.ViserServer, client: NoeClient, planning: Pl
                 status.content = f"**No mission:** {exc}"
                 return
             if event.client is not None:
-                event.client.send_file_download(filename, content)
+                event.client.send_file_download(filename, content, save_immediately=True)
             status.content = f"Sent `{filename}` ({len(content):,} bytes)."
 
         threading.Thread(target=fetch, name="noe-mission", daemon=True).start()

@@ -33,7 +33,7 @@ from console.terrain_panel import overview_camera
 from models.config import PRESETS
 from models.policy.checkpoint import save_untrained_checkpoint
 from server.images import decode_images
-from terrains import ElevationMap, save_terrain, terrain_id
+from terrains import ElevationMap, GeoReference, save_terrain, terrain_id
 
 pytestmark = pytest.mark.browser
 
@@ -46,13 +46,14 @@ EXPERT_TIME_S = 1.5
 
 
 def ridge_terrain() -> ElevationMap:
-    """200 m at 2 m: two hills and a ridge, so paths have something to go around or over."""
+    """200 m at 2 m: two hills and a ridge, so paths have something to go around or over; placed in
+    UTM 33N (heights above EGM96), so the page shows lat/lon and offers missions."""
     x = np.arange(101) * 2.0
     X, Y = np.meshgrid(x, x)
     z = 0.03 * X + 28 * np.exp(-((X - 70) ** 2 + (Y - 120) ** 2) / (2 * 22**2))
     z += 20 * np.exp(-((X - 140) ** 2 + (Y - 60) ** 2) / (2 * 18**2))
     z += 12 * np.exp(-((X - 100) ** 2) / (2 * 8**2) - ((Y - 100) / 55) ** 4)
-    return ElevationMap(z.astype(np.float32), 2.0)
+    return ElevationMap(z.astype(np.float32), 2.0, GeoReference("EPSG:32633", (500_000.0, 4_980_000.0), "EGM96"))
 
 
 @pytest.fixture(scope="module")
@@ -434,3 +435,27 @@ def test_guard_choice_feasibility_raw_toggle_and_rollout_progress(page, console)
         panel.planner.value, panel.guard.value, panel.mode.value = panel.planner.options[0], "map", "rollout"
         panel.clear()
         console.picker.picks.reset()
+
+
+def test_the_page_places_the_picks_and_downloads_a_mission(page, console, tmp_path):
+    """Lat/lon in the pick readout and the CRS in the terrain panel; Download mission hands the browser
+    the server's QGroundControl file for the expert's path."""
+    import json
+
+    plan_pair(page, console)
+    text = page.locator("body").inner_text()
+    assert " N, " in console.picker.readout.content and "EPSG:32633" in text and "Scale bar" in text
+    choose(page, "Path of", "expert")
+    with page.expect_download(timeout=60_000) as download:
+        click_button(page, "Download mission")
+    path = tmp_path / download.value.suggested_filename
+    download.value.save_as(path)
+    assert path.name == "noe-expert-mission.plan"
+    plan = json.loads(path.read_text())
+    items = plan["mission"]["items"]
+    assert plan["fileType"] == "Plan" and len(items) >= 2 and all(i["command"] == 16 for i in items)
+    end = console.planning.replies["expert"].waypoints[-1]
+    lon, lat = console.terrain.emap.geo.to_lonlat(end[0], end[1])
+    assert items[-1]["params"][4] == pytest.approx(float(lat), abs=1e-7)
+    assert items[-1]["params"][5] == pytest.approx(float(lon), abs=1e-7)
+    wait_for(lambda: "Sent `noe-expert-mission.plan`" in console.mission.status.content, 20.0, "the status line")
