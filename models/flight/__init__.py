@@ -4,7 +4,8 @@
   the goal; the one routine behind server plans, server flights and ``noe evaluate --receding-horizon``;
 - ``guard`` — the ``none``, ``onboard`` (map-free: the policy's predicted terrain and costs) and
   ``map`` (the expert's band) guards (:func:`make_guard` by name), and :class:`Repairs`, what they
-  changed; ``predicted_terrain`` — what the onboard guard knows of the ground on one flight;
+  changed; ``predicted_terrain`` — what the onboard guard knows of the ground on one flight, and
+  ``calibration`` — the measured errors of those predictions, which set its margin;
 - ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's;
 - ``fixed_wing`` — the vehicle a flight simulates: bank-limited turns, climb limits, an L1 autopilot, wind;
 - ``gatekeeper`` — the verified loiter a committed stretch must end in;
@@ -13,6 +14,7 @@
 Importing this package does not import torch.
 """
 
+from .calibration import OnboardCalibration as OnboardCalibration
 from .flyable import FlyablePath as FlyablePath
 from .flyable import flyable_path as flyable_path
 from .guard import GUARDS as GUARDS

@@ -9,8 +9,9 @@ of gatekeeper (Agrawal et al., arXiv 2211.14361) and FaSTrack (Herbert et al., a
   outputs: among the modes the policy predicts clear of its own predicted ground, fly the one with
   the lowest predicted collision cost (the policy's own rule otherwise); lift every waypoint, and
   every point between two waypoints, to at least ``clearance_m`` above the *predicted* terrain
-  elevation. Between two waypoints the floor is the higher of their two predictions: the terrain
-  between them is unknown.
+  (:class:`PredictedTerrain`: the flight's fused estimate plus ``k_sigma`` of its measured standard
+  deviations, :mod:`models.flight.calibration`). Between two waypoints the floor is also the
+  higher of their two floors: where nothing was predicted, the terrain between them is unknown.
 - ``map`` (:class:`MapGuard`) — the server holds the map: keep every waypoint, and every 0.15 m
   sample of the flyable path between them, inside the expert's band ``[Elevation_min,
   Elevation_max]`` (``margin_m`` inside it), as the expert itself flies.
@@ -130,20 +131,22 @@ class Guard:
 
 @dataclass(frozen=True, eq=False)
 class OnboardGuard(Guard):
-    """No map: the floor is ``clearance_m`` (plus a margin growing with range) over the ground the
-    policy predicted, fused over the flight; among the modes predicted clear of it, the lowest cost."""
+    """No map: the floor is ``clearance_m`` over the ground the policy predicted, fused over the
+    flight, plus ``k_sigma`` of that estimate's standard deviations; among the modes predicted clear
+    of it, the lowest cost."""
 
     clearance_m: float
     """Clearance kept over the predicted ground (the lower layer's)."""
-    margin_per_m: float
-    """Added clearance per metre from where the plan was made: the predictions get worse with range."""
+    k_sigma: float
+    """Margin in standard deviations of the fused estimate (:class:`PredictedTerrain`), from the
+    calibration of the predictions' errors (:mod:`models.flight.calibration`)."""
     fov_deg: float
     """Vertical field of view of the policy's forward camera, whose predicted depth it reads."""
     name: ClassVar[GuardName] = "onboard"
     repairs: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
-        for f in ("clearance_m", "margin_per_m"):
+        for f in ("clearance_m", "k_sigma"):
             if not getattr(self, f) >= 0:
                 raise NoeError(f"OnboardGuard.{f} must be non-negative, got {getattr(self, f)!r}")
         if not 0 < self.fov_deg < 180:
@@ -152,8 +155,8 @@ class OnboardGuard(Guard):
     def choose(self, plan: PolicyPlan, position: np.ndarray, facing_yaw: float,
                memory: PredictedTerrain) -> tuple[int, np.ndarray, PredictedTerrain | None]:
         memory.add_depth(plan.depth_m, position, facing_yaw, self.fov_deg)
-        memory.add_points(np.concatenate([plan.modes[..., :2], plan.elevations[..., None]], axis=-1))
-        ground = memory.ground(plan.modes[..., :2].reshape(-1, 2)).reshape(plan.elevations.shape)
+        memory.add_elevations(plan.modes[..., :2], plan.elevations, position)
+        ground = memory.upper(plan.modes[..., :2].reshape(-1, 2), self.k_sigma).reshape(plan.elevations.shape)
         return choose_mode(plan.modes, plan.costs, ground), ground, memory
 
     def waypoint_band(self, points: np.ndarray, predicted: np.ndarray | None,
@@ -161,7 +164,7 @@ class OnboardGuard(Guard):
         if predicted is None:  # the last few metres to the goal, flown without a plan
             return super().waypoint_band(points, predicted, final)
         ground = np.append(predicted, predicted[-1]) if final else predicted
-        floor = np.asarray(ground, dtype=np.float64) + self.clearance(points[1:], points[0])
+        floor = np.asarray(ground, dtype=np.float64) + self.clearance_m
         return np.ones(len(points), dtype=bool), floor, np.full_like(floor, np.inf)
 
     def sample_band(self, fly: FlyablePath, waypoint_floor: np.ndarray, terrain: PredictedTerrain | None) -> Band:
@@ -171,13 +174,8 @@ class OnboardGuard(Guard):
         seg = np.minimum(np.floor(fly.segment).astype(int), len(fly.kept) - 2)
         floor = np.maximum(kept_floor[seg], kept_floor[seg + 1])
         if terrain is not None:
-            floor = np.maximum(floor, terrain.ground(p[:, :2]) + self.clearance(p, p[0]))
+            floor = np.maximum(floor, terrain.upper(p[:, :2], self.k_sigma) + self.clearance_m)
         return floor, np.full(len(p), np.inf)
-
-    def clearance(self, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """Clearance over the predicted ground at each point (N, 3) of a plan made at ``origin``."""
-        distance = np.hypot(points[:, 0] - origin[0], points[:, 1] - origin[1])
-        return self.clearance_m + self.margin_per_m * distance
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,12 +214,12 @@ class MapGuard(Guard):
 
 
 def make_guard(name: str, *, emap: ElevationMap, layers: ElevationLayers, clearance_m: float,
-               band_margin_m: float, onboard_margin_per_m: float, fov_deg: float) -> Guard:
+               band_margin_m: float, onboard_k_sigma: float, fov_deg: float) -> Guard:
     """The guard called ``name`` (one of :data:`GUARDS`) over a map and its layers."""
     if name == "map":
         return MapGuard(emap, layers, band_margin_m)
     if name == "onboard":
-        return OnboardGuard(clearance_m, onboard_margin_per_m, fov_deg)
+        return OnboardGuard(clearance_m, onboard_k_sigma, fov_deg)
     if name == "none":
         return Guard()
     raise NoeError(f"guard must be one of {', '.join(GUARDS)}, got {name!r}")

@@ -48,6 +48,7 @@ from ..config import ExpertConfig
 from ..expert.owen import sample_quaternions
 from ..expert.verification import PathVerification, verify_path
 from ..path import PlannedPath
+from .calibration import shipped_calibration
 from .flyable import FlyablePath, flyable_path, profile_slope
 from .guard import CHANGE_EPS_M, GuardName, Repairs, fit_profile, guard_waypoints, make_guard
 from .predicted_terrain import PredictedTerrain
@@ -80,16 +81,14 @@ class RolloutConfig:
     """Waypoints closer than this (horizontally) to the previous one are dropped (two turn radii)."""
     band_margin_m: float = 0.25
     """The map guard keeps this far inside the band, so the exact dense check still passes."""
-    onboard_margin_per_m: float = 0.05
-    """The onboard guard adds this much clearance per metre from where the plan was made."""
 
     def __post_init__(self) -> None:
         positive = ("execute_m", "reach_m", "max_plans", "max_length_factor", "stall_plans", "min_spacing_m")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise NoeError(f"RolloutConfig.{name} must be positive, got {getattr(self, name)!r}")
-        if not (self.length_slack_m >= 0 and self.band_margin_m >= 0 and self.onboard_margin_per_m >= 0):
-            raise NoeError("RolloutConfig.length_slack_m, band_margin_m and onboard_margin_per_m must be non-negative")
+        if not (self.length_slack_m >= 0 and self.band_margin_m >= 0):
+            raise NoeError("RolloutConfig.length_slack_m and band_margin_m must be non-negative")
 
 
 @dataclass(frozen=True)
@@ -188,7 +187,7 @@ class Rollout:
                                                       expert.clearance_mode)
         self.guard = make_guard(guard, emap=emap, layers=self.layers, clearance_m=expert.min_clearance_m,
                                 band_margin_m=self.config.band_margin_m,
-                                onboard_margin_per_m=self.config.onboard_margin_per_m, fov_deg=fov_deg)
+                                onboard_k_sigma=shipped_calibration().k_sigma, fov_deg=fov_deg)
         """The guard around every plan (:mod:`models.flight.guard`)."""
 
     # -- whole rollouts ---------------------------------------------------------------------

@@ -90,7 +90,7 @@ def test_repairs_add_up() -> None:
 
 def guards(emap, layers) -> dict[str, Guard]:
     return {name: make_guard(name, emap=emap, layers=layers, clearance_m=5.0, band_margin_m=0.25,
-                             onboard_margin_per_m=0.05, fov_deg=90.0) for name in GUARDS}
+                             onboard_k_sigma=1.0, fov_deg=90.0) for name in GUARDS}
 
 
 def test_make_guard_builds_each_named_strategy(small_terrain) -> None:
@@ -100,10 +100,10 @@ def test_make_guard_builds_each_named_strategy(small_terrain) -> None:
     assert {name: g.repairs for name, g in made.items()} == {"none": False, "onboard": True, "map": True}
     with pytest.raises(NoeError, match="guard must be one of none, onboard, map, got 'wings'"):
         make_guard("wings", emap=small_terrain, layers=made["map"].layers, clearance_m=5.0, band_margin_m=0.25,
-                   onboard_margin_per_m=0.05, fov_deg=90.0)
+                   onboard_k_sigma=1.0, fov_deg=90.0)
     with pytest.raises(NoeError, match="MapGuard.margin_m must be non-negative"):
         MapGuard(small_terrain, made["map"].layers, -1.0)
-    with pytest.raises(NoeError, match="OnboardGuard.margin_per_m must be non-negative"):
+    with pytest.raises(NoeError, match="OnboardGuard.k_sigma must be non-negative"):
         OnboardGuard(5.0, -0.1, 90.0)
 
 
@@ -122,17 +122,38 @@ def test_the_map_guard_keeps_the_band_and_drops_what_is_off_the_map(small_terrai
     assert refusal is not None and "outside the elevation layers" in refusal.reason
 
 
-def test_the_onboard_guard_floors_the_predicted_ground_with_a_growing_margin(small_terrain) -> None:
+def test_the_onboard_guard_floors_the_predicted_ground(small_terrain) -> None:
     made = guards(small_terrain, ElevationLayers.build(small_terrain, 5.0, 15.0))
     guard = made["onboard"]
     points = np.array([[0.0, 0.0, 30.0], [10.0, 0.0, 30.0], [20.0, 0.0, 30.0]])
     keep, floor, ceiling = guard.waypoint_band(points, np.array([12.0, 14.0]), final=False)
     assert keep.all() and np.isinf(ceiling).all()
-    assert floor == pytest.approx([12.0 + 5.0 + 0.5, 14.0 + 5.0 + 1.0])
+    assert floor == pytest.approx([12.0 + 5.0, 14.0 + 5.0])  # the margin is in the predicted ground already
     goal = np.array([[0.0, 0.0, 30.0], [10.0, 0.0, 30.0], [20.0, 0.0, 25.0]])  # the goal has no prediction
     _, floor, _ = guard.waypoint_band(goal, np.array([12.0]), final=True)
-    assert floor == pytest.approx([17.5, 18.0])
+    assert floor == pytest.approx([17.0, 17.0])
     for name in ("none", "onboard"):  # no plan, no prediction: nothing to keep to
         _, floor, ceiling = made[name].waypoint_band(points, None, final=True)
         assert np.isneginf(floor).all() and np.isposinf(ceiling).all()
     assert made["none"].refuse_goal(points[-1] + [0.0, 0.0, 500.0]) is None
+
+
+def test_the_onboard_guard_lifts_over_its_fused_ground_by_k_sigma_growing_with_range() -> None:
+    from models.flight.calibration import ErrorModel, OnboardCalibration
+    from models.flight.predicted_terrain import PredictedTerrain
+    from models.policy.inference import PolicyPlan
+
+    growing = ErrorModel((0.0, 100.0), (0.0, 0.0), (1.0, 3.0))
+    memory = PredictedTerrain((200.0, 200.0), calibration=OnboardCalibration(growing, growing, 2.0, 0.95))
+    modes = np.zeros((2, 3, 3))
+    modes[..., 0] = [10.0, 50.0, 90.0]  # waypoints ahead along x, from the pose at (0, 21)
+    modes[..., 1] = 21.0
+    modes[..., 2] = [[12.0], [30.0]]  # mode 0 low, mode 1 high
+    plan = PolicyPlan(modes[0], modes, np.array([0.1, 0.5]), 0, np.full((2, 3), 10.0),
+                      log_depth=np.full((8, 8), 1.0), inference_ms=1.0, log_depth_scale=10.0)  # all sky
+    guard = OnboardGuard(5.0, 2.0, 90.0)
+    mode, ground, terrain = guard.choose(plan, np.array([0.0, 21.0, 20.0]), 0.0, memory)
+    assert terrain is memory
+    sigma = np.interp([10.0, 50.0, 90.0], [0.0, 100.0], [1.0, 3.0])  # both modes in a cell: one view, one measurement
+    assert ground == pytest.approx(np.tile(10.0 + 2.0 * sigma, (2, 1)))  # the margin grows with range
+    assert mode == 1  # mode 0 runs under the predicted ground plus its margin: the clear one is flown
