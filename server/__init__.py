@@ -4,7 +4,9 @@ Built on ``models`` and ``terrains``; ``console`` and any other program talk to 
 
 - ``messages``: the wire schema (the only one), ``codec``: its JSON by msgspec, ``images``: a reply's
   PNGs; ``client``: :class:`NoeClient` over zenoh;
-- ``service``: the transport-agnostic :class:`~server.service.PlanningService`; ``flight``: simulated vehicles;
+- ``service``: the transport-agnostic :class:`~server.service.PlanningService`, composed of ``resolve``
+  (requests against the terrain), ``expert_pool`` (the expert's processes), ``policy_runner`` (the
+  policies and their renderers) and ``replies`` (the wire form of answers); ``flight``: simulated vehicles;
 - ``zenoh_transport`` / ``http_transport``: the adapters; ``session``: settings and TOML;
   ``render_detail``: the level of detail the policy cameras are rendered with; ``cli``: ``noe serve``, ``noe schema``.
 """

@@ -100,12 +100,8 @@ def build_service(settings: Any) -> Any:
     from .service import SHIPPED_CHECKPOINTS, PlanningService
 
     emap = load_terrain(settings.terrain) if settings.terrain else default_terrain()
-    policies: dict[str, str | Path] = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
-    return PlanningService(emap, policies=policies, expert_workers=settings.expert_workers,
-                           policy_workers=settings.policy_workers, render_workers=settings.render_workers,
-                           render_threads=None if settings.render_threads == "auto" else settings.render_threads,
-                           prefix=settings.zenoh.prefix, render_mode=settings.render,
-                           policy_backend=settings.policy_backend)
+    policies = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
+    return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix)
 
 
 def interrupt_on_signals() -> None:
@@ -218,13 +214,14 @@ def _summary(service: Any, settings: Any, http_server: Any, access: Any) -> None
     lines = [
         f"terrain {service.terrain_id}: {sx:g} m x {sy:g} m at {service.emap.resolution_m:g} m",
         f"planners: {', '.join(service.planners) or 'none'}",
-        *[f"  {name}: {policy.source} on {policy.backend}" for name, policy in service.policies.items()],
+        *[f"  {name}: {policy.source} on {policy.backend}" for name, policy in service.runner.policies.items()],
         *[f"  {name} unavailable: {why}" for name, why in service.missing.items()],
         f"zenoh {z.mode}: listen {', '.join(z.listen) or '-'}; connect {', '.join(z.connect) or '-'}; "
         f"prefix {z.prefix}/",
         f"http: {http_server.url if http_server else 'off'}; policy cameras rendered {settings.render} "
-        f"(lod_pixels {service.lod_pixels:.2f}) by "
-        + (f"{service.render_workers} renderer processes" if service.render_workers else "this process, one at a time"),
+        f"(lod_pixels {service.runner.lod_pixels:.2f}) by "
+        + (f"{service.runner.render_workers} renderer processes" if service.runner.render_workers
+           else "this process, one at a time"),
         f"access: {'a token on every request' if access.token else 'no token asked'}; web pages allowed: "
         f"{', '.join(access.allow_origins) or 'none'}"
         + (f"; zenoh config {z.config_file}" if z.config_file else ""),

@@ -4,7 +4,7 @@ Every request gets an id (:func:`new_request_id`) before any work; the transport
 :func:`failure_reply` with whatever its handler raised and sends the result (zenoh ``reply_err``
 with the JSON, HTTP the status and the JSON):
 
-- a :class:`~server.service.RequestError` is the answer to a bad request (malformed or out of
+- a :class:`~server.errors.RequestError` is the answer to a bad request (malformed or out of
   bounds: 400, too large: 413, planner not loaded or a renderer lost: 503, timed out: 504). It is
   the client's business: the server logs nothing above debug, and never a traceback (one warning
   line for the handled failures of our own that answer 500: a crashed expert worker);
@@ -21,8 +21,8 @@ import traceback
 import uuid
 from pathlib import Path
 
+from .errors import RequestError
 from .messages import ErrorReply
-from .service import RequestError
 
 log = logging.getLogger(__name__)
 

@@ -55,6 +55,7 @@ from terrains.camera import quaternion_from_euler
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
+from .errors import RequestError
 from .messages import (
     BackupLoiter,
     FlightRequest,
@@ -66,7 +67,8 @@ from .messages import (
     VehiclePlan,
     VehiclePose,
 )
-from .service import PlanningService, RequestError, ResolvedPlan
+from .resolve import ResolvedPlan
+from .service import PlanningService
 
 MODEL_STEP_S = 0.05
 """Longest step of the vehicle model; poses are published every so many steps."""
@@ -206,15 +208,15 @@ class _Flight:
                 return f"no plan: {reply.reason}"
             path = np.asarray(reply.waypoints, dtype=np.float64)
             propose = path_proposer(path, service.emap, service.layers, self.vehicle, self.settings.wind,
-                                    service.rollout_config.execute_m)
+                                    service.runner.rollout_config.execute_m)
             return loop.fly(path[0], float(path_headings(path)[0]), propose).reason
-        rollout = service.rollout(self.job.planner, self.job.guard, plan_at=self._plan_at,
+        rollout = service.runner.rollout(self.job.planner, self.job.guard, plan_at=self._plan_at,
                                   expert=planning_limits(self.vehicle, self.settings.wind))
         return loop.fly(self.position, self.start_yaw, rollout_proposer(rollout, self.job.start, self.job.goal)).reason
 
     def _plan_at(self, position: np.ndarray, goal: np.ndarray) -> tuple[Any, Any, Any, float]:
         """One policy plan on the policy pool (flights must not render on their own thread)."""
-        future = self.manager.service.submit_policy_plan(self.job.planner, position, goal)
+        future = self.manager.service.runner.submit_policy_plan(self.job.planner, position, goal)
         wait_s = self.timeout_s or 30.0
         try:
             return future.result(timeout=wait_s)
@@ -243,8 +245,8 @@ class _Flight:
         service, name, guard = self.manager.service, self.job.planner, self.job.guard
         result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
                                step.raw, [step], step.final, check=step.check)
-        self._announce(service.reply_for(uuid.uuid4().hex[:12], result.path, check=result.check,
-                                         **service.rollout_extras(result, "rollout", guard)))
+        self._announce(service.replies.plan_reply(uuid.uuid4().hex[:12], result.path, check=result.check,
+                                                  **service.replies.rollout_extras(result, "rollout", guard)))
 
     def _on_intervention(self, reason: str) -> None:
         self.interventions += 1

@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 
 from terrains.elevation_map import ElevationMap
+from terrains.errors import NoeError, alternatives
 
 RenderMode = Literal["subpixel", "training", "full"]
 """Policy cameras' mesh detail: within a pixel of the map (:func:`sub_pixel_lod_pixels`, fastest), the
@@ -65,3 +66,16 @@ def sub_pixel_lod_pixels(emap: ElevationMap) -> float:
         error = level_error_m(emap, step)
         ratios.append(step * emap.resolution_m / error if error > 0 else MAX_LOD_PIXELS)
     return float(np.clip(min(ratios, default=LOD_PIXELS), LOD_PIXELS, MAX_LOD_PIXELS))
+
+
+def lod_pixels_for(emap: ElevationMap, mode: str) -> float:
+    """The policy renderers' ``lod_pixels`` in render mode ``mode`` on this map."""
+    from terrains.rendering import LOD_PIXELS
+
+    if mode == "subpixel":
+        return sub_pixel_lod_pixels(emap)
+    if mode == "training":
+        return LOD_PIXELS
+    if mode == "full":
+        return 0.0
+    raise NoeError(f"render mode must be {alternatives(RENDER_MODES)}, got {mode!r}")

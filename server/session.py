@@ -129,8 +129,45 @@ def _reason(exc: Exception) -> str:
 
 
 @dataclass(frozen=True)
-class ServerSettings:
-    """Everything ``noe serve`` is configured with: TOML file first, then flags."""
+class ServiceOptions:
+    """How the planning service runs its planners (the tuning half of ``[planners]``)."""
+
+    expert_workers: int = 1
+    """Processes that run the expert (each holds the GIL while it solves)."""
+    render_workers: int | None = None
+    """Renderer processes (``terrains.render_pool``); ``None``: one per core; 0: render in the server
+    process, one at a time (kept as the serving benchmark's baseline)."""
+    render_threads: int | Literal["auto"] = 0
+    """llvmpipe's rasteriser threads per renderer process: 0 draws in the renderer's own thread (the
+    pool already runs one process per core); ``"auto"``: llvmpipe's default, one per core, for a
+    machine shared with heavy jobs (``terrains.render_pool``)."""
+    policy_workers: int | None = None
+    """Threads that run the policies (rendering through the renderers); ``None``: two per renderer process."""
+    render: RenderMode = "subpixel"
+    """Policy cameras' mesh detail (:mod:`server.render_detail`): within a pixel of the map (fastest),
+    the training renderer's, or every cell."""
+    policy_backend: PolicyBackend = "onnx"
+    """What runs the policies: onnxruntime on their ONNX exports (no torch needed), or torch on the checkpoints."""
+
+    def __post_init__(self) -> None:
+        from models.policy.inference import BACKENDS  # the server's settings only: clients load no models
+
+        if self.render not in RENDER_MODES:
+            raise NoeError(f"render must be {alternatives(RENDER_MODES)}, got {self.render!r}")
+        if self.policy_backend not in BACKENDS:
+            raise NoeError(f"policy_backend must be {alternatives(BACKENDS)}, got {self.policy_backend!r}")
+        if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
+            raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
+        for name, least in (("expert_workers", 1), ("policy_workers", 1), ("render_workers", 0)):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or value < least):
+                raise NoeError(f"{name} must be at least {least}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ServerSettings(ServiceOptions):
+    """Everything ``noe serve`` is configured with (TOML file first, then flags): the service's
+    options, where it listens and what it loads."""
 
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     """The server's zenoh session."""
@@ -144,37 +181,11 @@ class ServerSettings:
     """BC checkpoint; empty: ``models/checkpoints/bc.pt`` if it exists."""
     ours: str = ""
     """Combined-method checkpoint; empty: ``models/checkpoints/ours.pt`` if it exists."""
-    expert_workers: int = 1
-    """Processes that run the expert (each holds the GIL while it solves)."""
-    render_workers: int | None = None
-    """Renderer processes (``terrains.render_pool``); ``None``: one per core; 0: render in the server
-    process, one at a time (the serving benchmark's baseline)."""
-    render_threads: int | Literal["auto"] = 0
-    """llvmpipe's rasteriser threads per renderer process: 0 draws in the renderer's own thread (the
-    pool already runs one process per core); ``"auto"``: llvmpipe's default, one per core, for a
-    machine shared with heavy jobs (``terrains.render_pool``)."""
-    policy_workers: int | None = None
-    """Threads that run the policies (rendering through the renderers); ``None``: two per renderer process."""
-    render: RenderMode = "subpixel"
-    """Policy cameras' mesh detail: within a pixel of the map (fastest), the training renderer's, or every cell."""
-    policy_backend: PolicyBackend = "onnx"
-    """What runs the policies: onnxruntime on their ONNX exports (no torch needed), or torch on the checkpoints."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.http_port < 65536:
             raise NoeError(f"http port must be in 0..65535, got {self.http_port}")
-        from models.policy.inference import BACKENDS  # the server's settings only: clients load no models
-
-        if self.render not in RENDER_MODES:
-            raise NoeError(f"render must be {alternatives(RENDER_MODES)}, got {self.render!r}")
-        if self.policy_backend not in BACKENDS:
-            raise NoeError(f"policy_backend must be {alternatives(BACKENDS)}, got {self.policy_backend!r}")
-        if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
-            raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
-        for name, least in (("expert_workers", 1), ("policy_workers", 1), ("render_workers", 0)):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or value < least):
-                raise NoeError(f"{name} must be at least {least}, got {value!r}")
+        super().__post_init__()
 
 
 def load_settings(path: str | Path | None, **overrides: Any) -> ServerSettings:

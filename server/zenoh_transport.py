@@ -29,6 +29,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .access import query_refusal
+from .errors import RequestError
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
 from .messages import (
@@ -41,7 +42,7 @@ from .messages import (
     schema_json,
 )
 from .scaleout import announce_server, instance_key
-from .service import PlanningService, RequestError
+from .service import PlanningService
 from .session import ZenohSettings
 
 log = logging.getLogger(__name__)

@@ -39,7 +39,7 @@ from server.client import NoeClient  # noqa: E402
 from server.http_transport import HttpServer  # noqa: E402
 from server.messages import GoalPoint, PlanReply, PlanRequest, StartPose  # noqa: E402
 from server.service import SHIPPED_CHECKPOINTS, PlanningService  # noqa: E402
-from server.session import ZenohSettings  # noqa: E402
+from server.session import ServiceOptions, ZenohSettings  # noqa: E402
 from server.zenoh_transport import ZenohServer  # noqa: E402
 from terrains import default_terrain  # noqa: E402
 
@@ -105,7 +105,7 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rows: list[dict] = []
     t0 = time.perf_counter()
-    with PlanningService(emap, policies=policies, policy_workers=1) as service:
+    with PlanningService(emap, policies=policies, options=ServiceOptions(policy_workers=1)) as service:
         service.warm_up()
         zenoh_server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noebench"))
         http = HttpServer(service, "127.0.0.1", 0)

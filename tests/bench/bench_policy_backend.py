@@ -31,6 +31,7 @@ import models.policy.network  # noqa: E402, F401  (torch before any GL context: 
 from models.evaluation.runs import sample_pairs  # noqa: E402
 from server.messages import GoalPoint, PlanRequest, StartPose  # noqa: E402
 from server.service import SHIPPED_CHECKPOINTS, PlanningService  # noqa: E402
+from server.session import ServiceOptions  # noqa: E402
 from terrains import default_terrain  # noqa: E402
 
 BACKENDS = ("torch", "onnx")
@@ -77,7 +78,8 @@ def main() -> int:
     emap = default_terrain()
     policies = {name: SHIPPED_CHECKPOINTS / f"{name}.pt" for name in ("bc", "ours")}
     load_before = load_average()
-    services = {b: PlanningService(emap, policies=policies, policy_workers=1, policy_backend=b) for b in BACKENDS}
+    services = {b: PlanningService(emap, policies=policies,
+                                   options=ServiceOptions(policy_workers=1, policy_backend=b)) for b in BACKENDS}
     try:
         for service in services.values():
             service.warm_up()

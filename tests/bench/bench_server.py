@@ -82,13 +82,13 @@ def render_poses(emap, n: int) -> list:
 
 def bench_render_modes(emap, camera, n: int) -> list[dict]:
     """Each render mode of the server: time per render, and its images against full resolution."""
-    from server.service import _lod_pixels
+    from server.render_detail import lod_pixels_for
     from terrains.rendering import TerrainRenderer
 
     poses = render_poses(emap, n)
     results, reference = [], None
     for mode in ("full", "training", "subpixel"):
-        lod_pixels = _lod_pixels(emap, mode)
+        lod_pixels = lod_pixels_for(emap, mode)
         with TerrainRenderer(emap, camera, lod_pixels=lod_pixels) as renderer:
             renderer.render(*poses[0])
             times, shots = [], []

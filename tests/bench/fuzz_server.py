@@ -476,7 +476,7 @@ def summary(results: list[tuple[Case, Outcome]]) -> dict[str, dict[str, int]]:
 
 
 def terrain_of(emap, max_clearance_m: float) -> Terrain:
-    from server.service import CEILING_LAYERS
+    from server.resolve import CEILING_LAYERS
 
     return Terrain(tuple(map(float, emap.size_m)), float(emap.z_min), float(emap.z_max) + CEILING_LAYERS * max_clearance_m,
                    lambda x, y: float(emap.elevation(x, y)))

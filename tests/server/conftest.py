@@ -25,8 +25,9 @@ def checkpoints(tmp_path_factory: pytest.TempPathFactory, small_terrain: Elevati
 @pytest.fixture(scope="module")
 def service(small_terrain: ElevationMap, checkpoints: dict[str, Path]):
     from server.service import PlanningService
+    from server.session import ServiceOptions
 
-    with PlanningService(small_terrain, policies=checkpoints, policy_workers=2) as svc:
+    with PlanningService(small_terrain, policies=checkpoints, options=ServiceOptions(policy_workers=2)) as svc:
         yield svc
 
 

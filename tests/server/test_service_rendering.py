@@ -15,12 +15,13 @@ import pytest
 from server.images import decode_images
 from server.messages import GoalPoint, PlanRequest, StartPose
 from server.service import PlanningService, RequestError
+from server.session import ServiceOptions
 from terrains import ElevationMap
 from terrains.render_pool import RenderPool
 
 
 def _pool(service: PlanningService) -> RenderPool:
-    (renderer,) = service._renderers.values()  # both lite policies share one camera, so one pool
+    (renderer,) = service.runner.renderers.values()  # both lite policies share one camera, so one pool
     assert isinstance(renderer, RenderPool)
     return renderer
 
@@ -29,9 +30,9 @@ def test_pool_plans_equal_the_single_renderers(service: PlanningService, small_t
                                                checkpoints: dict[str, Path]) -> None:
     requests = [PlanRequest(planner, StartPose(20.0, 20.0 + 7 * i), GoalPoint(90.0, 95.0 - 5 * i), include_images=True)
                 for i, planner in enumerate(["ours", "bc", "ours", "bc"])]
-    assert service.render_workers >= 1 and len(_pool(service).pids) == service.render_workers
+    assert service.runner.render_workers >= 1 and len(_pool(service).pids) == service.runner.render_workers
     pooled = [service.plan(r) for r in requests]
-    with PlanningService(small_terrain, policies=checkpoints, render_workers=0) as serial:
+    with PlanningService(small_terrain, policies=checkpoints, options=ServiceOptions(render_workers=0)) as serial:
         single = [serial.plan(r) for r in requests]
     for a, b in zip(pooled, single, strict=True):
         assert a.waypoints == b.waypoints and a.mode_costs == b.mode_costs
@@ -42,7 +43,8 @@ def test_pool_plans_equal_the_single_renderers(service: PlanningService, small_t
 def test_a_renderer_lost_mid_plan_is_a_clear_error_for_that_request(small_terrain: ElevationMap,
                                                                     checkpoints: dict[str, Path]) -> None:
     request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
-    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]}, render_workers=1) as svc:
+    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
+                         options=ServiceOptions(render_workers=1)) as svc:
         pool = _pool(svc)
         (pid,) = pool.pids
         os.kill(pid, signal.SIGSTOP)

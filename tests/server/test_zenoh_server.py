@@ -185,9 +185,9 @@ def test_bad_requests_get_error_replies(zenoh_server, request_json: bytes | None
 
 
 def test_expert_timeout_is_an_error(client: NoeClient, service, monkeypatch: pytest.MonkeyPatch) -> None:
-    import server.service as service_module
+    import server.expert_pool as expert_pool
 
-    monkeypatch.setattr(service_module, "EXPERT_GRACE_S", 0.0)  # the reply cannot come within the budget
+    monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 0.0)  # the reply cannot come within the budget
     with pytest.raises(ServerError, match="expert timed out"):
         client.plan(PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=0.3))
     assert client.health().planners[0] == "expert"  # still serving
@@ -205,22 +205,24 @@ def test_missing_planner_is_a_clear_error(small_terrain: ElevationMap, tmp_path)
 def test_the_policy_backends_plan_alike(small_terrain: ElevationMap, checkpoints, service) -> None:
     """The service's default runs the checkpoints' ONNX exports; ``policy_backend="torch"`` the checkpoints."""
     from server.service import PlanningService
+    from server.session import ServiceOptions
 
     start, goal = np.array([20.0, 20.0, 30.0]), np.array([90.0, 85.0, 30.0])
-    with PlanningService(small_terrain, policies=checkpoints, policy_workers=1, policy_backend="torch") as on_torch:
-        assert [on_torch.policies[m].backend for m in ("bc", "ours")] == ["torch", "torch"]
-        assert [service.policies[m].backend for m in ("bc", "ours")] == ["onnx", "onnx"]
+    with PlanningService(small_terrain, policies=checkpoints,
+                         options=ServiceOptions(policy_workers=1, policy_backend="torch")) as on_torch:
+        assert [on_torch.runner.policies[m].backend for m in ("bc", "ours")] == ["torch", "torch"]
+        assert [service.runner.policies[m].backend for m in ("bc", "ours")] == ["onnx", "onnx"]
         for method in ("bc", "ours"):
-            path_torch, plan_torch, _, _ = on_torch.submit_policy_plan(method, start, goal).result()
-            path_onnx, plan_onnx, _, _ = service.submit_policy_plan(method, start, goal).result()
+            path_torch, plan_torch, _, _ = on_torch.runner.submit_policy_plan(method, start, goal).result()
+            path_onnx, plan_onnx, _, _ = service.runner.submit_policy_plan(method, start, goal).result()
             assert plan_onnx.chosen == plan_torch.chosen
             np.testing.assert_allclose(path_onnx.positions, path_torch.positions, atol=1e-4, rtol=1e-5)
-    exports = {m: service.policies[m].source for m in ("bc", "ours")}
+    exports = {m: service.runner.policies[m].source for m in ("bc", "ours")}
     assert all(source.endswith(".onnx") for source in exports.values())
-    with PlanningService(small_terrain, policies=exports, policy_workers=1) as on_files:  # .onnx files given directly
+    with PlanningService(small_terrain, policies=exports, options=ServiceOptions(policy_workers=1)) as on_files:  # .onnx files given directly
         assert on_files.planners == ["expert", "bc", "ours"] and not on_files.missing
-        path_file, _, _, _ = on_files.submit_policy_plan("ours", start, goal).result()
-        path_onnx, _, _, _ = service.submit_policy_plan("ours", start, goal).result()
+        path_file, _, _, _ = on_files.runner.submit_policy_plan("ours", start, goal).result()
+        path_onnx, _, _, _ = service.runner.submit_policy_plan("ours", start, goal).result()
         np.testing.assert_array_equal(path_file.positions, path_onnx.positions)
 
 

@@ -1,0 +1,160 @@
+"""Reply building: a planner's answer, the server's health and its terrain in their wire form.
+
+Every plan reply is checked before it leaves the server: ``feasible`` is the independent dense
+check's verdict on the path (inside the map, above the terrain, within the vehicle's limits) and
+the planner's own (the expert's band, a rollout reaching its goal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, cast
+
+import numpy as np
+
+from models.config import ExpertConfig
+from models.expert.verification import PathVerification, verify_path
+from models.flight import Repairs, RolloutResult, RolloutStep
+from models.path import PlannedPath
+from terrains import ElevationLayers, ElevationMap, Observer, TerrainSplit
+from terrains.geo import path_geo
+
+from .images import encode_depth_png, encode_png
+from .messages import (
+    ExposureReply,
+    GuardName,
+    Health,
+    Mode,
+    PlanImages,
+    Planner,
+    PlanProgress,
+    PlanRepairs,
+    PlanReply,
+    TerrainReply,
+)
+from .resolve import ResolvedPlan
+
+Progress = Callable[[PlanProgress], None]
+"""Receives a policy rollout's progress after each plan (the zenoh transport publishes it)."""
+
+
+class ReplyBuilder:
+    """Builds the replies of one server: its terrain, its expert's limits, its id."""
+
+    def __init__(self, emap: ElevationMap, terrain_id: str, expert_config: ExpertConfig, layers: ElevationLayers,
+                 server_id: str, depth_max_m: Mapping[str, float]) -> None:
+        """``depth_max_m``: per policy, the far plane its depth images are scaled to."""
+        self.emap = emap
+        self.terrain_id = terrain_id
+        self.expert_config = expert_config
+        self.layers = layers
+        self.server_id = server_id
+        self.depth_max_m = dict(depth_max_m)
+
+    def plan_reply(self, request_id: str, path: PlannedPath, observers: tuple[Observer, ...] = (),
+                   check: PathVerification | None = None, **extra: Any) -> PlanReply:
+        """The wire form of a planner's answer, with its metrics (exposure to ``observers``) on this terrain.
+
+        ``reason`` names the planner's failure, or the check's first one and where. ``check``: that
+        verification of ``path``, where its planner already made it (a rollout's)."""
+        metrics = path.metrics(self.emap, observers)
+        doc = path.to_json(self.emap, observers, metrics)
+        mean_agl = metrics.mean_agl_m if np.isfinite(metrics.mean_agl_m) else None
+        if observers:
+            extra["exposure"] = ExposureReply(**doc["exposure"])
+        feasible, reason, between = path.feasible and len(path.positions) >= 2, path.reason, None
+        if len(path.positions) >= 2:
+            check = check or verify_path(path.positions, self.emap, self.expert_config, self.layers)
+            between = check.between_layers
+            if not check.safe:
+                feasible = False
+                reason = reason or f"the path goes {check.unsafe_reason()}"
+        elif feasible is False and not reason:
+            reason = "no path"
+        if self.emap.geo is not None and len(path.positions):
+            placed, agl = path_geo(self.emap, path.positions)
+            lonlat_alt = np.column_stack([np.round(placed[:, :2], 9), np.round(placed[:, 2], 6)])
+            extra.update(waypoints_geo=lonlat_alt.tolist(), agl_m=np.round(agl, 6).tolist())
+        return PlanReply(
+            request_id=request_id, planner=cast(Planner, path.planner), feasible=feasible, waypoints=doc["waypoints"],
+            length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],
+            planning_time_s=doc["planning_time_s"], reason=reason, mean_agl_m=mean_agl,
+            quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id,
+            between_layers=between, **extra)
+
+    def rollout_reply(self, request_id: str, result: RolloutResult, job: ResolvedPlan) -> PlanReply:
+        """A policy's answer to ``job``: its rollout's path and what the rollout did."""
+        return self.plan_reply(request_id, result.path, observers=job.observers, check=result.check,
+                               **self.rollout_extras(result, job.mode, job.guard, images=job.include_images))
+
+    def rollout_extras(self, result: RolloutResult, mode: Mode, guard: GuardName, *,
+                       images: bool = False) -> dict[str, Any]:
+        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs."""
+        extra: dict[str, Any] = {
+            "mode": mode, "guard": guard, "reached_goal": result.reached_goal, "plans": result.plans,
+            "repairs": wire_repairs(result.repairs), "raw_waypoints": np.round(result.raw, 6).tolist(),
+            "render_ms": round(sum(s.render_ms for s in result.steps), 3),
+            "inference_ms": round(sum(s.plan.inference_ms for s in result.steps if s.plan is not None), 3),
+        }
+        first = result.steps[0] if result.steps else None
+        plan = None if first is None else first.plan
+        if first is not None and plan is not None:
+            extra.update(modes=np.asarray(plan.modes).tolist(),
+                         mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(),
+                         chosen_mode=plan.chosen if first.mode is None else first.mode)
+            if images:
+                extra["images"] = self._images(result.path.planner, first.images, plan)
+        return extra
+
+    def _images(self, name: str, images: Any, plan: Any) -> PlanImages:
+        far = self.depth_max_m[name]
+        predicted = np.asarray(plan.depth_m, dtype=np.float64)
+        return PlanImages(encode_png(images.rgb_forward), encode_png(images.rgb_tilted),
+                          encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)
+
+    def health(self, *, planners: list[Planner], missing: dict[str, str], prefix: str, flights_active: int,
+               uptime_s: float, preset: str | None) -> Health:
+        geo = self.emap.geo
+        place: dict[str, Any] = {} if geo is None else {"crs": geo.crs_label,
+                                                        "bounds_lonlat": list(geo.bounds_lonlat(self.emap.size_m))}
+        return Health(_noe_version(), planners, missing, self.terrain_id, list(self.emap.size_m), prefix,
+                      flights_active, round(uptime_s, 3), preset, self.server_id, **place)
+
+    def terrain(self) -> TerrainReply:
+        split = TerrainSplit.of(self.emap)
+        return TerrainReply.of(self.emap, self.terrain_id, split.train.rects, split.unseen.rects)
+
+
+def _noe_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("noe")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def wire_repairs(repairs: Repairs) -> PlanRepairs:
+    """``models.flight.Repairs`` in the wire form."""
+    return PlanRepairs(
+        repairs.plans, repairs.plans_changed, repairs.waypoints_lifted, repairs.waypoints_lowered,
+        repairs.modes_switched, repairs.waypoints_dropped,
+        round(repairs.mean_height_added_m, 4), round(repairs.max_height_added_m, 4),
+        round(repairs.max_height_removed_m, 4))
+
+
+def progress_reporter(request_id: str, job: ResolvedPlan, on_progress: Progress) -> Callable[[RolloutStep], None]:
+    """Turns each rollout step into a :class:`PlanProgress` for ``on_progress``."""
+    state = {"plans": 0, "flown": 0.0}
+
+    def report(step: RolloutStep) -> None:
+        length = float(np.linalg.norm(np.diff(step.positions, axis=0), axis=1).sum())
+        state["plans"] += step.plan is not None
+        state["flown"] += length
+        end = step.positions[-1]
+        thin = step.positions[:: max(1, int(len(step.positions) / max(length, 1.0)))]  # about one a metre
+        on_progress(PlanProgress(request_id, cast(Planner, job.planner), int(state["plans"]), round(state["flown"], 3),
+                                 round(float(np.hypot(*(job.goal[:2] - end[:2]))), 3),
+                                 np.round(np.vstack([thin, end]), 3).tolist()))
+
+    return report
