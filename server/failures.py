@@ -7,7 +7,8 @@ with the JSON, HTTP the status and the JSON):
 - a :class:`~server.errors.RequestError` is the answer to a bad request (malformed or out of
   bounds: 400, too large: 413, planner not loaded or a renderer lost: 503, timed out: 504). It is
   the client's business: the server logs nothing above debug, and never a traceback (one warning
-  line for the handled failures of our own that answer 500: a crashed expert worker);
+  line for the handled failures of our own that answer 500: expert workers that died under a
+  request and its retry);
 - anything else is a bug of ours: the client gets status 500 with ``internal error in request
   <id>: <type>: <message>`` and the server logs it once, in one line (request id, what was asked,
   the exception and the line that raised it), so a log reader can find the request from the
@@ -36,7 +37,7 @@ def failure_reply(exc: BaseException, request_id: str, what: str) -> tuple[int, 
     """The status and the error reply for a request that raised ``exc``; ``what`` names the request
     in the log (``noe/plan``, ``POST /plan``). An internal error is logged here, once."""
     if isinstance(exc, RequestError):
-        if exc.status == 500:  # handled, but the server's fault (a crashed expert worker, restarted)
+        if exc.status == 500:  # handled, but the server's fault (expert workers died under it)
             log.warning("request %s (%s) failed: %s", request_id, what, _one_line(str(exc)))
         else:
             log.debug("request %s (%s) refused: %s", request_id, what, exc)

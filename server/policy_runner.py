@@ -20,6 +20,7 @@ the checkpoint on torch, for comparison.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -34,11 +35,13 @@ from models.path import PlannedPath
 from models.policy.inference import PolicyBackend, PolicyPlanner
 from terrains import ElevationLayers, ElevationMap
 from terrains.errors import NoeError
-from terrains.render_pool import Renderer, RenderError, RenderTimeout, make_renderer
+from terrains.render_pool import Renderer, RenderError, RenderLost, RenderTimeout, make_renderer
 
 from .errors import SHUTTING_DOWN, RequestError
 from .messages import GuardName
 from .resolve import ResolvedPlan
+
+log = logging.getLogger(__name__)
 
 ROLLOUT_GRACE_S = 5.0
 """Beyond its budget, how long a policy answer may take: the rollout stops itself at the budget and
@@ -219,8 +222,15 @@ class _TimedRenderer:
         self._deadline = None if timeout_s is None else time.monotonic() + timeout_s
 
     def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray) -> Any:
+        """The images; a render whose renderer process died is sent once more, to the next free one."""
         t0 = time.perf_counter()
-        left = None if self._deadline is None else max(0.0, self._deadline - time.monotonic())
-        images = self._renderer.render(position, quaternion_wxyz, timeout_s=left)
+        try:
+            images = self._renderer.render(position, quaternion_wxyz, timeout_s=self._left())
+        except RenderLost as exc:
+            log.warning("%s; rendering the pose again", exc)
+            images = self._renderer.render(position, quaternion_wxyz, timeout_s=self._left())
         self.elapsed_ms += 1e3 * (time.perf_counter() - t0)
         return images
+
+    def _left(self) -> float | None:
+        return None if self._deadline is None else max(0.0, self._deadline - time.monotonic())

@@ -24,8 +24,10 @@ llvmpipe's own choice for such a machine.
 Failure and shutdown:
 
 - A renderer process that dies while rendering (a segfault in the driver, the OOM killer) fails
-  that job with a :class:`RenderError` that says so, and is replaced in the background; the other
-  renderers keep serving. One found dead while idle is replaced without failing anybody.
+  that job with a :class:`RenderLost` that says so (the caller may send the job again: another
+  renderer can answer it), and is replaced in the background; the other renderers keep serving.
+  One that dies while idle is replaced without failing anybody, within :data:`WATCH_S` of its end
+  (a watcher thread follows the idle ones), so the pool is whole again without a job finding it.
 - :meth:`RenderPool.close` stops every process (terminating one that does not stop at once) and
   fails the jobs still waiting; processes are daemonic and also exit when their pipe closes, so a
   parent that dies leaves no renderer behind.
@@ -66,10 +68,16 @@ RENDER_TIMEOUT_S = 60.0
 """A renderer that has not answered one pose in this long is taken for hung: killed and replaced."""
 RESTART_BACKOFF_S = (1.0, 5.0, 30.0)
 """Waits between attempts to replace a dead renderer process (the last one repeats)."""
+WATCH_S = 0.25
+"""How often the watcher looks for renderer processes that ended while idle."""
 
 
 class RenderError(NoeError):
     """A render job that could not be done: its renderer died, or the pool is shut down."""
+
+
+class RenderLost(RenderError):
+    """The renderer died (or hung) under this job; another renderer may answer it."""
 
 
 class RenderTimeout(RenderError):
@@ -106,9 +114,9 @@ def make_renderer(emap: ElevationMap, camera: CameraConfig, *, lod_pixels: float
     return RenderPool(emap, camera, lod_pixels=lod_pixels, workers=workers, render_threads=render_threads)
 
 
-@dataclass
+@dataclass(eq=False)
 class _Worker:
-    """The parent's handle on one renderer process."""
+    """The parent's handle on one renderer process (hashed by identity)."""
 
     process: Any
     """The ``multiprocessing`` process."""
@@ -143,6 +151,10 @@ class RenderPool:
         self._elevations = np.ascontiguousarray(emap.elevations, dtype=np.float32)
         self._idle: queue.Queue[_Worker] = queue.Queue()
         self._all: list[_Worker] = []
+        self._busy: set[_Worker] = set()
+        """The workers lent to a job."""
+        self._starting: set[_Worker] = set()
+        """The workers not ready yet (their starter handles their end)."""
         self._lock = threading.Lock()
         self._closed = threading.Event()
         pending = [self._spawn() for _ in range(count)]
@@ -153,12 +165,19 @@ class RenderPool:
         except BaseException:
             self.close()
             raise
+        threading.Thread(target=self._watch, name="noe-render-watch", daemon=True).start()
 
     @property
     def pids(self) -> list[int]:
         """Process ids of the renderer processes running now."""
         with self._lock:
             return [w.process.pid for w in self._all if not _ended(w)]
+
+    @property
+    def busy(self) -> int:
+        """Renderer processes lent to a job now."""
+        with self._lock:
+            return len(self._busy)
 
     def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray, *,
                timeout_s: float | None = None) -> CameraImages:
@@ -173,13 +192,15 @@ class RenderPool:
             reply = self._receive(worker)
         except (OSError, EOFError):
             reply = _LOST
+        with self._lock:
+            self._busy.discard(worker)
         if reply is _LOST or reply is _HUNG:
             self._replace(worker)
             if self._closed.is_set():
                 raise RenderError("the render pool is shut down")
             what = f"did not answer within {RENDER_TIMEOUT_S:g} s" if reply is _HUNG else \
                 f"died while rendering ({_exit_reason(worker.process)})"
-            raise RenderError(f"renderer process {worker.process.pid} {what}; it is being restarted")
+            raise RenderLost(f"renderer process {worker.process.pid} {what}; it is being restarted")
         self._idle.put(worker)
         kind, *payload = reply
         if kind == "images":
@@ -200,9 +221,13 @@ class RenderPool:
                 worker = self._idle.get(timeout=wait_s)
             except queue.Empty:
                 continue
-            if not _ended(worker):
-                return worker
-            self._replace(worker)  # died while idle: nobody's job was lost
+            with self._lock:
+                known = worker in self._all
+                if known and not _ended(worker):
+                    self._busy.add(worker)
+                    return worker
+            if known:
+                self._replace(worker)  # died while idle: nobody's job was lost
 
     def _receive(self, worker: _Worker) -> tuple:
         """The worker's reply, :data:`_LOST` if its process ended first, :data:`_HUNG` if it took too long."""
@@ -218,6 +243,21 @@ class RenderPool:
 
     # -- processes --------------------------------------------------------------------------
 
+    def _watch(self) -> None:
+        """Replace the idle workers that end, as soon as they do."""
+        while not self._closed.is_set():
+            with self._lock:
+                idle = [w for w in self._all if w not in self._busy and w not in self._starting]
+            ended = set(wait([w.process.sentinel for w in idle], timeout=WATCH_S)) if idle else set()
+            if not idle:
+                self._closed.wait(WATCH_S)
+            for worker in idle:
+                if worker.process.sentinel in ended:
+                    with self._lock:
+                        idle_still = worker not in self._busy
+                    if idle_still:
+                        self._replace(worker)
+
     def _spawn(self) -> _Worker:
         parent, child = self._ctx.Pipe(duplex=True)
         process = self._ctx.Process(target=_serve, name="noe-render", daemon=True,
@@ -228,9 +268,17 @@ class RenderPool:
         worker = _Worker(process, parent)
         with self._lock:
             self._all.append(worker)
+            self._starting.add(worker)
         return worker
 
     def _await_ready(self, worker: _Worker) -> None:
+        try:
+            self._handshake(worker)
+        finally:
+            with self._lock:
+                self._starting.discard(worker)
+
+    def _handshake(self, worker: _Worker) -> None:
         ready = wait([worker.conn, worker.process.sentinel], timeout=START_TIMEOUT_S)
         message: Any = None
         if worker.conn in ready:
@@ -247,9 +295,9 @@ class RenderPool:
         raise RenderError(f"a renderer process could not start ({why})")
 
     def _replace(self, dead: _Worker) -> None:
-        """Stop ``dead`` and start its successor in the background (it joins the idle ones when ready)."""
-        self._stop(dead, polite=False)
-        if self._closed.is_set():
+        """Stop ``dead`` and start its successor in the background (it joins the idle ones when ready);
+        nothing if another thread has replaced it already."""
+        if not self._stop(dead, polite=False) or self._closed.is_set():
             return
         with self._lock:
             self.restarts += 1
@@ -276,15 +324,16 @@ class RenderPool:
                 self._stop(worker, polite=False)
             return
 
-    def _stop(self, worker: _Worker, *, polite: bool) -> None:
+    def _stop(self, worker: _Worker, *, polite: bool) -> bool:
         """End a worker's process: ``polite`` (only for one nobody is using) asks it to return,
         else, or if it does not, it is terminated. Once per worker: close() and the thread whose
         render it cut short may both stop it, and a second close of its pipe would close whatever
-        file has taken the descriptor's number since."""
+        file has taken the descriptor's number since. False if it was stopped already."""
         with self._lock:
             if worker not in self._all:
-                return
+                return False
             self._all.remove(worker)
+            self._busy.discard(worker)
         if polite and worker.process.is_alive():
             try:
                 worker.conn.send(None)  # asks it to free its GL context and return
@@ -298,6 +347,7 @@ class RenderPool:
             worker.process.kill()
             worker.process.join()
         worker.conn.close()
+        return True
 
     def close(self) -> None:
         """Stop every renderer process; waiting and later jobs fail with :class:`RenderError`, and

@@ -1,16 +1,18 @@
 """The service's renderers: the pool's plans are the single renderer's, pixel for pixel; a renderer
-lost mid-plan is a clear 503 for that request only; closing leaves no renderer process."""
+lost mid-plan costs the plan nothing (its render goes to another), one lost twice is a clear 503
+for that request only; a renderer lost while idle is replaced at once; closing leaves no renderer
+process."""
 
 from __future__ import annotations
 
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from server.images import decode_images
 from server.messages import GoalPoint, PlanRequest, StartPose
@@ -40,32 +42,73 @@ def test_pool_plans_equal_the_single_renderers(service: PlanningService, small_t
             assert np.array_equal(image, decode_images(b.images)[name]), name
 
 
-def test_a_renderer_lost_mid_plan_is_a_clear_error_for_that_request(small_terrain: ElevationMap,
-                                                                    checkpoints: dict[str, Path]) -> None:
+def test_a_renderer_lost_mid_plan_costs_the_plan_nothing(small_terrain: ElevationMap,
+                                                         checkpoints: dict[str, Path]) -> None:
+    """The renderer under a plan's render is killed: the render goes to the other renderer, the plan
+    is the one an undisturbed server makes, and the pool is whole again."""
     request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
+    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
+                         options=ServiceOptions(render_workers=2)) as svc:
+        pool = _pool(svc)
+        first = pool.pids[0]  # the first idle one: it gets the first render
+        os.kill(first, signal.SIGSTOP)
+        thread, out = _in_background(svc.plan, request)
+        wait_for(lambda: pool.busy == 1, 60.0, "the render to reach the renderer", interval_s=0.02)
+        os.kill(first, signal.SIGKILL)
+        thread.join(60)
+        assert "value" in out, out
+        assert out["value"].waypoints == svc.plan(request).waypoints
+        wait_for(lambda: len(pool.pids) == 2 and first not in pool.pids, 60.0, "a new renderer", interval_s=0.05)
+        assert pool.restarts == 1
+
+
+def test_a_render_lost_twice_is_a_clear_error_for_that_request(small_terrain: ElevationMap,
+                                                               checkpoints: dict[str, Path]) -> None:
+    request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
+    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
+                         options=ServiceOptions(render_workers=2)) as svc:
+        pool = _pool(svc)
+        first, second = pool.pids  # idle in this order
+        for pid in (first, second):
+            os.kill(pid, signal.SIGSTOP)
+        thread, out = _in_background(svc.plan, request)
+        wait_for(lambda: pool.busy == 1, 60.0, "the render to reach the first renderer", interval_s=0.02)
+        os.kill(first, signal.SIGKILL)
+        wait_for(lambda: first not in pool.pids and pool.busy == 1, 60.0, "the render to reach the second",
+                 interval_s=0.02)
+        os.kill(second, signal.SIGKILL)
+        thread.join(60)
+        error = out.get("error")
+        assert isinstance(error, RequestError) and error.status == 503
+        assert f"ours: renderer process {second} died while rendering (killed by SIGKILL)" in str(error)
+        assert svc.plan(request).feasible  # the replacements answer the next one
+        pids = pool.pids
+    assert not any(_running(p) for p in pids)
+
+
+def test_an_idle_renderer_killed_is_replaced_before_any_plan_finds_it(small_terrain: ElevationMap,
+                                                                      checkpoints: dict[str, Path]) -> None:
     with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
                          options=ServiceOptions(render_workers=1)) as svc:
         pool = _pool(svc)
         (pid,) = pool.pids
-        os.kill(pid, signal.SIGSTOP)
-        errors: list[Exception] = []
-
-        def plan() -> None:
-            try:
-                svc.plan(request)
-            except RequestError as exc:
-                errors.append(exc)
-
-        thread = threading.Thread(target=plan)
-        thread.start()
-        time.sleep(0.5)
         os.kill(pid, signal.SIGKILL)
-        thread.join(30)
-        assert len(errors) == 1 and errors[0].status == 503
-        assert f"ours: renderer process {pid} died while rendering (killed by SIGKILL)" in str(errors[0])
-        assert svc.plan(request).feasible  # the replacement answers the next one
-        pids = pool.pids
-    assert not any(_running(p) for p in pids)
+        wait_for(lambda: len(pool.pids) == 1 and pid not in pool.pids, 60.0, "a new renderer", interval_s=0.05)
+        assert pool.restarts == 1
+
+
+def _in_background(call, *args) -> tuple[threading.Thread, dict]:
+    out: dict = {}
+
+    def run() -> None:
+        try:
+            out["value"] = call(*args)
+        except Exception as exc:  # noqa: BLE001 (the test looks at it)
+            out["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, out
 
 
 def test_requests_built_in_python_are_bounded_too(service: PlanningService) -> None:
