@@ -66,6 +66,10 @@ class NoeClient:
         self._session = ZenohSettings(mode="client", listen=(), connect=(endpoint,), prefix=prefix,
                                       config_file=zenoh_config).open()
         self._attachment = bearer(token) if token is not None else None
+        import zenoh
+
+        self._source = zenoh.SourceInfo(self._session.id, 0)
+        """Sent with every query: the server counts its per-client limits by this session's id (``server.clients``)."""
         self._subscribers: list[Any] = []
         self.pool = ServerPool(self._session, prefix, attachment=self._attachment)
         """The live servers under the prefix; each plan goes to one of them (``server.scaleout``)."""
@@ -111,7 +115,8 @@ class NoeClient:
     def _get(self, name: str, payload: bytes | None, timeout_s: float) -> bytes:
         """The first reply's payload; an error reply, or none, is a :class:`ServerError`."""
         key = f"{self.prefix}/{name}"
-        replies = self._session.get(key, payload=payload, attachment=self._attachment, timeout=timeout_s)
+        replies = self._session.get(key, payload=payload, attachment=self._attachment, timeout=timeout_s,
+                                    source_info=self._source)
         for reply in replies:
             if reply.ok is not None:
                 return bytes(reply.ok.payload.to_bytes())

@@ -55,6 +55,7 @@ from terrains.camera import quaternion_from_euler
 from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
+from .clients import FLIGHTS_PER_CLIENT, ClientLimit
 from .errors import RequestError
 from .messages import (
     BackupLoiter,
@@ -94,9 +95,12 @@ class FlightManager:
         self._threads: dict[str, threading.Thread] = {}
         self._lock = threading.Lock()
         self._tube: ElevationMap | None = None
+        self.per_client = ClientLimit("vehicles flying", FLIGHTS_PER_CLIENT)
 
-    def start(self, request: FlightRequest) -> str:
-        """Validate, start the vehicle, return its id; a bad request is a :class:`RequestError`."""
+    def start(self, request: FlightRequest, client: str | None = None) -> str:
+        """Validate, start the vehicle, return its id; a bad request is a :class:`RequestError`,
+        and so is one more flight than :data:`MAX_FLIGHTS`, or than ``client``'s
+        :data:`~server.clients.FLIGHTS_PER_CLIENT` (``None``: no per-client limit)."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
         speed = request.speed_mps or self.service.expert_config.cruise_speed_mps
         check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
@@ -110,8 +114,9 @@ class FlightManager:
             self._threads = {k: t for k, t in self._threads.items() if t.is_alive()}
             if len(self._threads) >= MAX_FLIGHTS:
                 raise RequestError(f"{MAX_FLIGHTS} vehicles are flying already; try again later", 503)
+            self.per_client.acquire(client)
             vehicle_id = uuid.uuid4().hex[:8]
-            flight = _Flight(self, vehicle_id, job, vehicle, settings, request)
+            flight = _Flight(self, vehicle_id, job, vehicle, settings, request, client)
             thread = threading.Thread(target=flight.run, name=f"noe-flight-{vehicle_id}", daemon=True)
             self._threads[vehicle_id] = thread
             self.service.flights_active = len(self._threads)
@@ -128,7 +133,8 @@ class FlightManager:
                 self._tube = tube_layer(self.service.emap, self.service.expert_config)
             return self._tube
 
-    def finished(self) -> None:
+    def finished(self, client: str | None) -> None:
+        self.per_client.release(client)
         with self._lock:
             self.service.flights_active = sum(t.is_alive() and t is not threading.current_thread()
                                               for t in self._threads.values())
@@ -157,8 +163,9 @@ class _Flight:
     """One vehicle: the fixed-wing model flying what the gatekeeper commits, publishing its poses."""
 
     def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, vehicle: ExpertConfig,
-                 settings: FlightSettings, request: FlightRequest) -> None:
+                 settings: FlightSettings, request: FlightRequest, client: str | None) -> None:
         self.manager = manager
+        self.client = client
         self.vehicle_id = vehicle_id
         self.job = job
         self.vehicle = vehicle
@@ -191,7 +198,7 @@ class _Flight:
             if self.steps == 0:  # it never took off: its start, then its end there
                 self._pose()
             self._pose(done=True, reason=reason)
-            self.manager.finished()
+            self.manager.finished(self.client)
 
     def _fly(self) -> str:
         service = self.manager.service

@@ -218,7 +218,8 @@ class _Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:  # noqa: N802 (http.server's name)
         route = urlsplit(self.path).path
         posts: dict[str, tuple[int, Callable[[bytes, str], Message | bytes | tuple[bytes, str]]]] = {
-            "/plan": (MAX_REQUEST_BYTES, self.service.plan_payload),
+            "/plan": (MAX_REQUEST_BYTES, lambda body, request_id: self.service.plan_payload(
+                body, request_id, client=f"http:{self.client_address[0]}")),  # server.clients: a peer address
             "/mission": (MAX_MISSION_BYTES, lambda body, _request_id: self.service.mission_payload(body)),
         }
         if route not in posts:

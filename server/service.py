@@ -24,6 +24,7 @@ from terrains import ElevationLayers, ElevationMap, terrain_id
 from terrains.errors import NoeError
 from terrains.render_pool import default_workers
 
+from .clients import EXPERT_PER_CLIENT, ClientLimit
 from .errors import SHUTTING_DOWN as SHUTTING_DOWN
 from .errors import RequestError as RequestError
 from .expert_pool import ExpertPool, expert_unavailable
@@ -68,6 +69,7 @@ class PlanningService:
         """Set by the flight manager; reported in health."""
         self.closed = False
         """Set by :meth:`close`: every request from then on is a 503."""
+        self.expert_limit = ClientLimit("expert requests in flight", EXPERT_PER_CLIENT)
         self._started = time.monotonic()
         loaded, self._missing = load_policies(policies or {}, self.options.policy_backend)
         first = next(iter(loaded.values()), None)
@@ -125,15 +127,16 @@ class PlanningService:
         return self.replies.terrain()
 
     def plan_payload(self, payload: bytes | None, request_id: str | None = None,
-                     on_progress: Progress | None = None) -> PlanReply:
-        """Parse, validate and answer a JSON plan request; a client's mistake is a :class:`RequestError`."""
+                     on_progress: Progress | None = None, client: str | None = None) -> PlanReply:
+        """Parse, validate and answer a JSON plan request from ``client`` (:mod:`server.clients`);
+        a client's mistake is a :class:`RequestError`."""
         t0 = time.perf_counter()
         try:
             request = PlanRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
         except MessageError as exc:
             self.metrics.record("invalid", False, time.perf_counter() - t0)
             raise RequestError.of(exc) from None
-        return self.plan(request, request_id, on_progress)
+        return self.plan(request, request_id, on_progress, client)
 
     def mission_payload(self, payload: bytes | None) -> tuple[bytes, str]:
         """A JSON mission request answered with the file's text and its media type (``models.mission``);
@@ -149,19 +152,23 @@ class PlanningService:
         return text.encode(), MEDIA_TYPES[request.format]
 
     def plan(self, request: PlanRequest, request_id: str | None = None,
-             on_progress: Progress | None = None) -> PlanReply:
+             on_progress: Progress | None = None, client: str | None = None) -> PlanReply:
         """Answer one request, recording its latency; raises :class:`RequestError`.
 
         The reply's id is the request's own ``request_id`` if it chose one, else ``request_id``
         (the transport's), else a new one; ``on_progress`` gets a policy rollout's progress after
-        each plan when the request chose its id."""
+        each plan when the request chose its id. An expert request counts against ``client``'s
+        :data:`~server.clients.EXPERT_PER_CLIENT` while it is in flight (``None``: no limit)."""
         t0 = time.perf_counter()
         ok = False
         try:
             job = self.resolve(request)
             reply_id = job.request_id or request_id or uuid.uuid4().hex[:12]
-            reply = (self._expert_reply(job, reply_id) if job.planner == "expert"
-                     else self._policy_reply(job, reply_id, on_progress if job.request_id else None))
+            if job.planner == "expert":
+                with self.expert_limit.hold(client):
+                    reply = self._expert_reply(job, reply_id)
+            else:
+                reply = self._policy_reply(job, reply_id, on_progress if job.request_id else None)
             ok = True
             return reply
         finally:

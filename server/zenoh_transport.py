@@ -29,6 +29,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .access import query_refusal
+from .clients import zenoh_client
 from .errors import RequestError
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
@@ -52,9 +53,9 @@ QUERY_WORKERS = 32
 REPLY_GRACE_S = 5.0
 """On close, how long queries in hand get to send their replies (503s, once the service is closed)."""
 
-Handler = Callable[[bytes | None, str], Message | bytes | tuple[bytes, str]]
-"""Answers a query from its payload and request id (a message, JSON already encoded, or a file's
-bytes and media type)."""
+Handler = Callable[[bytes | None, str, str], Message | bytes | tuple[bytes, str]]
+"""Answers a query from its payload, request id and client (:mod:`server.clients`): a message, JSON
+already encoded, or a file's bytes and media type."""
 
 
 class ZenohServer:
@@ -75,12 +76,13 @@ class ZenohServer:
         self._in_hand_lock = threading.Lock()
         self.flights = FlightManager(service, self.publish)
         handlers: dict[str, Handler] = {
-            "plan": lambda payload, request_id: service.plan_payload(payload, request_id, self._progress),
-            "health": lambda _payload, _id: service.health(),
-            "terrain": lambda _payload, _id: service.terrain(),
+            "plan": lambda payload, request_id, client: service.plan_payload(payload, request_id, self._progress,
+                                                                             client),
+            "health": lambda _payload, _id, _client: service.health(),
+            "terrain": lambda _payload, _id, _client: service.terrain(),
             "fly": self._fly,
-            "schema": lambda _payload, _id: schema_json(),
-            "mission": lambda payload, _id: service.mission_payload(payload),
+            "schema": lambda _payload, _id, _client: schema_json(),
+            "mission": lambda payload, _id, _client: service.mission_payload(payload),
         }
         # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
@@ -114,7 +116,7 @@ class ZenohServer:
                 if (refusal := query_refusal(query, self.token)) is not None:
                     raise RequestError(refusal, 401)
                 payload = query.payload.to_bytes() if query.payload is not None else None
-                answer = handler(payload, request_id)
+                answer = handler(payload, request_id, zenoh_client(query))
                 if isinstance(answer, tuple):  # a file's text and its media type
                     answer, media = answer
                     encoding = self._zenoh.Encoding(media)
@@ -129,12 +131,12 @@ class ZenohServer:
         finally:
             query.drop()
 
-    def _fly(self, payload: bytes | None, _request_id: str) -> FlightStarted:
+    def _fly(self, payload: bytes | None, _request_id: str, client: str) -> FlightStarted:
         try:
             request = FlightRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
         except MessageError as exc:
             raise RequestError.of(exc) from None
-        vehicle_id = self.flights.start(request)
+        vehicle_id = self.flights.start(request, client)
         base = f"{self.prefix}/vehicle/{vehicle_id}"
         return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan")
 

@@ -1,6 +1,6 @@
-"""What the server does when things go wrong, with the real components: a crashed expert worker,
-shutdown with requests and flights in flight, too many flights, plans that time out or cannot be
-made, internal errors on both transports."""
+"""What the server does when things go wrong, with the real components: expert workers killed
+under a job, while idle and past a deadline, shutdown with requests and flights in flight, too
+many flights, plans that time out or cannot be made, internal errors on both transports."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ import pytest
 from waiting import wait_for
 
 from server.client import NoeClient, ServerError
+from server.clients import EXPERT_PER_CLIENT, FLIGHTS_PER_CLIENT
 from server.flight import MAX_FLIGHTS, FlightManager
 from server.http_transport import HttpServer
 from server.messages import (
@@ -85,27 +86,80 @@ LONG_EXPERT = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 90.0
 def expert_service(small_terrain: ElevationMap):
     """A service with the expert only, of its own: these tests end its workers."""
     with PlanningService(small_terrain) as svc:
-        wait_for(lambda: len(expert_workers()) == 1, 60.0, "the expert worker to start", interval_s=0.05)
+        wait_for(lambda: len(expert_workers()) == 1 and svc.expert.pids == sorted(expert_workers()), 60.0,
+                 "the expert worker to be ready", interval_s=0.05)
         yield svc
 
 
-def test_a_crashed_expert_worker_is_an_error_reply_and_the_pool_restarts(expert_service) -> None:
+def short_expert(timeout_s: float = 1.0) -> PlanRequest:
+    """An expert request answered in about its ``timeout_s``."""
+    return PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=timeout_s)
+
+
+def test_a_worker_killed_under_a_job_costs_the_request_nothing(expert_service) -> None:
+    """SIGKILL (as the OOM killer sends it) of the worker running a request: the job is retried on
+    its replacement and answered; the pool is whole again."""
     http = HttpServer(expert_service, "127.0.0.1", 0)
     try:
         (worker,) = expert_workers()
-        thread, out = in_background(post_plan, http.url, LONG_EXPERT)
-        time.sleep(1.0)  # the request reaches the worker
+        os.kill(worker, signal.SIGSTOP)  # frozen: the job is surely in its hands when it dies
+        thread, out = in_background(post_plan, http.url, short_expert(3.0))
+        wait_for(lambda: expert_service.expert.busy == 1, 60.0, "the job to reach the worker", interval_s=0.05)
         os.kill(worker, signal.SIGKILL)
-        thread.join(30)
+        thread.join(60)
         status, body = out["value"]
-        assert status == 500 and "the expert worker crashed; it has been restarted" in ErrorReply.from_json(body).error
-        wait_for(lambda: len(expert_workers()) == 1 and worker not in expert_workers(), 60.0, "a new worker",
-                 interval_s=0.05)
-        status, body = post_plan(http.url, PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0),
-                                                       timeout_s=1.0))
         assert status == 200 and PlanReply.from_json(body).feasible
+        assert expert_service.expert.restarts == 1 and worker not in expert_workers()
+        assert len(expert_workers()) == 1 and expert_service.expert.pids == sorted(expert_workers())
     finally:
         http.close()
+
+
+def test_a_request_whose_retry_dies_too_is_a_500_and_the_pool_is_whole_again(expert_service) -> None:
+    (worker,) = expert_workers()
+    os.kill(worker, signal.SIGSTOP)
+    thread, out = in_background(expert_service.plan, short_expert(5.0))
+    wait_for(lambda: expert_service.expert.busy == 1, 60.0, "the job to reach the worker", interval_s=0.05)
+    os.kill(worker, signal.SIGKILL)
+    wait_for(lambda: expert_service.expert.busy == 1 and worker not in expert_service.expert.pids, 60.0,
+             "the retry to reach the replacement", interval_s=0.02)
+    (second,) = expert_service.expert.pids
+    os.kill(second, signal.SIGKILL)
+    thread.join(60)
+    error = out["error"]
+    assert isinstance(error, RequestError) and error.status == 500
+    assert "the expert worker died under this request and under its retry; both have been replaced" in str(error)
+    wait_for(lambda: len(expert_service.expert.pids) == 1, 60.0, "a third worker", interval_s=0.05)
+    assert expert_service.plan(short_expert()).feasible
+
+
+def test_an_idle_worker_killed_is_replaced_before_any_request_finds_it(expert_service) -> None:
+    """The worker dies between requests: the pool replaces it on its own, and no request fails."""
+    (worker,) = expert_workers()
+    os.kill(worker, signal.SIGKILL)
+    wait_for(lambda: len(expert_workers()) == 1 and worker not in expert_workers(), 60.0, "a new worker",
+             interval_s=0.05)
+    wait_for(lambda: expert_service.expert.pids == sorted(expert_workers()), 60.0, "the new worker to be ready",
+             interval_s=0.05)
+    assert all(expert_service.plan(short_expert()).feasible for _ in range(2))
+
+
+def test_a_job_past_its_deadline_ends_its_worker(expert_service, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A job still running at its request's deadline cannot be cancelled: its worker is killed then,
+    and replaced, so that it holds nobody else up."""
+    import server.expert_pool as expert_pool
+
+    (worker,) = expert_workers()
+    os.kill(worker, signal.SIGSTOP)  # a job that never ends
+    monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 1.0)
+    t0 = time.monotonic()
+    with pytest.raises(RequestError, match="expert timed out after 2 s") as timed_out:
+        expert_service.plan(short_expert())
+    assert timed_out.value.status == 504 and time.monotonic() - t0 < 10.0
+    assert worker not in expert_workers(), "the worker outlived its job's deadline"
+    monkeypatch.undo()
+    wait_for(lambda: len(expert_service.expert.pids) == 1, 60.0, "a new worker", interval_s=0.05)
+    assert expert_service.plan(short_expert()).feasible
 
 
 def test_shutdown_answers_requests_in_flight_with_503_and_ends_the_expert_workers(
@@ -136,6 +190,53 @@ def test_shutdown_answers_requests_in_flight_with_503_and_ends_the_expert_worker
             expert_service.plan(LONG_EXPERT)
     finally:
         client.close()
+
+
+def test_one_client_may_hold_only_its_share_of_the_experts_line(expert_service, monkeypatch: pytest.MonkeyPatch) -> None:
+    """EXPERT_PER_CLIENT requests in flight from one client: its next is a 429 at once, over HTTP
+    too (a client there is its peer address), while another client's request still gets in line."""
+    import server.expert_pool as expert_pool
+
+    (worker,) = expert_workers()
+    os.kill(worker, signal.SIGSTOP)  # every request below waits out its deadline
+    monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 2.0)
+    local, other = "http:127.0.0.1", "http:10.0.0.2"
+    held = [in_background(expert_service.plan, short_expert(0.5), None, None, local)
+            for _ in range(EXPERT_PER_CLIENT)]
+    wait_for(lambda: expert_service.expert_limit.held(local) == EXPERT_PER_CLIENT, 30.0, "the requests in flight",
+             interval_s=0.02)
+    with pytest.raises(RequestError, match=f"client {local} has {EXPERT_PER_CLIENT} expert requests in flight"
+                       ) as refused:
+        expert_service.plan(short_expert(0.5), client=local)
+    assert refused.value.status == 429
+    http = HttpServer(expert_service, "127.0.0.1", 0)
+    try:
+        status, body = post_plan(http.url, short_expert(0.5))
+    finally:
+        http.close()
+    assert status == 429 and f"client {local} has" in ErrorReply.from_json(body).error
+    thread, out = in_background(expert_service.plan, short_expert(0.5), None, None, other)
+    thread.join(30)
+    assert "value" in out or out["error"].status == 504  # in line, not refused
+    for thread, out in held:
+        thread.join(30)
+        assert isinstance(out.get("error"), RequestError) and out["error"].status == 504
+    assert expert_service.expert_limit.held(local) == expert_service.expert_limit.held(other) == 0
+
+
+def test_one_client_may_fly_only_its_share_of_the_vehicles(service) -> None:
+    manager = FlightManager(service, Recorder())
+    slow = FlightRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), time_scale=1.0)
+    try:
+        for _ in range(FLIGHTS_PER_CLIENT):
+            manager.start(slow, client="zenoh:a")
+        with pytest.raises(RequestError, match=f"client zenoh:a has {FLIGHTS_PER_CLIENT} vehicles flying") as refused:
+            manager.start(slow, client="zenoh:a")
+        assert refused.value.status == 429
+        manager.start(slow, client="zenoh:b")
+    finally:
+        manager.close()
+    assert manager.per_client.held("zenoh:a") == manager.per_client.held("zenoh:b") == 0
 
 
 class Recorder:

@@ -193,6 +193,30 @@ def test_expert_timeout_is_an_error(client: NoeClient, service, monkeypatch: pyt
     assert client.health().planners[0] == "expert"  # still serving
 
 
+def test_a_zenoh_client_is_its_session_or_anonymous(zenoh_server, client: NoeClient, service) -> None:
+    """Per-client limits over zenoh count by the query's source id: a NoeClient's session, or one
+    anonymous client for every query that carries none."""
+    from server.clients import ANONYMOUS_ZENOH, EXPERT_PER_CLIENT
+
+    request = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=0.5)
+    raw = zenoh_server.settings.__class__(mode="client", listen=(), connect=(zenoh_server.endpoint,)).open()
+    for name in (f"zenoh:{client._session.info.zid()}", ANONYMOUS_ZENOH):
+        for _ in range(EXPERT_PER_CLIENT):
+            service.expert_limit.acquire(name)
+    try:
+        with pytest.raises(ServerError, match=f"client zenoh:{client._session.info.zid()} has"):
+            client.plan(request)
+        (reply,) = raw.get("noetest/plan", payload=request.to_json(), timeout=10.0)
+        assert f"client {ANONYMOUS_ZENOH} has" in ErrorReply.from_json(reply.err.payload.to_bytes()).error
+        with NoeClient(zenoh_server.endpoint, prefix="noetest") as another:
+            assert another.plan(request).planner == "expert"  # a session of its own: not limited
+    finally:
+        raw.close()
+        for name in (f"zenoh:{client._session.info.zid()}", ANONYMOUS_ZENOH):
+            for _ in range(EXPERT_PER_CLIENT):
+                service.expert_limit.release(name)
+
+
 def test_missing_planner_is_a_clear_error(small_terrain: ElevationMap, tmp_path) -> None:
     from server.service import PlanningService, RequestError
 
