@@ -5,7 +5,8 @@ Every request gets an id (:func:`new_request_id`) before any work; the transport
 with the JSON, HTTP the status and the JSON):
 
 - a :class:`~server.errors.RequestError` is the answer to a bad request (malformed or out of
-  bounds: 400, too large: 413, planner not loaded or a renderer lost: 503, timed out: 504). It is
+  bounds: 400, too large: 413, a client over its limit: 429, planner not loaded, a render lost
+  twice or the server busy: 503, timed out: 504). It is
   the client's business: the server logs nothing above debug, and never a traceback (one warning
   line for the handled failures of our own that answer 500: expert workers that died under a
   request and its retry);

@@ -260,7 +260,8 @@ class _Handler(BaseHTTPRequestHandler):
                 reply if isinstance(reply, bytes) else reply.to_json(), "application/json")
         except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
             status, error = failure_reply(exc, request_id, what)
-            self._send(status, error.to_json())
+            retry_after = getattr(exc, "retry_after_s", None)  # a busy server says when to come back
+            self._send(status, error.to_json(), headers={"Retry-After": str(retry_after)} if retry_after else {})
         else:
             self._send(200, body, content_type)
 

@@ -41,7 +41,7 @@ from .codec import PayloadTooLarge as PayloadTooLarge
 from .codec import Request, json_schema
 from .codec import check_bounds as check_bounds
 
-API_VERSION = "3.2"
+API_VERSION = "3.3"
 """Version of this wire interface, carried by health and every reply. The minor number grows when
 a message gains an optional field (old clients and servers keep working with new ones); the major
 number when something a client relies on changes: a field removed, renamed or retyped, a default or
@@ -439,6 +439,9 @@ class Health(Message, frozen=True):
     """The terrain's CRS (``EPSG:N``); ``None`` for a terrain in a local frame only."""
     bounds_lonlat: list[float] | None = None
     """(4,) west, south, east, north of the terrain in WGS84 degrees; ``None`` without a CRS."""
+    router_connected: bool | None = None
+    """Whether the server's zenoh session reaches a router now; ``None`` when it is configured to
+    connect to none (a lone peer, or the router itself)."""
 
 
 class FlightStarted(Message, frozen=True):

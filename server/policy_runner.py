@@ -38,11 +38,15 @@ from terrains.errors import NoeError
 from terrains.render_pool import Renderer, RenderError, RenderLost, RenderTimeout, make_renderer
 
 from .errors import SHUTTING_DOWN, RequestError
+from .lanes import Lane
 from .messages import GuardName
 from .resolve import ResolvedPlan
 
 log = logging.getLogger(__name__)
 
+POLICY_WAITING = 32
+"""Policy plans that may wait for a policy thread (flights' plans included); one more is answered
+busy at once: a plan takes tens of milliseconds, so a longer line only means answers nobody waits for."""
 ROLLOUT_GRACE_S = 5.0
 """Beyond its budget, how long a policy answer may take: the rollout stops itself at the budget and
 returns what it has, so this only bounds a queue of other plans ahead of it."""
@@ -97,7 +101,7 @@ class PolicyRunner:
         self.renderers = self._start_renderers()
         """One renderer (pool) per camera configuration of the loaded policies."""
         self.policy_workers = policy_workers or max(2, 2 * render_workers)
-        self._pool = cf.ThreadPoolExecutor(self.policy_workers, thread_name_prefix="noe-policy")
+        self._lane = Lane("policy plans", self.policy_workers, POLICY_WAITING)
         self._closed = False
 
     def _start_renderers(self) -> dict[Any, Renderer]:
@@ -130,7 +134,7 @@ class PolicyRunner:
                 self.policy_plan(name, start3, goal3)
             barrier.wait(timeout=120)  # hold this thread so that the next job starts another
 
-        for future in [self._pool.submit(warm) for _ in range(self.policy_workers)]:
+        for future in [self._submit(warm) for _ in range(self.policy_workers)]:
             future.result()
 
     def policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray, *,
@@ -143,8 +147,15 @@ class PolicyRunner:
         return path, plan, images, renderer.elapsed_ms
 
     def submit_policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray) -> cf.Future:
-        """:meth:`policy_plan` on the policy pool (for flights, which must not render on their own thread)."""
-        return self._pool.submit(self.policy_plan, name, start, goal)
+        """:meth:`policy_plan` on the policy threads (for flights, which must not render on their own
+        thread); a :class:`~server.lanes.Busy` error when their line is full."""
+        return self._submit(self.policy_plan, name, start, goal)
+
+    def _submit(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
+        future = self._lane.submit(fn, *args)
+        if future is None:
+            raise self._lane.busy()
+        return future
 
     def rollout(self, name: str, guard: GuardName, plan_at: PlanAt | None = None, *,
                 timeout_s: float | None = None, expert: ExpertConfig | None = None) -> Rollout:
@@ -164,9 +175,9 @@ class PolicyRunner:
     def answer(self, job: ResolvedPlan, on_step: Callable[[RolloutStep], None] | None = None) -> RolloutResult:
         """The rollout (or single plan) that answers ``job``, on the policy pool, within its
         ``timeout_s``; every failure is a :class:`RequestError` (504 timed out, 503 a renderer lost
-        or shutting down)."""
+        or shutting down, or the policy threads' line is full)."""
         try:
-            future = self._pool.submit(self._rollout_within_budget, job, on_step)
+            future = self._submit(self._rollout_within_budget, job, on_step)
             return future.result(timeout=job.timeout_s + ROLLOUT_GRACE_S)
         except cf.TimeoutError:
             future.cancel()
@@ -204,10 +215,10 @@ class PolicyRunner:
     def close(self) -> None:
         """Cancel queued plans and stop the renderers (plans in flight get a 503)."""
         self._closed = True
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._lane.shutdown(wait=False, cancel_futures=True)
         for renderer in self.renderers.values():
             renderer.close()
-        self._pool.shutdown(wait=True)
+        self._lane.shutdown(wait=True)
 
 
 class _TimedRenderer:

@@ -7,6 +7,7 @@ the planner's own (the expert's band, a rollout reaching its goal).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Mapping
 from typing import Any, cast
 
@@ -50,6 +51,8 @@ class ReplyBuilder:
         self.layers = layers
         self.server_id = server_id
         self.depth_max_m = dict(depth_max_m)
+        self._terrain: TerrainReply | None = None
+        self._terrain_lock = threading.Lock()
 
     def plan_reply(self, request_id: str, path: PlannedPath, observers: tuple[Observer, ...] = (),
                    check: PathVerification | None = None, **extra: Any) -> PlanReply:
@@ -113,16 +116,22 @@ class ReplyBuilder:
                           encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)
 
     def health(self, *, planners: list[Planner], missing: dict[str, str], prefix: str, flights_active: int,
-               uptime_s: float, preset: str | None) -> Health:
+               uptime_s: float, preset: str | None, router_connected: bool | None) -> Health:
         geo = self.emap.geo
         place: dict[str, Any] = {} if geo is None else {"crs": geo.crs_label,
                                                         "bounds_lonlat": list(geo.bounds_lonlat(self.emap.size_m))}
-        return Health(_noe_version(), planners, missing, self.terrain_id, list(self.emap.size_m), prefix,
-                      flights_active, round(uptime_s, 3), preset, self.server_id, **place)
+        return Health(version=_noe_version(), planners=planners, missing=missing, terrain_id=self.terrain_id,
+                      terrain_size_m=list(self.emap.size_m), prefix=prefix, flights_active=flights_active,
+                      uptime_s=round(uptime_s, 3), preset=preset, server_id=self.server_id,
+                      router_connected=router_connected, **place)
 
     def terrain(self) -> TerrainReply:
-        split = TerrainSplit.of(self.emap)
-        return TerrainReply.of(self.emap, self.terrain_id, split.train.rects, split.unseen.rects)
+        """The terrain reply, built once: compressing the grid takes about a second on the default map."""
+        with self._terrain_lock:
+            if self._terrain is None:
+                split = TerrainSplit.of(self.emap)
+                self._terrain = TerrainReply.of(self.emap, self.terrain_id, split.train.rects, split.unseen.rects)
+            return self._terrain
 
 
 def _noe_version() -> str:

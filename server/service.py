@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,8 @@ class PlanningService:
         self.closed = False
         """Set by :meth:`close`: every request from then on is a 503."""
         self.expert_limit = ClientLimit("expert requests in flight", EXPERT_PER_CLIENT)
+        self.router_connected: Callable[[], bool | None] = lambda: None
+        """Whether the zenoh transport's session reaches its router (it sets this), for health."""
         self._started = time.monotonic()
         loaded, self._missing = load_policies(policies or {}, self.options.policy_backend)
         first = next(iter(loaded.values()), None)
@@ -121,7 +123,7 @@ class PlanningService:
     def health(self) -> Health:
         return self.replies.health(planners=self.planners, missing=self.missing, prefix=self.prefix,
                                    flights_active=self.flights_active, uptime_s=time.monotonic() - self._started,
-                                   preset=self.preset)
+                                   preset=self.preset, router_connected=self.router_connected())
 
     def terrain(self) -> TerrainReply:
         return self.replies.terrain()
@@ -130,13 +132,16 @@ class PlanningService:
                      on_progress: Progress | None = None, client: str | None = None) -> PlanReply:
         """Parse, validate and answer a JSON plan request from ``client`` (:mod:`server.clients`);
         a client's mistake is a :class:`RequestError`."""
+        return self.plan(self.decode_plan(payload), request_id, on_progress, client)
+
+    def decode_plan(self, payload: bytes | None) -> PlanRequest:
+        """The plan request in ``payload``; one the schema refuses is a :class:`RequestError` (and counted)."""
         t0 = time.perf_counter()
         try:
-            request = PlanRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
+            return PlanRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
         except MessageError as exc:
             self.metrics.record("invalid", False, time.perf_counter() - t0)
             raise RequestError.of(exc) from None
-        return self.plan(request, request_id, on_progress, client)
 
     def mission_payload(self, payload: bytes | None) -> tuple[bytes, str]:
         """A JSON mission request answered with the file's text and its media type (``models.mission``);

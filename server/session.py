@@ -57,6 +57,8 @@ if TYPE_CHECKING:
 
 CONFIG_DECIDES = ("mode", "listen/endpoints", "connect/endpoints", "scouting/multicast/enabled")
 """The keys noe sets in a session's configuration, unless a zenoh config file sets them."""
+MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
+"""zenoh's limit on the size of a message a session assembles (1 GiB by default)."""
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the server listens and clients connect by default (docs/CONVENTIONS.md, "The wire")."""
@@ -94,8 +96,9 @@ class ZenohSettings:
             if "/" not in endpoint:
                 raise NoeError(f"zenoh endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
 
-    def open(self) -> Any:
-        """An open ``zenoh.Session``; the caller closes it."""
+    def open(self, max_message_bytes: int | None = None) -> Any:
+        """An open ``zenoh.Session``; the caller closes it. ``max_message_bytes``: the largest message
+        the session assembles (``None``: zenoh's default, 1 GiB; a config file's own setting wins)."""
         import zenoh
 
         config = self._base_config()
@@ -105,6 +108,8 @@ class ZenohSettings:
         for key, value in ours.items():
             if config.get_json(key) == default.get_json(key):
                 config.insert_json5(key, json.dumps(value))
+        if max_message_bytes is not None and config.get_json(MAX_MESSAGE_KEY) == default.get_json(MAX_MESSAGE_KEY):
+            config.insert_json5(MAX_MESSAGE_KEY, json.dumps(max_message_bytes))
         try:
             return zenoh.open(config)
         except zenoh.ZError as exc:

@@ -14,9 +14,11 @@ Key expressions under the prefix (default ``noe``), JSON payloads from :mod:`ser
 
 Bad requests get ``reply_err`` with an :class:`ErrorReply` (:mod:`server.failures` says which
 and what is logged); nothing a request does stops the server. zenoh runs queryable callbacks one
-at a time (docs/CONVENTIONS.md, "Traps"), so each callback only hands its query to a thread pool,
-which parses, plans and replies: a slow expert plan never holds up a policy plan, and a client
-that has gone away only costs the reply that nobody reads.
+at a time (docs/CONVENTIONS.md, "Traps"), so each callback only hands its query to a lane
+(:mod:`server.lanes`), whose threads parse, plan and reply: plans on one, health, terrain and fly
+on a small one of their own, so that those answer however busy planning is. A lane's line is
+bounded: a query beyond it is answered ``busy`` at once, and one that waited longer than its
+client waits is answered ``busy`` without being worked on.
 """
 
 from __future__ import annotations
@@ -26,20 +28,25 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from .access import query_refusal
+from .client import DEFAULT_PLAN_WAIT_S, QUERY_MARGIN_S
 from .clients import zenoh_client
 from .errors import RequestError
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
+from .lanes import Busy, Lane
 from .messages import (
+    MAX_MISSION_BYTES,
     MAX_REQUEST_BYTES,
     FlightRequest,
     FlightStarted,
     Message,
     MessageError,
     PlanProgress,
+    PlanReply,
     schema_json,
 )
 from .scaleout import announce_server, instance_key
@@ -48,14 +55,40 @@ from .session import ZenohSettings
 
 log = logging.getLogger(__name__)
 
-QUERY_WORKERS = 32
-"""Queries answered at once; expert requests park a thread each while their worker process solves."""
+PLAN_WORKERS = 32
+"""Plan queries answered at once; an expert request parks a thread while its worker process solves."""
+PLAN_WAITING = 64
+"""Plan queries that may wait for a thread; one more is answered busy at once."""
+CONTROL_WORKERS = 4
+"""Threads of their own for health, terrain and fly, so that those answer however busy planning is."""
+CONTROL_WAITING = 64
+"""Health, terrain and fly queries that may wait for a thread."""
+CONTROL_WAIT_S = 5.0
+"""A health, terrain or fly query that waited longer than this for a thread is answered busy unworked
+(a health check's client waits 5 s)."""
+MAX_MESSAGE_BYTES = MAX_MISSION_BYTES + MAX_REQUEST_BYTES
+"""The largest message the session assembles (zenoh's ``transport/link/rx/max_message_size``): the
+largest request, a mission's path, with room for its framing; the transport should not gather a
+gigabyte to refuse it."""
 REPLY_GRACE_S = 5.0
 """On close, how long queries in hand get to send their replies (503s, once the service is closed)."""
 
-Handler = Callable[[bytes | None, str, str], Message | bytes | tuple[bytes, str]]
-"""Answers a query from its payload, request id and client (:mod:`server.clients`): a message, JSON
-already encoded, or a file's bytes and media type."""
+
+@dataclass(frozen=True)
+class Incoming:
+    """A query as its handler sees it."""
+
+    payload: bytes | None
+    request_id: str
+    """Names the request in its reply, the metrics and the log."""
+    client: str
+    """Who sent it, for the per-client limits (:mod:`server.clients`)."""
+    waited_s: float
+    """How long it waited for a thread."""
+
+
+Handler = Callable[[Incoming], Message | bytes | tuple[bytes, str]]
+"""Answers a query: a message, JSON already encoded, or a file's bytes and media type."""
 
 
 class ZenohServer:
@@ -70,34 +103,45 @@ class ZenohServer:
         self.token = token
         """The bearer token every query's attachment must carry (:mod:`server.access`); None: none asked."""
         self.prefix = settings.prefix
-        self.session = settings.open()
-        self._pool = cf.ThreadPoolExecutor(QUERY_WORKERS, thread_name_prefix="noe-query")
+        self.session = settings.open(max_message_bytes=MAX_MESSAGE_BYTES)
+        self._plans = Lane("plan queries", PLAN_WORKERS, PLAN_WAITING)
+        self._control = Lane("health, terrain and fly queries", CONTROL_WORKERS, CONTROL_WAITING)
         self._in_hand: set[cf.Future] = set()
         self._in_hand_lock = threading.Lock()
         self.flights = FlightManager(service, self.publish)
-        handlers: dict[str, Handler] = {
-            "plan": lambda payload, request_id, client: service.plan_payload(payload, request_id, self._progress,
-                                                                             client),
-            "health": lambda _payload, _id, _client: service.health(),
-            "terrain": lambda _payload, _id, _client: service.terrain(),
-            "fly": self._fly,
-            "schema": lambda _payload, _id, _client: schema_json(),
-            "mission": lambda payload, _id, _client: service.mission_payload(payload),
+        service.router_connected = self.router_connected
+        handlers: dict[str, tuple[Handler, Lane]] = {
+            "plan": (self._plan, self._plans),
+            "health": (lambda incoming: self._fresh(incoming, service.health), self._control),
+            "terrain": (lambda incoming: self._fresh(incoming, service.terrain), self._control),
+            "fly": (self._fly, self._control),
+            "schema": (lambda _incoming: schema_json(), self._control),
+            "mission": (lambda incoming: service.mission_payload(incoming.payload), self._plans),
         }
         # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
-            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(handler), complete=True)
-            for name, handler in handlers.items()
+            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(*lane), complete=True)
+            for name, lane in handlers.items()
         ] + [
             self.session.declare_queryable(instance_key(self.prefix, service.server_id, name),
-                                           self._dispatcher(handlers[name]), complete=True)
+                                           self._dispatcher(*handlers[name]), complete=True)
             for name in ("plan", "health")
         ]
         self._token = announce_server(self.session, self.prefix, service.server_id)
 
-    def _dispatcher(self, handler: Handler) -> Callable[[Any], None]:
+    def router_connected(self) -> bool | None:
+        """Whether the session reaches a router now; ``None`` where it connects to none (a lone peer
+        or the router itself), so a server cut off from its router says so in health."""
+        if self.settings.mode == "router" or not self.settings.connect or self.session.is_closed():
+            return None
+        return bool(list(self.session.info.routers_zid()))
+
+    def _dispatcher(self, handler: Handler, lane: Lane) -> Callable[[Any], None]:
         def on_query(query: Any) -> None:
-            future = self._pool.submit(self._answer, handler, query)
+            future = lane.submit(self._answer, handler, query, time.monotonic())
+            if future is None:
+                self._refuse(query, lane.busy())
+                return
             with self._in_hand_lock:
                 self._in_hand.add(future)
             future.add_done_callback(self._answered)
@@ -108,35 +152,61 @@ class ZenohServer:
         with self._in_hand_lock:
             self._in_hand.discard(future)
 
-    def _answer(self, handler: Handler, query: Any) -> None:
+    def _answer(self, handler: Handler, query: Any, received: float) -> None:
         request_id = new_request_id()
-        encoding = self._zenoh.Encoding.APPLICATION_JSON
         try:
-            try:
-                if (refusal := query_refusal(query, self.token)) is not None:
-                    raise RequestError(refusal, 401)
-                payload = query.payload.to_bytes() if query.payload is not None else None
-                answer = handler(payload, request_id, zenoh_client(query))
-                if isinstance(answer, tuple):  # a file's text and its media type
-                    answer, media = answer
-                    encoding = self._zenoh.Encoding(media)
-                reply = answer if isinstance(answer, bytes) else answer.to_json()
-            except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
-                _status, error = failure_reply(exc, request_id, str(query.key_expr))
-                query.reply_err(error.to_json(), encoding=encoding)
-            else:
-                query.reply(query.key_expr, reply, encoding=encoding)
+            if (refusal := query_refusal(query, self.token)) is not None:
+                raise RequestError(refusal, 401)
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            answer = handler(Incoming(payload, request_id, zenoh_client(query), time.monotonic() - received))
+            encoding = self._zenoh.Encoding.APPLICATION_JSON
+            if isinstance(answer, tuple):  # a file's text and its media type
+                answer, media = answer
+                encoding = self._zenoh.Encoding(media)
+            reply = answer if isinstance(answer, bytes) else answer.to_json()
+        except Exception as exc:  # noqa: BLE001 (a request must never take the server down)
+            self._refuse(query, exc, request_id)
+            return
+        try:
+            query.reply(query.key_expr, reply, encoding=encoding)
         except self._zenoh.ZError as exc:  # the session is closing, or the query is gone
             log.debug("request %s: no reply sent: %s", request_id, exc)
         finally:
             query.drop()
 
-    def _fly(self, payload: bytes | None, _request_id: str, client: str) -> FlightStarted:
+    def _refuse(self, query: Any, exc: BaseException, request_id: str | None = None) -> None:
+        """Answer ``query`` with the error reply for ``exc``."""
+        request_id = request_id or new_request_id()
+        _status, error = failure_reply(exc, request_id, str(query.key_expr))
         try:
-            request = FlightRequest.from_json(payload, max_bytes=MAX_REQUEST_BYTES)
+            query.reply_err(error.to_json(), encoding=self._zenoh.Encoding.APPLICATION_JSON)
+        except self._zenoh.ZError as exc_reply:
+            log.debug("request %s: no reply sent: %s", request_id, exc_reply)
+        finally:
+            query.drop()
+
+    def _plan(self, incoming: Incoming) -> PlanReply:
+        """A plan query, unless it waited longer than its client does (the client's rule: its
+        budget + :data:`server.client.QUERY_MARGIN_S`): then it is answered busy, not planned."""
+        request = self.service.decode_plan(incoming.payload)
+        client_waits_s = (request.timeout_s or DEFAULT_PLAN_WAIT_S) + QUERY_MARGIN_S
+        if incoming.waited_s > client_waits_s:
+            raise Busy(f"the query waited {incoming.waited_s:.1f} s for a thread, longer than its client waits")
+        return self.service.plan(request, incoming.request_id, self._progress, incoming.client)
+
+    def _fresh(self, incoming: Incoming, answer: Callable[[], Message]) -> Message:
+        if incoming.waited_s > CONTROL_WAIT_S:
+            raise Busy(f"the query waited {incoming.waited_s:.1f} s for a thread")
+        return answer()
+
+    def _fly(self, incoming: Incoming) -> FlightStarted:
+        if incoming.waited_s > CONTROL_WAIT_S:
+            raise Busy(f"the query waited {incoming.waited_s:.1f} s for a thread")
+        try:
+            request = FlightRequest.from_json(incoming.payload, max_bytes=MAX_REQUEST_BYTES)
         except MessageError as exc:
             raise RequestError.of(exc) from None
-        vehicle_id = self.flights.start(request, client)
+        vehicle_id = self.flights.start(request, incoming.client)
         base = f"{self.prefix}/vehicle/{vehicle_id}"
         return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan")
 
@@ -163,5 +233,6 @@ class ZenohServer:
         with self._in_hand_lock:
             in_hand = list(self._in_hand)
         cf.wait(in_hand, timeout=max(0.0, deadline - time.monotonic()))
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        for lane in (self._plans, self._control):
+            lane.shutdown(wait=False, cancel_futures=True)
         self.session.close()

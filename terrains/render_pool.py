@@ -169,9 +169,9 @@ class RenderPool:
 
     @property
     def pids(self) -> list[int]:
-        """Process ids of the renderer processes running now."""
+        """Process ids of the renderer processes that can render now (idle or busy, not still starting)."""
         with self._lock:
-            return [w.process.pid for w in self._all if not _ended(w)]
+            return [w.process.pid for w in self._all if w not in self._starting and not _ended(w)]
 
     @property
     def busy(self) -> int:

@@ -224,19 +224,54 @@ def test_one_client_may_hold_only_its_share_of_the_experts_line(expert_service, 
     assert expert_service.expert_limit.held(local) == expert_service.expert_limit.held(other) == 0
 
 
-def test_one_client_may_fly_only_its_share_of_the_vehicles(service) -> None:
-    manager = FlightManager(service, Recorder())
-    slow = FlightRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), time_scale=1.0)
+@pytest.fixture()
+def narrow_zenoh(expert_service, free_port, monkeypatch: pytest.MonkeyPatch):
+    """A zenoh server on the expert-only service whose plan lane has 1 thread and room for 1 more
+    query, and whose expert worker is frozen: every expert request holds its place to its deadline."""
+    import server.expert_pool as expert_pool
+    import server.zenoh_transport as zenoh_transport
+
+    monkeypatch.setattr(zenoh_transport, "PLAN_WORKERS", 1)
+    monkeypatch.setattr(zenoh_transport, "PLAN_WAITING", 1)
+    monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 3.0)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = ZenohServer(expert_service, ZenohSettings(listen=(endpoint,), prefix="noebusy"))
+    (worker,) = expert_workers()
+    os.kill(worker, signal.SIGSTOP)
     try:
-        for _ in range(FLIGHTS_PER_CLIENT):
-            manager.start(slow, client="zenoh:a")
-        with pytest.raises(RequestError, match=f"client zenoh:a has {FLIGHTS_PER_CLIENT} vehicles flying") as refused:
-            manager.start(slow, client="zenoh:a")
-        assert refused.value.status == 429
-        manager.start(slow, client="zenoh:b")
+        with NoeClient(endpoint, prefix="noebusy") as client:
+            yield client
     finally:
-        manager.close()
-    assert manager.per_client.held("zenoh:a") == manager.per_client.held("zenoh:b") == 0
+        server.close()
+
+
+def test_a_full_plan_lane_answers_busy_at_once_and_health_still_answers(narrow_zenoh, expert_service) -> None:
+    zid = narrow_zenoh._session.info.zid()
+    running, _ = in_background(narrow_zenoh.plan, short_expert(1.0))
+    wait_for(lambda: expert_service.expert_limit.held(f"zenoh:{zid}") == 1, 30.0, "the first plan to run",
+             interval_s=0.02)
+    waiting, _ = in_background(narrow_zenoh.plan, short_expert(1.0))
+    time.sleep(0.5)  # the second takes the lane's one place in line
+    with pytest.raises(ServerError, match="busy: 2 plan queries in hand already; try again in 1 s"):
+        narrow_zenoh.plan(short_expert(1.0))
+    assert narrow_zenoh.health().planners == ["expert"]  # its own lane
+    running.join(30)
+    waiting.join(30)
+
+
+def test_a_query_that_waited_longer_than_its_client_is_answered_busy_unworked(
+        narrow_zenoh, expert_service, monkeypatch: pytest.MonkeyPatch) -> None:
+    import server.zenoh_transport as zenoh_transport
+
+    monkeypatch.setattr(zenoh_transport, "QUERY_MARGIN_S", 0.0)  # its client waits its budget, 0.5 s
+    zid = narrow_zenoh._session.info.zid()
+    running, _ = in_background(narrow_zenoh.plan, short_expert(1.0))  # holds the thread 4 s
+    wait_for(lambda: expert_service.expert_limit.held(f"zenoh:{zid}") == 1, 30.0, "the first plan to run",
+             interval_s=0.02)
+    with pytest.raises(ServerError, match=r"busy: the query waited \d+\.\d s for a thread, longer than its client"):
+        narrow_zenoh.plan(short_expert(0.5))
+    running.join(30)
+    assert expert_service.metrics.snapshot()["expert"]["requests"] == 1  # the first; the late one was not planned
 
 
 class Recorder:
@@ -277,6 +312,21 @@ def test_too_many_flights_are_refused_and_shutdown_ends_every_flight_mid_air(ser
         assert [p.seq for p in got] == list(range(len(got))) and [p.done for p in got].count(True) == 1
 
 
+def test_one_client_may_fly_only_its_share_of_the_vehicles(service) -> None:
+    manager = FlightManager(service, Recorder())
+    slow = FlightRequest("ours", StartPose(10.0, 110.0), GoalPoint(110.0, 110.0), time_scale=1.0)
+    try:
+        for _ in range(FLIGHTS_PER_CLIENT):
+            manager.start(slow, client="zenoh:a")
+        with pytest.raises(RequestError, match=f"client zenoh:a has {FLIGHTS_PER_CLIENT} vehicles flying") as refused:
+            manager.start(slow, client="zenoh:a")
+        assert refused.value.status == 429
+        manager.start(slow, client="zenoh:b")
+    finally:
+        manager.close()
+    assert manager.per_client.held("zenoh:a") == manager.per_client.held("zenoh:b") == 0
+
+
 @pytest.mark.parametrize(("request_", "reason"), [
     (FlightRequest("ours", StartPose(100.0, 10.0), GoalPoint(100.0, 70.0), timeout_s=1e-4),
      "stopped: the ours plan took longer than 0.0001 s"),
@@ -308,12 +358,12 @@ def test_internal_errors_are_500_and_error_replies_on_both_transports(service, h
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """A bug in answering one request (here: the service raising what it never should) is an error
     reply on each transport, and the server goes on serving."""
-    def broken(payload: bytes | None) -> PlanReply:
+    def broken(request: PlanRequest, *args: object, **kwargs: object) -> PlanReply:
         raise ZeroDivisionError("a bug")
 
     request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    monkeypatch.setattr(service, "plan_payload", broken)
+    monkeypatch.setattr(service, "plan", broken)
     zenoh_server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noebug"))  # takes the bug
     try:
         status, body = post_plan(http.url, request)

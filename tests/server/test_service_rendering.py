@@ -5,9 +5,12 @@ process."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +98,34 @@ def test_an_idle_renderer_killed_is_replaced_before_any_plan_finds_it(small_terr
         os.kill(pid, signal.SIGKILL)
         wait_for(lambda: len(pool.pids) == 1 and pid not in pool.pids, 60.0, "a new renderer", interval_s=0.05)
         assert pool.restarts == 1
+
+
+def test_a_full_policy_line_is_busy_with_a_retry_after(small_terrain: ElevationMap, checkpoints: dict[str, Path],
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """One policy thread, no room in line: a plan while it is busy is refused at once, over HTTP a
+    503 with ``Retry-After``."""
+    import server.policy_runner as policy_runner
+    from server.http_transport import HttpServer
+
+    monkeypatch.setattr(policy_runner, "POLICY_WAITING", 0)
+    request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), timeout_s=1.0)
+    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
+                         options=ServiceOptions(render_workers=1, policy_workers=1)) as svc:
+        pool = _pool(svc)
+        (pid,) = pool.pids
+        os.kill(pid, signal.SIGSTOP)
+        thread, _ = _in_background(svc.plan, request)
+        wait_for(lambda: pool.busy == 1, 60.0, "the first plan to render", interval_s=0.02)
+        http = HttpServer(svc, "127.0.0.1", 0)
+        try:
+            with pytest.raises(urllib.error.HTTPError) as refused:
+                urllib.request.urlopen(urllib.request.Request(f"{http.url}/plan", data=request.to_json()), timeout=30)
+        finally:
+            http.close()
+            os.kill(pid, signal.SIGCONT)
+        thread.join(60)
+    assert refused.value.code == 503 and refused.value.headers["Retry-After"] == "1"
+    assert "busy: 1 policy plans in hand already" in json.loads(refused.value.read())["error"]
 
 
 def _in_background(call, *args) -> tuple[threading.Thread, dict]:

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from models.config import ExpertConfig
 from models.expert.verification import verify_path
@@ -336,3 +337,61 @@ def test_bad_flight_request_is_an_error(client: NoeClient) -> None:
         client.fly(FlightRequest("ours", StartPose(-5.0, 20.0), GoalPoint(90.0, 90.0)))
     with pytest.raises(ServerError, match="rate_hz"):
         client.fly(FlightRequest("ours", StartPose(5.0, 20.0), GoalPoint(90.0, 90.0), rate_hz=0.0))
+
+
+
+def test_zenohs_own_message_size_limit_drops_a_huge_query_before_it_is_assembled(zenoh_server, service) -> None:
+    """A query far over the request limit never reaches the server's handler (nor its memory): zenoh's
+    own limit drops it, and the server answers the next query. zenoh 1.10 enforces the limit on a
+    link's first oversized message only (measured: later ones get through, to the codec's 413), so
+    this sends the first on a fresh session."""
+    from server.zenoh_transport import MAX_MESSAGE_BYTES
+
+    raw = zenoh_server.settings.__class__(mode="client", listen=(), connect=(zenoh_server.endpoint,)).open()
+    decoded = service.metrics.snapshot().get("invalid", {}).get("requests", 0)
+    try:
+        replies = list(raw.get("noetest/plan", payload=b" " * (2 * MAX_MESSAGE_BYTES), timeout=3.0))
+        assert all(reply.ok is None for reply in replies)
+        assert service.metrics.snapshot().get("invalid", {}).get("requests", 0) == decoded  # it never got there
+        (reply,) = raw.get("noetest/health", timeout=10.0)
+        assert reply.ok is not None
+    finally:
+        raw.close()
+
+
+def test_health_says_whether_the_router_is_there(small_terrain: ElevationMap, free_port) -> None:
+    """A server that connects to a router reports it in health; cut off, it says so; when the router
+    comes back on its endpoint, the server reconnects and plans are served through it again."""
+    from server.service import PlanningService
+    from server.session import ZenohSettings
+    from server.zenoh_transport import ZenohServer
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    request = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=0.5)
+    with PlanningService(small_terrain) as svc:
+        assert svc.health().router_connected is None  # no transport yet
+        settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(endpoint,), prefix="noeroute")
+        server = ZenohServer(svc, settings)
+        try:
+            wait_for(lambda: svc.health().router_connected is True, 30.0, "the router link", interval_s=0.1)
+            with NoeClient(endpoint, prefix="noeroute") as through_router:
+                assert through_router.plan(request).feasible
+            router.close()
+            wait_for(lambda: svc.health().router_connected is False, 30.0, "the link to drop", interval_s=0.1)
+            router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+            wait_for(lambda: svc.health().router_connected is True, 60.0, "the server to reconnect", interval_s=0.1)
+            with NoeClient(endpoint, prefix="noeroute") as through_router:
+                wait_for(lambda: _answers(through_router), 30.0, "the queryables", interval_s=0.5)
+                assert through_router.plan(request).feasible
+        finally:
+            server.close()
+            router.close()
+
+
+def _answers(client: NoeClient) -> bool:
+    try:
+        client.health(timeout_s=2.0)
+    except ServerError:
+        return False
+    return True
