@@ -40,8 +40,9 @@ from .errors import SHUTTING_DOWN, RequestError
 
 log = logging.getLogger(__name__)
 
-EXPERT_GRACE_S = 15.0
-"""Beyond its budget, how long an expert request may take (waiting in line, layers, sampling the path)."""
+EXPERT_GRACE_S = 12.0
+"""Beyond its budget, how long an expert request may take (waiting in line, layers, sampling the
+path): less than the 15 s a ``NoeClient`` waits beyond it, so that a 504 reaches a client still waiting."""
 RETRY_RESERVE_S = 5.0
 """Of a request's deadline, what a retry keeps for its own overhead: it plans for at most the time left less this."""
 EXPERT_NICENESS = 10
@@ -132,7 +133,7 @@ class ExpertPool:
             if reply is not _LOST:
                 self._checkin(worker)
                 return _answer(reply)
-            self._stop(worker, f"died under a job ({_exit_reason(worker.process)})")
+            self._stop(worker, "died under a job")
             if self._closed:
                 raise RequestError(SHUTTING_DOWN, 503)
             budget = min(timeout_s, deadline - time.monotonic() - RETRY_RESERVE_S)  # the retry plans for what is left
@@ -159,7 +160,7 @@ class ExpertPool:
                 self._busy.add(worker)
             if not _ended(worker):
                 return worker
-            self._stop(worker, f"ended while idle ({_exit_reason(worker.process)})")  # before the keeper saw it
+            self._stop(worker, "ended while idle")  # before the keeper saw it
 
     def _run(self, worker: _Worker, job: tuple, deadline: float) -> Any:
         """The worker's reply to ``job``; :data:`_LOST` if it died first, :data:`_HUNG` at the deadline."""
@@ -248,15 +249,15 @@ class ExpertPool:
                         self._cond.notify()
                 self._failures = 0
                 return True
-            why = message[1] if isinstance(message, tuple) and message[0] == "failed" else _exit_reason(worker.process)
-            self._stop(worker, f"could not start ({why})", level=logging.ERROR)
+            failed = isinstance(message, tuple) and message[0] == "failed"
+            self._stop(worker, f"could not start: {message[1]}" if failed else "could not start", level=logging.ERROR)
             return False
         if not _ended(worker):
             return True  # an idle worker's pipe is readable only when it ends
-        self._stop(worker, f"ended while idle ({_exit_reason(worker.process)})")
+        self._stop(worker, "ended while idle")
         return True
 
-    def _stop(self, worker: _Worker, why: str, level: int = logging.WARNING) -> None:
+    def _stop(self, worker: _Worker, what: str, level: int = logging.WARNING) -> None:
         """End ``worker``'s process and forget it (the keeper starts its successor). Once per
         worker: a second close of its pipe would close whatever file has taken the descriptor since."""
         with self._cond:
@@ -271,12 +272,13 @@ class ExpertPool:
                 self.restarts += 1
         if not known:
             return
-        if not closed:
-            log.log(level, "expert worker %s %s; starting another", worker.process.pid, why)
         if worker.process.is_alive():
             worker.process.kill()
         worker.process.join(STOP_TIMEOUT_S)
         worker.conn.close()
+        if not closed:
+            log.log(level, "expert worker %s %s (%s); starting another", worker.process.pid, what,
+                    _exit_reason(worker.process))
 
     def close(self) -> None:
         """End the workers at once, running jobs included (their requests get a 503)."""
@@ -333,7 +335,6 @@ def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, config
     import os
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the server decides
-    os.nice(EXPERT_NICENESS)
     emap = ElevationMap(elevations, resolution_m)
     try:
         from models.expert.planner import ExpertPlanner
@@ -342,6 +343,7 @@ def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, config
     except Exception as exc:  # noqa: BLE001 (reported to the pool, which logs it)
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
+    os.nice(EXPERT_NICENESS)  # only now: a replacement starting at low priority would wait out the load
     conn.send(("ready",))
     while True:
         try:
