@@ -52,6 +52,10 @@ class Lane:
         future.add_done_callback(lambda _: self._room.release())
         return future
 
+    def submit_uncounted(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
+        """``fn(*args)`` in line whatever its length, not counted in it: for work bounded elsewhere."""
+        return self._pool.submit(fn, *args)
+
     def busy(self) -> Busy:
         """The refusal of a job that :meth:`submit` could not take."""
         return Busy(f"{self.capacity} {self.name} in hand already")

@@ -45,8 +45,9 @@ from .resolve import ResolvedPlan
 log = logging.getLogger(__name__)
 
 POLICY_WAITING = 32
-"""Policy plans that may wait for a policy thread (flights' plans included); one more is answered
-busy at once: a plan takes tens of milliseconds, so a longer line only means answers nobody waits for."""
+"""Policy plan requests that may wait for a policy thread; one more is answered busy at once: a plan
+takes tens of milliseconds, so a longer line only means answers nobody waits for. Flights' plans
+are not counted: each vehicle waits for one at a time, and vehicles are bounded (``server.flight``)."""
 ROLLOUT_GRACE_S = 5.0
 """Beyond its budget, how long a policy answer may take: the rollout stops itself at the budget and
 returns what it has, so this only bounds a queue of other plans ahead of it."""
@@ -148,8 +149,8 @@ class PolicyRunner:
 
     def submit_policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray) -> cf.Future:
         """:meth:`policy_plan` on the policy threads (for flights, which must not render on their own
-        thread); a :class:`~server.lanes.Busy` error when their line is full."""
-        return self._submit(self.policy_plan, name, start, goal)
+        thread), in line however long it is."""
+        return self._lane.submit_uncounted(self.policy_plan, name, start, goal)
 
     def _submit(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
         future = self._lane.submit(fn, *args)

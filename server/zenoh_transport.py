@@ -120,8 +120,8 @@ class ZenohServer:
         }
         # complete: with zenoh's default target a query on a shared key reaches one server, not all
         self._queryables = [
-            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(*lane), complete=True)
-            for name, lane in handlers.items()
+            self.session.declare_queryable(f"{self.prefix}/{name}", self._dispatcher(*handled_on), complete=True)
+            for name, handled_on in handlers.items()
         ] + [
             self.session.declare_queryable(instance_key(self.prefix, service.server_id, name),
                                            self._dispatcher(*handlers[name]), complete=True)

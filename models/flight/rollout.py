@@ -2,7 +2,7 @@
 
 One routine for every caller: server plans (``mode: rollout``), server flights and
 ``noe evaluate --receding-horizon``. It knows nothing of renderers or networks: it is given a
-``plan_at(position, goal)`` callable (the server's ``PlanningService.policy_plan``, or a renderer
+``plan_at(position, goal)`` callable (the server's ``PolicyRunner.policy_plan``, or a renderer
 and a :class:`models.policy.PolicyPlanner` in the evaluation) that renders the cameras at a
 position facing the goal (roll = pitch = 0, the training distribution) and returns the policy's plan.
 
@@ -58,7 +58,7 @@ if TYPE_CHECKING:
 
 PlanAt = Callable[[np.ndarray, np.ndarray], tuple[PlannedPath, "PolicyPlan", Any, float]]
 """``plan_at(position (3,), goal (3,)) -> (path, plan, images, render_ms)``: one policy plan at a
-position, facing the goal (``PlanningService.policy_plan``'s form)."""
+position, facing the goal (``PolicyRunner.policy_plan``'s form)."""
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from server.codec import MessageError
 from server.flight import MAX_FLIGHT_POSES, MAX_FLIGHT_S, FlightManager
 from server.messages import FlightRequest, GoalPoint, Message, StartPose, VehiclePose, WindSpec
 from server.service import PlanningService, RequestError
+from server.session import ServiceOptions
 from terrains import ElevationMap
 
 
@@ -43,7 +44,8 @@ def wide_service():
     """A gentle 2 km slope: long enough a flight to reach the caps."""
     y, x = np.mgrid[0:201, 0:201]
     emap = ElevationMap((0.02 * (x + y)).astype(np.float32), 10.0)
-    with PlanningService(emap, policies={}, render_workers=0, policy_workers=1) as service:
+    with PlanningService(emap, policies={},
+                         options=ServiceOptions(render_workers=0, policy_workers=1)) as service:
         yield service
 
 
@@ -72,7 +74,8 @@ def test_a_flight_within_the_caps_flies(wide_service) -> None:
 
 @pytest.fixture(scope="module")
 def expert_service(small_terrain):
-    with PlanningService(small_terrain, policies={}, render_workers=0, policy_workers=1) as service:
+    with PlanningService(small_terrain, policies={},
+                         options=ServiceOptions(render_workers=0, policy_workers=1)) as service:
         yield service
 
 

@@ -14,6 +14,7 @@ import jsonschema
 import pytest
 
 from server.messages import API_VERSION, PUBLICATIONS, REPLIES, REQUESTS, Message, MessageError, schema_json
+from server.session import ServiceOptions
 
 ROOT = Path(__file__).resolve().parents[2]
 MESSAGES: dict[str, type[Message]] = {cls.__name__: cls for cls in REQUESTS + REPLIES + PUBLICATIONS}
@@ -86,7 +87,8 @@ def test_noe_schema_prints_it() -> None:
 def expert_service(small_terrain):
     from server.service import PlanningService
 
-    with PlanningService(small_terrain, policies={}, render_workers=0, policy_workers=1) as service:
+    with PlanningService(small_terrain, policies={},
+                         options=ServiceOptions(render_workers=0, policy_workers=1)) as service:
         yield service
 
 
