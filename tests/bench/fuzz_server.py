@@ -374,7 +374,12 @@ def classify(case: Case, outcome: Outcome) -> str:
 
 
 def zenoh_send(session, prefix: str, case: Case, timeout_s: float = 60.0) -> Outcome:
-    replies = list(session.get(f"{prefix}/{case.key}", payload=case.payload, timeout=timeout_s))
+    """One case from ``session``, which says who it is (its source id), as ``NoeClient`` does: each
+    client thread is a client of its own for the server's per-client limits (``server.clients``)."""
+    import zenoh
+
+    replies = list(session.get(f"{prefix}/{case.key}", payload=case.payload, timeout=timeout_s,
+                               source_info=zenoh.SourceInfo(session.id, 0)))
     if not replies:
         return Outcome(0, "no reply")
     reply = replies[0]
