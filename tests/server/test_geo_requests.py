@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from server.messages import GoalPoint, Health, ObserverSpec, PlanRequest, StartPose, TerrainReply
+from server.session import ServiceOptions
 from terrains import ElevationMap, GeoReference
 
 ORIGIN = (500_000.0, 4_980_000.0)
@@ -27,7 +28,7 @@ def placed(small_terrain: ElevationMap) -> ElevationMap:
 def geo_service(placed: ElevationMap, checkpoints: dict[str, Path]):
     from server.service import PlanningService
 
-    with PlanningService(placed, policies=checkpoints, policy_workers=2) as svc:
+    with PlanningService(placed, policies=checkpoints, options=ServiceOptions(policy_workers=2)) as svc:
         yield svc
 
 
