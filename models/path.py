@@ -139,7 +139,7 @@ class PlannedPath:
         out: dict[str, Any] = {
             "planner": self.planner,
             "feasible": bool(self.feasible),
-            "waypoints": np.round(self.positions, 6).tolist(),
+            "waypoints": np.round(self.positions, 6),
             "length_m": m.length_m,
             "mean_z_m": m.mean_z_m,
             "min_clearance_m": m.min_clearance_m,
@@ -169,6 +169,8 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [json_safe(v) for v in value]
     if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f" and np.isfinite(value).all():
+            return value.tolist()  # plain floats already, without a walk over each
         return json_safe(value.tolist())
     if isinstance(value, (np.bool_, bool)):
         return bool(value)

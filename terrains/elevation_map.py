@@ -128,9 +128,25 @@ def bilinear(grid: np.ndarray, resolution_m: float, x: np.ndarray | float, y: np
     Free of Python loops and working in place on a few temporaries: a million points take about
     30 ms on one core (memory traffic, not arithmetic, is the cost).
     """
+    return bilinear_grids((grid,), resolution_m, x, y)[0]
+
+
+def elevations_at(maps: tuple[ElevationMap, ...], x: np.ndarray | float,
+                  y: np.ndarray | float) -> list[np.ndarray | float]:
+    """Each map's :meth:`ElevationMap.elevation` at the same points; maps on one grid (a terrain and
+    its clearance layers) share the cell and weights of each point, found once."""
+    first = maps[0]
+    if all(m.shape == first.shape and m.resolution_m == first.resolution_m for m in maps):
+        return bilinear_grids(tuple(m.elevations for m in maps), first.resolution_m, x, y)
+    return [m.elevation(x, y) for m in maps]
+
+
+def bilinear_grids(grids: tuple[np.ndarray, ...], resolution_m: float, x: np.ndarray | float,
+                   y: np.ndarray | float) -> list[np.ndarray | float]:
+    """:func:`bilinear` of several grids of one shape at the same points, each exactly as alone."""
     scalar = np.ndim(x) == 0 and np.ndim(y) == 0
     xb, yb = np.broadcast_arrays(np.atleast_1d(np.asarray(x, dtype=np.float64)), np.asarray(y, dtype=np.float64))
-    ny, nx = grid.shape
+    ny, nx = grids[0].shape
     u = np.divide(xb, resolution_m)
     np.clip(u, 0.0, nx - 1, out=u)
     v = np.divide(yb, resolution_m)
@@ -144,19 +160,23 @@ def bilinear(grid: np.ndarray, resolution_m: float, x: np.ndarray | float, y: np
     k = i0
     k *= nx
     k += j0  # flat index of the south-west node of each cell
-    flat = grid.reshape(-1)
-    south = flat.take(k)
-    south_e = flat.take(k + 1)
-    k += nx
-    north = flat.take(k)
-    north_e = flat.take(k + 1)
-    south_e -= south
-    z_s = south_e * u
-    z_s += south
-    north_e -= north
-    z_n = north_e * u
-    z_n += north
-    z_n -= z_s
-    z_n *= v
-    z_n += z_s
-    return float(z_n[0]) if scalar else z_n
+    k_e, k_n = k + 1, k + nx
+    k_ne = k_n + 1
+    out: list[np.ndarray | float] = []
+    for grid in grids:
+        flat = grid.reshape(-1)
+        south = flat.take(k)
+        south_e = flat.take(k_e)
+        north = flat.take(k_n)
+        north_e = flat.take(k_ne)
+        south_e -= south
+        z_s = south_e * u
+        z_s += south
+        north_e -= north
+        z_n = north_e * u
+        z_n += north
+        z_n -= z_s
+        z_n *= v
+        z_n += z_s
+        out.append(float(z_n[0]) if scalar else z_n)
+    return out

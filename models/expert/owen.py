@@ -46,8 +46,10 @@ def owen_state(space: ob.OwenStateSpace, pose: Pose) -> ob.State:
 
 
 def segment_length(space: ob.OwenStateSpace, a: ob.State, b: ob.State) -> float | None:
-    """Length of the Owen curve from ``a`` to ``b``; None where OMPL has no such curve."""
-    return None if space.getPath(a, b) is None else float(space.distance(a, b))
+    """Length of the Owen curve from ``a`` to ``b``; None where OMPL has no such curve (the path
+    OMPL's ``distance`` measures, solved once)."""
+    path = space.getPath(a, b)
+    return None if path is None else float(path.length())
 
 
 def sample_states(space: ob.OwenStateSpace, states: list, step_m: float,
@@ -56,23 +58,35 @@ def sample_states(space: ob.OwenStateSpace, states: list, step_m: float,
 
     The curve runs through ``states`` segment by segment; ``lengths`` are the segments' lengths
     (computed when not given). The segment parameter of a sample is ``i + f``: segment i, fraction
-    f of its length, so a caller can tell which two states each sample lies between.
+    f of its length, so a caller can tell which two states each sample lies between. Which segment
+    and fraction each sample has is worked out over all samples at once; OMPL is called once a
+    sample, for the point itself.
     """
     if lengths is None:
         lengths = [float(space.distance(a, b)) for a, b in zip(states[:-1], states[1:], strict=True)]
     total = float(sum(lengths))
     arc = np.append(np.arange(0.0, total, step_m), total)
+    seg, frac = segment_fractions(arc, lengths)
     scratch = space.allocState()
-    out = np.empty((len(arc), 5))
-    seg, seg_start = 0, 0.0
-    for k, s in enumerate(arc):
-        while seg < len(lengths) - 1 and s > seg_start + lengths[seg]:
-            seg_start += lengths[seg]
-            seg += 1
-        frac = 0.0 if lengths[seg] <= 0 else min(1.0, (s - seg_start) / lengths[seg])
-        space.interpolate(states[seg], states[seg + 1], frac, scratch)
-        out[k] = (scratch[0], scratch[1], scratch[2], scratch.getYaw(), seg + frac)
-    return out[:, :3], out[:, 3], out[:, 4]
+    out = np.empty((len(arc), 4))
+    interpolate = space.interpolate
+    for k, (i, f) in enumerate(zip(seg.tolist(), frac.tolist(), strict=True)):
+        interpolate(states[i], states[i + 1], f, scratch)
+        out[k] = (scratch[0], scratch[1], scratch[2], scratch.getYaw())
+    return out[:, :3], out[:, 3], seg + frac
+
+
+def segment_fractions(arc: np.ndarray, lengths: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(segment index, fraction of its length) of each arc length along segments of ``lengths``:
+    the first segment whose end is at or past it (the last for any beyond), 0 on a segment of no length."""
+    starts = [0.0]
+    for length in lengths[:-1]:
+        starts.append(starts[-1] + length)
+    start, length = np.asarray(starts), np.asarray(lengths, dtype=np.float64)
+    seg = np.minimum(np.searchsorted(start + length, arc, side="left"), len(lengths) - 1)
+    safe = np.where(length[seg] > 0, length[seg], 1.0)
+    frac = np.where(length[seg] > 0, np.minimum(1.0, (arc - start[seg]) / safe), 0.0)
+    return seg, frac
 
 
 def flight_path_angles(positions: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrains.elevation_map import ElevationMap
+from terrains.elevation_map import ElevationMap, elevations_at
 from terrains.errors import NoeError
 from terrains.layers import ElevationLayers
 from terrains.polyline import arc_length, climb_angles, densify
@@ -146,15 +146,29 @@ def horizontal_curvature(positions: np.ndarray) -> np.ndarray:
 
 
 def thinned(positions: np.ndarray, min_step_m: float) -> np.ndarray:
-    """The points at least ``min_step_m`` from the previously kept one; the last point always ends it."""
+    """The points at least ``min_step_m`` from the previously kept one; the last point always ends it.
+
+    Where consecutive points are clearly that far apart (all but a path's last, partial step and
+    points that coincide) every point is kept, a whole stretch at once; only around a closer step
+    are the points compared one by one with the last kept."""
     p = np.asarray(positions, dtype=np.float64)
-    keep = [0]
-    for i in range(1, len(p)):
-        if np.linalg.norm(p[i] - p[keep[-1]]) >= min_step_m:
-            keep.append(i)
-    if keep[-1] != len(p) - 1:
-        keep[-1] = len(p) - 1
-    return p[keep]
+    close = np.flatnonzero(np.sqrt((np.diff(p, axis=0) ** 2).sum(axis=1)) < min_step_m * (1 + 1e-9))
+    keep, last, i = [np.zeros(1, dtype=np.intp)], 0, 1
+    while i < len(p):
+        if last == i - 1:  # clear steps up to the next close one: all kept
+            j = close[np.searchsorted(close, last)] if len(close) and close[-1] >= last else len(p) - 1
+            if j > last:
+                keep.append(np.arange(last + 1, j + 1))
+                last = i = j
+                i += 1
+                continue
+        if np.linalg.norm(p[i] - p[last]) >= min_step_m:
+            keep.append(np.array([i]))
+            last = i
+        i += 1
+    kept = np.concatenate(keep)
+    kept[-1] = len(p) - 1
+    return p[kept]
 
 
 def verify_path(
@@ -179,9 +193,9 @@ def verify_path(
     dense = densify(p, min(CHECK_STEP_M, 0.25 * emap.resolution_m))
     x, y, z = dense.T
     inside = np.asarray(emap.contains(x, y))
-    margin = np.minimum(z - layers.lower.elevation(x, y), layers.upper.elevation(x, y) - z)
-    margin = np.where(inside, margin, -np.inf)
-    clearance = np.where(inside, z - np.asarray(emap.elevation(x, y)), np.inf)
+    ground, lower, upper = elevations_at((emap, layers.lower, layers.upper), x, y)
+    margin = np.where(inside, np.minimum(z - lower, upper - z), -np.inf)
+    clearance = np.where(inside, z - ground, np.inf)
     climb = np.abs(climb_angles(p))
     corners = thinned(p, CURVATURE_MIN_STEP_M)
     curvature = horizontal_curvature(corners)
@@ -203,23 +217,26 @@ def verify_path(
 def _locate(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray, margin: np.ndarray,
             turns: tuple[np.ndarray, np.ndarray], climbs: tuple[np.ndarray, np.ndarray],
             limits: tuple[float, float]) -> tuple[Failure, ...]:
-    """The first place of each broken constraint, sorted along the path."""
-    arc = arc_length(dense)
+    """The first place of each broken constraint, sorted along the path (arc lengths measured only
+    for a path that breaks one)."""
     found: list[Failure] = []
 
-    def first(points: np.ndarray, along: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool) -> None:
+    def first(points: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool, drop: slice) -> None:
         if bad.any():
             i = int(np.argmax(bad))
+            along = arc_length(points)[drop]
+            points = points[drop]
             found.append(Failure(kind, float(along[i]), float(points[i, 0]), float(points[i, 1]), detail, safety))
 
-    first(dense, arc, ~inside, "outside the map", "", True)
-    first(dense, arc, clearance <= 0, "under the terrain", f"by {-clearance.min():.2f} m", True)
-    first(dense, arc, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False)
+    whole = slice(None)
+    first(dense, ~inside, "outside the map", "", True, whole)
+    first(dense, clearance <= 0, "under the terrain", f"by {-clearance.min():.2f} m", True, whole)
+    first(dense, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False, whole)
     corners, curvature = turns
     tight = curvature > limits[0] * (1 + CURVATURE_TOLERANCE)
-    first(corners[1:-1], arc_length(corners)[1:-1], tight, "turn too tight",
-          f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m", True)
+    first(corners, tight, "turn too tight", f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m", True,
+          slice(1, -1))
     positions, climb = climbs
     steep = climb > limits[1] + CLIMB_TOLERANCE_RAD
-    first(positions[:-1], arc_length(positions)[:-1], steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True)
+    first(positions, steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True, slice(None, -1))
     return tuple(sorted(found, key=lambda f: f.along_m))

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 
-from terrains.elevation_map import ElevationMap
+from terrains.elevation_map import ElevationMap, elevations_at
 from terrains.errors import NoeError, Refusal
 from terrains.layers import ElevationLayers
 
@@ -236,8 +236,9 @@ def choose_mode(modes: np.ndarray, costs: np.ndarray, predicted_ground: np.ndarr
 def band(layers: ElevationLayers, xy: np.ndarray, margin_m: float) -> Band:
     """(floor, ceiling) of the map guard at points (N, 2): the layers, ``margin_m`` inside."""
     x, y = np.asarray(xy, dtype=np.float64).T
-    lo = np.asarray(layers.lower.elevation(x, y), dtype=np.float64) + margin_m
-    hi = np.asarray(layers.upper.elevation(x, y), dtype=np.float64) - margin_m
+    lower, upper = elevations_at((layers.lower, layers.upper), x, y)
+    lo = np.asarray(lower, dtype=np.float64) + margin_m
+    hi = np.asarray(upper, dtype=np.float64) - margin_m
     return lo, np.maximum(hi, lo)
 
 
