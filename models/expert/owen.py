@@ -68,11 +68,11 @@ def sample_states(space: ob.OwenStateSpace, states: list, step_m: float,
     arc = np.append(np.arange(0.0, total, step_m), total)
     seg, frac = segment_fractions(arc, lengths)
     scratch = space.allocState()
-    out = np.empty((len(arc), 4))
-    interpolate = space.interpolate
-    for k, (i, f) in enumerate(zip(seg.tolist(), frac.tolist(), strict=True)):
+    interpolate, rows = space.interpolate, []
+    for i, f in zip(seg.tolist(), frac.tolist(), strict=True):
         interpolate(states[i], states[i + 1], f, scratch)
-        out[k] = (scratch[0], scratch[1], scratch[2], scratch.getYaw())
+        rows.append((scratch[0], scratch[1], scratch[2], scratch.getYaw()))
+    out = np.array(rows)
     return out[:, :3], out[:, 3], seg + frac
 
 
