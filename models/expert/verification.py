@@ -196,47 +196,86 @@ def verify_path(
     ground, lower, upper = elevations_at((emap, layers.lower, layers.upper), x, y)
     margin = np.where(inside, np.minimum(z - lower, upper - z), -np.inf)
     clearance = np.where(inside, z - ground, np.inf)
-    climb = np.abs(climb_angles(p))
-    corners = thinned(p, CURVATURE_MIN_STEP_M)
-    curvature = horizontal_curvature(corners)
-    limits = (1.0 / config.turn_radius_m, config.max_climb_rad)
-    failures = _locate(dense, inside, clearance, margin, (corners, curvature), (p, climb), limits)
+    curvature, climb, limit_failures = _limits(p, config)
     return PathVerification(
         between_layers=bool((margin >= 0).all()),
         min_clearance_m=float(clearance.min()) if inside.any() else float("-inf"),
         min_layer_margin_m=float(margin.min()),
-        max_curvature_per_m=float(curvature.max(initial=0.0)),
-        max_climb_rad=float(climb.max(initial=0.0)),
-        curvature_limit_per_m=limits[0],
-        climb_limit_rad=limits[1],
+        max_curvature_per_m=curvature,
+        max_climb_rad=climb,
+        curvature_limit_per_m=1.0 / config.turn_radius_m,
+        climb_limit_rad=config.max_climb_rad,
         inside_map=bool(inside.all()),
-        failures=failures,
+        failures=_sorted(_terrain_failures(dense, inside, clearance, margin) + limit_failures),
     )
 
 
-def _locate(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray, margin: np.ndarray,
-            turns: tuple[np.ndarray, np.ndarray], climbs: tuple[np.ndarray, np.ndarray],
-            limits: tuple[float, float]) -> tuple[Failure, ...]:
-    """The first place of each broken constraint, sorted along the path (arc lengths measured only
-    for a path that breaks one)."""
+def verify_joined(positions: np.ndarray, parts: list[tuple[np.ndarray, PathVerification]], emap: ElevationMap,
+                  config: ExpertConfig, layers: ElevationLayers) -> PathVerification:
+    """:func:`verify_path` of ``positions``, a path joined from consecutive ``parts`` (each part's
+    positions and its check), without looking at the terrain under it again.
+
+    Where each part starts exactly where the last ended and the path is the parts end to end, its
+    dense resampling is theirs end to end (:func:`densify` works segment by segment), so its
+    terrain, map and layer verdicts and minima are the parts' combined; the turns and climbs,
+    which span the joins, are read on the whole. Parts that do not join so, or one that breaks a
+    terrain constraint (whose place along the whole is then measured on it), get the whole checked.
+    """
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pieces = [parts[0][0]] + [part[1:] for part, _ in parts[1:]]
+    joins = all(np.array_equal(a[-1], b[0]) for (a, _), (b, _) in zip(parts[:-1], parts[1:], strict=True))
+    clear = all(c.inside_map and c.min_clearance_m > 0 and c.between_layers for _, c in parts)
+    if not (joins and clear and np.array_equal(np.vstack(pieces), p)):
+        return verify_path(p, emap, config, layers)
+    if len(parts) == 1:
+        return parts[0][1]
+    curvature, climb, failures = _limits(p, config)
+    return PathVerification(
+        between_layers=True,
+        min_clearance_m=min(c.min_clearance_m for _, c in parts),
+        min_layer_margin_m=min(c.min_layer_margin_m for _, c in parts),
+        max_curvature_per_m=curvature,
+        max_climb_rad=climb,
+        curvature_limit_per_m=1.0 / config.turn_radius_m,
+        climb_limit_rad=config.max_climb_rad,
+        inside_map=True,
+        failures=_sorted(failures),
+    )
+
+
+def _limits(p: np.ndarray, config: ExpertConfig) -> tuple[float, float, list[Failure]]:
+    """Largest curvature and climb of a path's samples, and the first turn and climb past the limits."""
+    climb = np.abs(climb_angles(p))
+    corners = thinned(p, CURVATURE_MIN_STEP_M)
+    curvature = horizontal_curvature(corners)
     found: list[Failure] = []
+    tight = curvature > (1.0 / config.turn_radius_m) * (1 + CURVATURE_TOLERANCE)
+    _first(found, corners, tight, "turn too tight", f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m",
+           True, slice(1, -1))
+    steep = climb > config.max_climb_rad + CLIMB_TOLERANCE_RAD
+    _first(found, p, steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True, slice(None, -1))
+    return float(curvature.max(initial=0.0)), float(climb.max(initial=0.0)), found
 
-    def first(points: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool, drop: slice) -> None:
-        if bad.any():
-            i = int(np.argmax(bad))
-            along = arc_length(points)[drop]
-            points = points[drop]
-            found.append(Failure(kind, float(along[i]), float(points[i, 0]), float(points[i, 1]), detail, safety))
 
-    whole = slice(None)
-    first(dense, ~inside, "outside the map", "", True, whole)
-    first(dense, clearance <= 0, "under the terrain", f"by {-clearance.min():.2f} m", True, whole)
-    first(dense, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False, whole)
-    corners, curvature = turns
-    tight = curvature > limits[0] * (1 + CURVATURE_TOLERANCE)
-    first(corners, tight, "turn too tight", f"radius {1 / max(curvature.max(initial=0.0), 1e-12):.2f} m", True,
-          slice(1, -1))
-    positions, climb = climbs
-    steep = climb > limits[1] + CLIMB_TOLERANCE_RAD
-    first(positions, steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True, slice(None, -1))
-    return tuple(sorted(found, key=lambda f: f.along_m))
+def _terrain_failures(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray,
+                      margin: np.ndarray) -> list[Failure]:
+    """The first dense point outside the map, under the terrain and outside the layers, each if any."""
+    found: list[Failure] = []
+    _first(found, dense, ~inside, "outside the map", "", True, slice(None))
+    _first(found, dense, clearance <= 0, "under the terrain", f"by {-clearance.min():.2f} m", True, slice(None))
+    _first(found, dense, margin < 0, "outside the elevation layers", f"by {-margin.min():.2f} m", False, slice(None))
+    return found
+
+
+def _first(found: list[Failure], points: np.ndarray, bad: np.ndarray, kind: str, detail: str, safety: bool,
+           part: slice) -> None:
+    """Add where ``bad`` (over ``points[part]``) first holds, along ``points``' arc length (measured only then)."""
+    if bad.any():
+        i = int(np.argmax(bad))
+        along, at = arc_length(points)[part], points[part]
+        found.append(Failure(kind, float(along[i]), float(at[i, 0]), float(at[i, 1]), detail, safety))
+
+
+def _sorted(failures: list[Failure]) -> tuple[Failure, ...]:
+    """In order along the path (the terrain's before the limits' at one place)."""
+    return tuple(sorted(failures, key=lambda f: f.along_m))

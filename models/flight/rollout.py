@@ -46,7 +46,7 @@ from terrains.polyline import arc_length, polyline_length, segment_lengths
 
 from ..config import ExpertConfig
 from ..expert.owen import sample_quaternions
-from ..expert.verification import PathVerification, verify_path
+from ..expert.verification import PathVerification, verify_joined, verify_path
 from ..path import PlannedPath
 from .calibration import shipped_calibration
 from .flyable import FlyablePath, flyable_path, profile_slope
@@ -226,12 +226,10 @@ class Rollout:
         return RolloutResult(path, raw, steps, run.reached_goal, repairs, self._verified(joined, steps))
 
     def _verified(self, joined: np.ndarray, steps: list[RolloutStep]) -> PathVerification | None:
-        """The check of the joined path: the one step's own when it is that path (a single plan)."""
+        """The check of the joined path, from its steps' own checks (:func:`verify_joined`)."""
         if len(joined) < 2:
             return None
-        if len(steps) == 1 and np.array_equal(steps[0].positions, joined):
-            return steps[0].check
-        return verify_path(joined, self.emap, self.expert, self.layers)
+        return verify_joined(joined, [(s.positions, s.check) for s in steps], self.emap, self.expert, self.layers)
 
     def plan_step(self, index: int, position: np.ndarray, yaw: float, goal: np.ndarray,
                   memory: PredictedTerrain) -> RolloutStep | Refusal:

@@ -9,7 +9,8 @@ import pytest
 
 import noe
 from models.config import ExpertConfig
-from models.expert.verification import horizontal_curvature, verify_path
+from models.expert.verification import horizontal_curvature, verify_joined, verify_path
+from terrains import ElevationLayers
 from terrains import save_terrain
 
 
@@ -77,6 +78,55 @@ def test_a_tiny_last_step_is_not_read_as_a_tight_turn(flat_terrain) -> None:
 def test_curvature_of_straight_and_repeated_points_is_zero() -> None:
     p = np.array([[0.0, 0, 0], [1, 0, 0], [1, 0, 0], [2, 0, 0]])
     assert np.allclose(horizontal_curvature(p), 0.0)
+
+
+def _weave(small_terrain, height: float, n: int = 700) -> np.ndarray:
+    """A 0.15 m-sampled path over the hills, weaving (turns of about 4 m radius), ``height`` above the ground."""
+    s = np.arange(n) * 0.15
+    heading = 0.6 + 0.8 * np.sin(s / 5.0)
+    xy = np.array([15.0, 15.0]) + np.cumsum(0.15 * np.column_stack([np.cos(heading), np.sin(heading)]), axis=0)
+    return np.column_stack([xy, np.asarray(small_terrain.elevation(xy[:, 0], xy[:, 1])) + height])
+
+
+@pytest.mark.parametrize("height", [9.0, 6.0, -1.0], ids=["in the band", "near its floor", "in the ground"])
+@pytest.mark.parametrize("cuts", [[350], [100, 101, 500], [1, 698]])
+def test_a_joined_path_checks_as_a_whole(small_terrain, height: float, cuts: list[int]) -> None:
+    """The check joined from its stretches' checks is the whole path's, field for field (a rollout's
+    steps): the climbs up the hills, which break the limit, located along the whole."""
+    cfg = ExpertConfig()
+    layers = ElevationLayers.build(small_terrain, cfg.min_clearance_m, cfg.max_clearance_m, cfg.clearance_mode)
+    p = _weave(small_terrain, height)
+    bounds = [0, *cuts, len(p) - 1]
+    parts = [(p[a : b + 1], verify_path(p[a : b + 1], small_terrain, cfg, layers)) for a, b in zip(bounds, bounds[1:])]
+    whole = verify_path(p, small_terrain, cfg, layers)
+    assert verify_joined(p, parts, small_terrain, cfg, layers) == whole
+    assert (whole.min_clearance_m > 0) is (height > 0) and whole.between_layers is (height == 9.0)
+    assert whole.failures[-1].kind == "climb too steep" and whole.failures[-1].along_m > 15.0
+
+
+def test_a_corner_at_a_join_is_a_tight_turn_of_the_whole(flat_terrain) -> None:
+    """Two straight stretches, each within the limits alone, meeting at a right angle."""
+    cfg = ExpertConfig()
+    layers = ElevationLayers.build(flat_terrain, cfg.min_clearance_m, cfg.max_clearance_m, cfg.clearance_mode)
+    s = np.arange(0, 20.01, 0.15)
+    first = np.column_stack([30 + s, np.full_like(s, 30.0), np.full_like(s, 20.0)])
+    second = np.column_stack([np.full_like(s, first[-1, 0]), 30 + s, np.full_like(s, 20.0)])
+    p = np.vstack([first, second[1:]])
+    parts = [(part, verify_path(part, flat_terrain, cfg, layers)) for part in (first, second)]
+    joined = verify_joined(p, parts, flat_terrain, cfg, layers)
+    assert all(c.safe for _, c in parts) and not joined.safe
+    assert joined == verify_path(p, flat_terrain, cfg, layers) and joined.failures[0].kind == "turn too tight"
+
+
+def test_parts_that_do_not_join_get_the_whole_checked(small_terrain) -> None:
+    cfg = ExpertConfig()
+    layers = ElevationLayers.build(small_terrain, cfg.min_clearance_m, cfg.max_clearance_m, cfg.clearance_mode)
+    p = _weave(small_terrain, 9.0)
+    moved = p[300:].copy()
+    moved[0, 2] -= 20.0  # this stretch starts elsewhere: its own check says nothing of the joined path
+    parts = [(p[:301], verify_path(p[:301], small_terrain, cfg, layers)),
+             (moved, verify_path(moved, small_terrain, cfg, layers))]
+    assert verify_joined(p, parts, small_terrain, cfg, layers) == verify_path(p, small_terrain, cfg, layers)
 
 
 @pytest.fixture()
