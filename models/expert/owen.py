@@ -80,12 +80,12 @@ def segment_fractions(arc: np.ndarray, lengths: list[float]) -> tuple[np.ndarray
     """(segment index, fraction of its length) of each arc length along segments of ``lengths``:
     the first segment whose end is at or past it (the last for any beyond), 0 on a segment of no length."""
     starts = [0.0]
-    for length in lengths[:-1]:
-        starts.append(starts[-1] + length)
+    for each in lengths[:-1]:
+        starts.append(starts[-1] + each)  # the running sum, as a walk along the segments adds them
     start, length = np.asarray(starts), np.asarray(lengths, dtype=np.float64)
     seg = np.minimum(np.searchsorted(start + length, arc, side="left"), len(lengths) - 1)
-    safe = np.where(length[seg] > 0, length[seg], 1.0)
-    frac = np.where(length[seg] > 0, np.minimum(1.0, (arc - start[seg]) / safe), 0.0)
+    positive = length[seg] > 0
+    frac = np.where(positive, np.minimum(1.0, (arc - start[seg]) / np.where(positive, length[seg], 1.0)), 0.0)
     return seg, frac
 
 

@@ -10,8 +10,7 @@ import pytest
 import noe
 from models.config import ExpertConfig
 from models.expert.verification import horizontal_curvature, verify_joined, verify_path
-from terrains import ElevationLayers
-from terrains import save_terrain
+from terrains import ElevationLayers, save_terrain
 
 
 def _line(z: float, n: int = 200) -> np.ndarray:
@@ -97,7 +96,8 @@ def test_a_joined_path_checks_as_a_whole(small_terrain, height: float, cuts: lis
     layers = ElevationLayers.build(small_terrain, cfg.min_clearance_m, cfg.max_clearance_m, cfg.clearance_mode)
     p = _weave(small_terrain, height)
     bounds = [0, *cuts, len(p) - 1]
-    parts = [(p[a : b + 1], verify_path(p[a : b + 1], small_terrain, cfg, layers)) for a, b in zip(bounds, bounds[1:])]
+    parts = [(p[a : b + 1], verify_path(p[a : b + 1], small_terrain, cfg, layers))
+             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     whole = verify_path(p, small_terrain, cfg, layers)
     assert verify_joined(p, parts, small_terrain, cfg, layers) == whole
     assert (whole.min_clearance_m > 0) is (height > 0) and whole.between_layers is (height == 9.0)
