@@ -12,6 +12,7 @@ counterpart for the training losses is :func:`terrains.torch_lookup.elevation_to
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -145,6 +146,8 @@ def bilinear_grids(grids: tuple[np.ndarray, ...], resolution_m: float, x: np.nda
                    y: np.ndarray | float) -> list[np.ndarray | float]:
     """:func:`bilinear` of several grids of one shape at the same points, each exactly as alone."""
     scalar = np.ndim(x) == 0 and np.ndim(y) == 0
+    if scalar and math.isfinite(x) and math.isfinite(y):
+        return _bilinear_point(grids, resolution_m, float(x), float(y))
     xb, yb = np.broadcast_arrays(np.atleast_1d(np.asarray(x, dtype=np.float64)), np.asarray(y, dtype=np.float64))
     ny, nx = grids[0].shape
     u = np.divide(xb, resolution_m)
@@ -180,3 +183,23 @@ def bilinear_grids(grids: tuple[np.ndarray, ...], resolution_m: float, x: np.nda
         z_n += z_s
         out.append(float(z_n[0]) if scalar else z_n)
     return out
+
+
+def _bilinear_point(grids: tuple[np.ndarray, ...], resolution_m: float, x: float, y: float) -> list[float | np.ndarray]:
+    """:func:`bilinear_grids` at one point, in Python floats: the same operations in the same
+    precisions (the grid's float32 differences, float64 after), without numpy's per-call cost."""
+    ny, nx = grids[0].shape
+    u = min(max(x / resolution_m, 0.0), nx - 1.0)
+    v = min(max(y / resolution_m, 0.0), ny - 1.0)
+    j0, i0 = min(int(u), nx - 2), min(int(v), ny - 2)
+    u, v = u - j0, v - i0
+    k = i0 * nx + j0
+    out: list[float | np.ndarray] = []
+    for grid in grids:
+        flat = grid.reshape(-1)
+        south, south_e, north, north_e = flat[k], flat[k + 1], flat[k + nx], flat[k + nx + 1]
+        z_s = float(south_e - south) * u + float(south)
+        z_n = float(north_e - north) * u + float(north)
+        out.append((z_n - z_s) * v + z_s)
+    return out
+

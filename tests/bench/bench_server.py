@@ -23,6 +23,17 @@ every client outside it (zenoh ``NoeClient`` or ``urllib``), as a user's would b
 4. 16 zenoh clients for ``--long-seconds`` per configuration: plans, errors and lost requests
    (no reply at all).
 
+With ``--guards`` it measures the guarded plans instead (issue 38): ``--baseline`` is a checkout of
+``main`` (``git worktree add --detach /tmp/speed-base main``) served beside this one, both with the
+defaults (ONNX, the render pool), in interleaved rounds of 1 client ``single`` + ``none`` (the raw
+plan, the ceiling) and ``single`` + ``map``, 4 clients of the same, and 4 clients ``rollout`` +
+``map``; after the timing every reply called feasible is checked here, apart from the servers,
+with ``models.expert.verification`` (and a rollout must end at its goal). Targets: 4 clients
+``single`` + ``map`` >= 110 plans/s and p50 <= 35 ms; 1 client p50 <= 17 ms; 4 clients ``rollout``
++ ``map`` p50 <= 60 ms; 0 replies called feasible that fail the check.
+
+    .venv/bin/python tests/bench/bench_server.py --guards --baseline /tmp/speed-base --seconds 10 --rounds 3
+
 Targets (issue 13): 4 clients p50 <= 50 ms and >= 1.6x today's plans/s; 16 clients for 60 s:
 0 lost. Starts and goals are random pairs 50-100 m apart in the unseen part of the map, as in
 evaluation. ``uptime``'s load average is printed beside every row: the machine is shared.
@@ -47,7 +58,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from serve_process import ServeProcess  # noqa: E402
+from serve_process import ROOT, ServeProcess  # noqa: E402
 
 
 def pairs(emap, n: int, seed: int = 0) -> list:
@@ -206,11 +217,11 @@ def row(config: str, transport: str, clients: int, expert: bool, runs: list[dict
 class Server:
     """One configuration: its ``noe serve``, 16 zenoh clients and an HTTP caller."""
 
-    def __init__(self, name: str, args: list[str], prefix: str) -> None:
+    def __init__(self, name: str, args: list[str], prefix: str, root: Path = ROOT) -> None:
         from server.client import NoeClient
 
         self.name = name
-        self.process = ServeProcess(args, prefix)
+        self.process = ServeProcess(args, prefix, root=root)
         self.clients = [NoeClient(self.process.endpoint, prefix=prefix) for _ in range(16)]
 
     def zenoh(self, index: int, request):
@@ -310,7 +321,12 @@ def main() -> None:
     parser.add_argument("--long-seconds", type=float, default=60.0, help="seconds of the 16-client rows")
     parser.add_argument("--renders", type=int, default=20, help="poses for the render comparisons")
     parser.add_argument("--ablations", action="store_true", help="also torch + pool, ONNX + one renderer, and the pool with llvmpipe's threads")
+    parser.add_argument("--guards", action="store_true", help="guarded plans and rollouts against a baseline checkout")
+    parser.add_argument("--baseline", type=Path, help="with --guards: a checkout of main to serve beside this one")
     args = parser.parse_args()
+    if args.guards:
+        guards_main(args)
+        return
     from models.config import PRESETS
     from server.service import SHIPPED_CHECKPOINTS
     from terrains import default_terrain
@@ -364,6 +380,119 @@ def report(render: list[dict], pool: dict, rows: list[dict], exits: dict, load_s
         if r["why"]:
             print(f"- {r['config']} {r['transport']} x{r['clients']}: {r['why']}")
     print("\n```json\n" + json.dumps({"render": render, "pool": pool, "rows": rows}, indent=1, default=str) + "\n```")
+
+
+# -- issue 38: guarded plans ----------------------------------------------------------------------
+
+GUARD_SHAPES = [(1, "single", "none"), (1, "single", "map"), (4, "single", "none"), (4, "single", "map"),
+                (4, "rollout", "map")]
+"""(clients, mode, guard) of each row of ``--guards``."""
+
+
+def guards_main(args: argparse.Namespace) -> None:
+    from msgspec import structs
+
+    from server.service import SHIPPED_CHECKPOINTS
+    from terrains import default_terrain
+
+    load_start = os.getloadavg()
+    emap = default_terrain()
+    base = pairs(emap, 200)
+    requests = {(mode, guard): [structs.replace(r, mode=mode, guard=guard) for r in base]
+                for _, mode, guard in GUARD_SHAPES}
+    serve = ["--ours", str(SHIPPED_CHECKPOINTS / "ours.pt"), "--bc", "none.pt"]
+    roots = ([("main", args.baseline.resolve())] if args.baseline else []) + [("this", ROOT)]
+    servers: list[Server] = []
+    try:
+        for i, (name, root) in enumerate(roots):
+            servers.append(Server(name, serve, f"noeguard{i}", root=root))
+        rows = guard_rows(servers, requests, args)
+    finally:
+        for server in servers:
+            server.close()
+    checked = outside_check(rows, emap)
+    guard_report(rows, checked, {s.name: s.process.exit_code for s in servers}, load_start, os.getloadavg(), args)
+
+
+def guard_rows(servers: list[Server], requests: dict, args: argparse.Namespace) -> list[dict]:
+    """Every (server, shape) row, measured in interleaved rounds; each keeps its replies."""
+    runs: dict[tuple, list[dict]] = collections.defaultdict(list)
+    loads: dict[tuple, list[float]] = collections.defaultdict(list)
+    for server in servers:  # warm: first plans pay for the policies' first calls
+        for _, mode, guard in GUARD_SHAPES:
+            closed_loop(server.zenoh, requests[(mode, guard)], 2, 1.0)
+    for round_ in range(args.rounds):
+        for clients, mode, guard in GUARD_SHAPES:
+            for server in servers:
+                key = (server.name, clients, mode, guard)
+                loads[key].append(os.getloadavg()[0])
+                runs[key].append(closed_loop(server.zenoh, requests[(mode, guard)], clients, args.seconds))
+                last = runs[key][-1]
+                print(f"  round {round_ + 1}: {server.name}, {clients} x {mode} + {guard}: "
+                      f"{len(last['latencies']) / last['wall_s']:.1f} requests/s", file=sys.stderr)
+    out = []
+    for key, parts in runs.items():
+        lat = np.concatenate([r["latencies"] for r in parts]) * 1e3
+        replies = [p for r in parts for p in r["replies"]]
+        wall = sum(r["wall_s"] for r in parts)
+        errors = sum((r["errors"] for r in parts), collections.Counter())
+        out.append({
+            "config": key[0], "clients": key[1], "mode": key[2], "guard": key[3], "requests": len(lat),
+            "requests_per_s": len(lat) / wall, "plans_per_s": sum(r.plans or 0 for r in replies) / wall,
+            "p50_ms": float(np.percentile(lat, 50)) if len(lat) else float("nan"),
+            "p90_ms": float(np.percentile(lat, 90)) if len(lat) else float("nan"),
+            "errors": errors["error"], "lost": errors["lost"],
+            "load": f"{min(loads[key]):.1f}-{max(loads[key]):.1f}", "replies": replies,
+        })
+    return out
+
+
+def outside_check(rows: list[dict], emap) -> dict[str, tuple[int, int]]:
+    """Per configuration: (replies called feasible, of them failing the independent check here)."""
+    from models.config import PRESETS
+    from models.expert.verification import verify_path
+    from terrains import ElevationLayers
+
+    expert = PRESETS["lite"].expert  # the shipped checkpoints' preset, the servers' vehicle
+    layers = ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
+    out: dict[str, tuple[int, int]] = {}
+    for r in rows:
+        feasible = [p for p in r.pop("replies") if p.feasible]
+        failing = sum(not verify_path(np.asarray(p.waypoints), emap, expert, layers).safe
+                      or (r["mode"] == "rollout" and not p.reached_goal) for p in feasible)
+        called, bad = out.get(r["config"], (0, 0))
+        out[r["config"]] = (called + len(feasible), bad + failing)
+    return out
+
+
+def guard_report(rows: list[dict], checked: dict, exits: dict, load_start, load_end,
+                 args: argparse.Namespace) -> None:
+    print("## Guarded plans: `noe serve` defaults, `ours`, default terrain, 50-100 m pairs\n")
+    print(f"Machine: {os.cpu_count()} CPU cores, load average {load_start[0]:.1f} at start, {load_end[0]:.1f} at "
+          f"end (other work shares the cores); rows of {args.seconds:g} s in {args.rounds} interleaved rounds.\n")
+    keys = ["config", "clients", "mode", "guard", "requests", "requests_per_s", "plans_per_s", "p50_ms", "p90_ms",
+            "errors", "lost", "load"]
+    print("| " + " | ".join(keys) + " |")
+    print("| " + " | ".join("---" if k in ("config", "mode", "guard", "load") else "---:" for k in keys) + " |")
+    for r in rows:
+        print("| " + " | ".join(f"{r[k]:.1f}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
+    by = {(r["config"], r["clients"], r["mode"], r["guard"]): r for r in rows}
+
+    def vs(config: str, clients: int, mode: str, guard: str, key: str) -> str:
+        mine, main = by[("this", clients, mode, guard)][key], by.get((config, clients, mode, guard))
+        return f"{mine:.1f}" + (f" (main {main[key]:.1f}, {mine / main[key]:.2f}x)" if main else "")
+
+    print("\nTargets, this checkout (main in the same run):")
+    print(f"- 4 clients, single + map: {vs('main', 4, 'single', 'map', 'plans_per_s')} plans/s (target >= 110; raw "
+          f"{by[('this', 4, 'single', 'none')]['plans_per_s']:.1f}), p50 {vs('main', 4, 'single', 'map', 'p50_ms')} ms "
+          "(target <= 35)")
+    print(f"- 1 client, single + map: p50 {vs('main', 1, 'single', 'map', 'p50_ms')} ms (target <= 17; raw "
+          f"{by[('this', 1, 'single', 'none')]['p50_ms']:.1f})")
+    print(f"- 4 clients, rollout + map: p50 {vs('main', 4, 'rollout', 'map', 'p50_ms')} ms (target <= 60)")
+    for config, (called, bad) in checked.items():
+        print(f"- {config}: {bad} of {called} replies called feasible fail the outside check (target 0)")
+    print(f"- servers exited with {exits}")
+    print("\n```json\n" + json.dumps(rows, indent=1, default=str) + "\n```")
 
 
 if __name__ == "__main__":

@@ -24,26 +24,27 @@ sys.path.insert(0, str(ROOT))
 from server.session import free_loopback_port  # noqa: E402
 
 
-def noe_command() -> list[str]:
+def noe_command(root: Path = ROOT) -> list[str]:
     noe = Path(sys.executable).parent / "noe"
-    return [str(noe)] if noe.exists() else [sys.executable, str(ROOT / "noe.py")]
+    return [str(noe)] if noe.exists() else [sys.executable, str(root / "noe.py")]
 
 
 class ServeProcess:
-    """One ``noe serve`` with ``args`` under ``prefix`` on free ports."""
+    """One ``noe serve`` with ``args`` under ``prefix`` on free ports, running the checkout at ``root``
+    (this one by default; another, such as a worktree of ``main``, for a baseline in the same run)."""
 
-    def __init__(self, args: list[str], prefix: str, ready_timeout_s: float = 600.0) -> None:
+    def __init__(self, args: list[str], prefix: str, ready_timeout_s: float = 600.0, root: Path = ROOT) -> None:
         self.prefix = prefix
         self.zenoh_port, self.http_port = free_loopback_port(), free_loopback_port()
         self.endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
         self._dir = tempfile.TemporaryDirectory(prefix="noe-serve-")
         self.log_path = Path(self._dir.name) / "serve.log"
         self.exit_code: int | None = None
-        command = [*noe_command(), "serve", "--listen", self.endpoint, "--http-port", str(self.http_port),
+        command = [*noe_command(root), "serve", "--listen", self.endpoint, "--http-port", str(self.http_port),
                    "--prefix", prefix, *args]
         with open(self.log_path, "w") as log:
             self.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+                                            env={**os.environ, "PYTHONPATH": str(root)})
         deadline = time.monotonic() + ready_timeout_s
         while "noe serve: ready" not in self.log:
             if self.process.poll() is not None or time.monotonic() > deadline:
