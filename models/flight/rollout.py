@@ -251,7 +251,9 @@ class Rollout:
         position, yaw = start, _yaw(start, goal)
         straight = _horizontal(start, goal)
         flown, plans, best, stalled = 0.0, 0, straight, 0
-        memory = PredictedTerrain(self.emap.size_m)  # the onboard guard's: its own predictions only
+        # the onboard guard's terrain, its own predictions only; the others never read it, and a grid
+        # the map's size is no small thing to allocate per request on a large map
+        memory = self.new_memory() if self.guard.name == "onboard" else PredictedTerrain((0.0, 0.0))
         refused = self._refuse_goal(goal)
         if refused is not None:
             run.reason = refused.reason
