@@ -15,8 +15,8 @@ time per plan, and the load average. Target: p50 under 1.5 s.
 
 ``--lengths``: the cost of a guarded rollout against its length. A large generated terrain (5.4 km
 at 2 m, made once and kept in ``--terrain``), the paper vehicle (the ``lite`` preset's expert), the
-shipped ``ours`` with a renderer in the process, the map guard; ``--pairs`` rollouts of each
-length (a straight-line distance), each answered as the server does (the rollout, then the reply's
+shipped ``ours`` with a renderer in the process, shown the goal at most 100 m ahead (``AHEAD_M``),
+the map guard; ``--pairs`` rollouts of each length (a straight-line distance), each answered as the server does (the rollout, then the reply's
 metrics and JSON). Each checkout (this one, and ``--baseline``'s, such as a worktree of ``main``)
 flies the same pairs in its own process, in alternating rounds. Prints milliseconds per metre
 flown, all of it and without the renders and the network (the guard's share), per length: the
@@ -50,6 +50,9 @@ from terrains import TerrainSplit, default_terrain  # noqa: E402
 
 LARGE = {"seed": 38, "size_m": 5400.0, "relief_m": 60.0, "resolution_m": 2.0}
 """The generated terrain of ``--lengths``."""
+AHEAD_M = 100.0
+"""The policy is shown the goal at most this far ahead, along the line to it: its training headings
+point about 112 m ahead, and a goal kilometres away makes it circle (5 plans without getting closer)."""
 
 
 def free_port() -> int:
@@ -180,7 +183,9 @@ def lengths_worker(args: argparse.Namespace) -> None:
 
         def plan_at(position: np.ndarray, goal: np.ndarray) -> tuple[PlannedPath, object, object, float]:
             t0 = time.perf_counter()
-            path, plan, images = policy.plan_to_goal(renderer, position, goal)
+            away = float(np.hypot(*(goal[:2] - position[:2])))
+            ahead = position + min(1.0, AHEAD_M / max(away, 1e-9)) * (goal - position)  # as in training
+            path, plan, images = policy.plan_to_goal(renderer, position, ahead)
             planning[0] += time.perf_counter() - t0
             return path, plan, images, 0.0
 
