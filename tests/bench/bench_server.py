@@ -426,8 +426,11 @@ def guard_rows(servers: list[Server], requests: dict, args: argparse.Namespace) 
             for server in servers:
                 key = (server.name, clients, mode, guard)
                 loads[key].append(os.getloadavg()[0])
+                cpu = process_cpu_s(server.process.process.pid)
                 runs[key].append(closed_loop(server.zenoh, requests[(mode, guard)], clients, args.seconds))
                 last = runs[key][-1]
+                last["cpu_s"] = tuple(b - a for a, b in zip(cpu, process_cpu_s(server.process.process.pid),
+                                                           strict=True))
                 print(f"  round {round_ + 1}: {server.name}, {clients} x {mode} + {guard}: "
                       f"{len(last['latencies']) / last['wall_s']:.1f} requests/s", file=sys.stderr)
     out = []
@@ -436,15 +439,34 @@ def guard_rows(servers: list[Server], requests: dict, args: argparse.Namespace) 
         replies = [p for r in parts for p in r["replies"]]
         wall = sum(r["wall_s"] for r in parts)
         errors = sum((r["errors"] for r in parts), collections.Counter())
+        plans = max(sum(r.plans or 0 for r in replies), 1)
         out.append({
             "config": key[0], "clients": key[1], "mode": key[2], "guard": key[3], "requests": len(lat),
-            "requests_per_s": len(lat) / wall, "plans_per_s": sum(r.plans or 0 for r in replies) / wall,
+            "requests_per_s": len(lat) / wall, "plans_per_s": plans / wall,
+            "server_cpu_ms": 1e3 * sum(r["cpu_s"][0] for r in parts) / plans,
+            "render_cpu_ms": 1e3 * sum(r["cpu_s"][1] for r in parts) / plans,
             "p50_ms": float(np.percentile(lat, 50)) if len(lat) else float("nan"),
             "p90_ms": float(np.percentile(lat, 90)) if len(lat) else float("nan"),
             "errors": errors["error"], "lost": errors["lost"],
             "load": f"{min(loads[key]):.1f}-{max(loads[key]):.1f}", "replies": replies,
         })
     return out
+
+
+def process_cpu_s(pid: int) -> tuple[float, float]:
+    """CPU seconds (user + system) so far of process ``pid`` itself and of its children (the renderers)."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def own(p: int) -> float:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / tick
+
+    children = [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
+                for c in (task / "children").read_text().split()]
+    return own(pid), sum(own(c) for c in children)
 
 
 def outside_check(rows: list[dict], emap) -> dict[str, tuple[int, int]]:
@@ -471,7 +493,7 @@ def guard_report(rows: list[dict], checked: dict, exits: dict, load_start, load_
     print(f"Machine: {os.cpu_count()} CPU cores, load average {load_start[0]:.1f} at start, {load_end[0]:.1f} at "
           f"end (other work shares the cores); rows of {args.seconds:g} s in {args.rounds} interleaved rounds.\n")
     keys = ["config", "clients", "mode", "guard", "requests", "requests_per_s", "plans_per_s", "p50_ms", "p90_ms",
-            "errors", "lost", "load"]
+            "server_cpu_ms", "render_cpu_ms", "errors", "lost", "load"]
     print("| " + " | ".join(keys) + " |")
     print("| " + " | ".join("---" if k in ("config", "mode", "guard", "load") else "---:" for k in keys) + " |")
     for r in rows:
@@ -482,6 +504,8 @@ def guard_report(rows: list[dict], checked: dict, exits: dict, load_start, load_
         mine, main = by[("this", clients, mode, guard)][key], by.get((config, clients, mode, guard))
         return f"{mine:.1f}" + (f" (main {main[key]:.1f}, {mine / main[key]:.2f}x)" if main else "")
 
+    print("\n`server_cpu_ms` and `render_cpu_ms`: CPU time per plan of the `noe serve` process and of its renderer "
+          "processes, user + system (less swayed by the load than wall-clock figures).")
     print("\nTargets, this checkout (main in the same run):")
     print(f"- 4 clients, single + map: {vs('main', 4, 'single', 'map', 'plans_per_s')} plans/s (target >= 110; raw "
           f"{by[('this', 4, 'single', 'none')]['plans_per_s']:.1f}), p50 {vs('main', 4, 'single', 'map', 'p50_ms')} ms "
@@ -489,6 +513,12 @@ def guard_report(rows: list[dict], checked: dict, exits: dict, load_start, load_
     print(f"- 1 client, single + map: p50 {vs('main', 1, 'single', 'map', 'p50_ms')} ms (target <= 17; raw "
           f"{by[('this', 1, 'single', 'none')]['p50_ms']:.1f})")
     print(f"- 4 clients, rollout + map: p50 {vs('main', 4, 'rollout', 'map', 'p50_ms')} ms (target <= 60)")
+    for config in dict.fromkeys(r["config"] for r in rows):
+        raw, guarded = by[(config, 4, "single", "none")], by[(config, 4, "single", "map")]
+        print(f"- {config}: 4 clients single + map at {guarded['plans_per_s'] / raw['plans_per_s']:.2f}x the raw plans/s "
+              f"(target 110 / 139 = 0.79x), 1 client p50 at {by[(config, 1, 'single', 'map')]['p50_ms'] / by[(config, 1, 'single', 'none')]['p50_ms']:.2f}x "
+              f"raw (target 17 / 14 = 1.21x); server CPU per plan {guarded['server_cpu_ms']:.1f} ms guarded, "
+              f"{raw['server_cpu_ms']:.1f} ms raw")
     for config, (called, bad) in checked.items():
         print(f"- {config}: {bad} of {called} replies called feasible fail the outside check (target 0)")
     print(f"- servers exited with {exits}")
