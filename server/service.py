@@ -189,7 +189,8 @@ class PlanningService:
         start = Waypoint(x, y, z, yaw=job.start_yaw)
         goal = Waypoint(*map(float, job.goal))
         path = self.expert.plan(start, goal, timeout_s=job.timeout_s, seed=job.seed, observers=job.observers)
-        return self.replies.plan_reply(request_id, path, observers=job.observers)
+        return self.replies.plan_reply(request_id, path, observers=job.observers,
+                                       check=path.extras.get("verification"))
 
     def _policy_reply(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None) -> PlanReply:
         report = None if on_progress is None else progress_reporter(request_id, job, on_progress)
