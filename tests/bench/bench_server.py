@@ -449,6 +449,7 @@ def guard_rows(servers: list[Server], requests: dict, args: argparse.Namespace) 
             "p90_ms": float(np.percentile(lat, 90)) if len(lat) else float("nan"),
             "errors": errors["error"], "lost": errors["lost"],
             "load": f"{min(loads[key]):.1f}-{max(loads[key]):.1f}", "replies": replies,
+            "why": "; ".join(f"{k} x{v}" for k, v in errors.items() if ":" in k)[:200],
         })
     return out
 
@@ -522,6 +523,9 @@ def guard_report(rows: list[dict], checked: dict, exits: dict, load_start, load_
     for config, (called, bad) in checked.items():
         print(f"- {config}: {bad} of {called} replies called feasible fail the outside check (target 0)")
     print(f"- servers exited with {exits}")
+    for r in rows:
+        if r["why"]:
+            print(f"- {r['config']} {r['clients']} x {r['mode']} + {r['guard']}: {r['why']}")
     print("\n```json\n" + json.dumps(rows, indent=1, default=str) + "\n```")
 
 
