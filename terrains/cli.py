@@ -2,6 +2,7 @@
 
     noe terrain generate --out T.tif                    # the embedded default terrain
     noe terrain generate --out T.tif --seed 7 --size-m 400 --relief-m 40 --resolution-m 2
+    noe terrain generate --out big.tif --seed 7 --size-m 30000 --relief-m 840 --resolution-m 30 --feature-m 6000
     noe terrain import dem.tif --out T.tif              # true size, the source's CRS (degrees -> UTM)
     noe terrain import srtm.tif --out T.tif --bbox -84.3,36.5,-84.2,36.6 --resolution-m 30
     noe terrain import dem.tif --out T.tif --crs EPSG:32616 --vertical-datum EGM96
@@ -31,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gen.add_argument("--size-m", type=float, default=820.0, help="extent along x and y (default 820)")
     gen.add_argument("--relief-m", type=float, default=60.0, help="lowest to highest node (default 60)")
     gen.add_argument("--resolution-m", type=float, default=1.0, help="grid spacing (default 1)")
+    gen.add_argument("--feature-m", type=float, default=360.0,
+                     help="wavelength of the largest hills (default 360, the paper's scale; true-size country: "
+                          "kilometres)")
     gen.set_defaults(func=run_generate)
 
     imp = sub.add_parser("import", help="a real DEM (GeoTIFF, .npy, .npz) at its true size, geo-referenced")
@@ -125,7 +129,7 @@ def run_generate(args: argparse.Namespace) -> int:
     seed = DEFAULT_SEED if args.seed is None else args.seed
     with tqdm(total=2, desc="terrain", unit="step", file=sys.stderr, delay=1.0) as bar:
         bar.set_postfix_str(f"generating seed {seed}", refresh=False)
-        emap = generate_terrain(seed, args.size_m, args.relief_m, args.resolution_m)
+        emap = generate_terrain(seed, args.size_m, args.relief_m, args.resolution_m, args.feature_m)
         bar.update()
         bar.set_postfix_str(f"writing {args.out.name}", refresh=False)
         save_terrain(emap, args.out)

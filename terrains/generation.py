@@ -1,6 +1,7 @@
 """Procedural terrain: seeded hills of the paper's scale that a low path has to weave through.
 
-The paper flew over a Blender terrain of about 820 m x 820 m x 60 m. We make its like from noise:
+The paper flew over a Blender terrain of about 820 m x 820 m x 60 m. We make its like from noise,
+and, with a larger ``feature_m``, true-size country for a real aircraft (kilometres across):
 
 1. a domain-warped **ridged multifractal** (Musgrave) gives sharp crests and rounded valleys,
    blended with a smooth fractal (fBm) for rolling foothills;
@@ -9,6 +10,11 @@ The paper flew over a Blender terrain of about 820 m x 820 m x 60 m. We make its
 3. a few passes of **thermal erosion** move material from slopes steeper than a talus angle to
    their lower neighbours, softening cliffs into screes as weathering does;
 4. the result is rescaled to ``[0, relief_m]`` and quantised to 2^-10 m (about 1 mm).
+
+Every length of the recipe follows ``feature_m`` (the warp, the octaves down to six grid cells, the
+erosion's nominal hill range), so size, grid, feature and relief all multiplied by k give the same
+terrain k times larger: a true-size map is the paper's kind of terrain, scaled up, not the paper's
+360 m hills tiled over kilometres.
 
 Noise lattices are hashed from integer coordinates, the seed and the octave (no global random
 state), feature sizes are in metres and the quantisation absorbs last-bit differences: the
@@ -28,7 +34,9 @@ DEFAULT_SIZE_M = 820.0
 DEFAULT_RELIEF_M = 60.0
 """Default height from the lowest to the highest node, the paper's relief."""
 FEATURE_M = 360.0
-"""Wavelength of the largest hills; octaves halve it down to a few grid cells."""
+"""Default wavelength of the largest hills (the paper's scale); octaves halve it down to a few grid cells."""
+NOMINAL_RANGE_M = 100.0
+"""Hill range, per ``FEATURE_M`` of feature size, that erosion's talus test sees before the rescale to the relief."""
 QUANTUM_M = 2.0**-10
 """Heights are rounded to this step so that the grid is reproducible and compresses well."""
 
@@ -74,9 +82,9 @@ def gradient_noise(u: np.ndarray, v: np.ndarray, salt: int) -> np.ndarray:
     return bottom + (top - bottom) * sv
 
 
-def _octaves(resolution_m: float) -> int:
-    """Octaves from FEATURE_M down to about six grid cells (finer detail reads as noise)."""
-    return max(1, int(np.floor(np.log2(FEATURE_M / (6.0 * resolution_m)))) + 1)
+def _octaves(feature_m: float, resolution_m: float) -> int:
+    """Octaves from ``feature_m`` down to about six grid cells (finer detail reads as noise)."""
+    return max(1, int(np.floor(np.log2(feature_m / (6.0 * resolution_m)))) + 1)
 
 
 def fbm(x: np.ndarray, y: np.ndarray, seed: int, wavelength_m: float, octaves: int) -> np.ndarray:
@@ -123,11 +131,12 @@ def thermal_erosion(z: np.ndarray, resolution_m: float, talus: float = 0.75, ite
     return z
 
 
-def _check(seed: int, size_m: float, relief_m: float, resolution_m: float) -> int:
+def _check(seed: int, size_m: float, relief_m: float, resolution_m: float, feature_m: float) -> int:
     """Validate the arguments; return the node count along each axis."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise TerrainError(f"seed must be a non-negative integer, got {seed!r}")
-    for name, value in (("size_m", size_m), ("relief_m", relief_m), ("resolution_m", resolution_m)):
+    for name, value in (("size_m", size_m), ("relief_m", relief_m), ("resolution_m", resolution_m),
+                        ("feature_m", feature_m)):
         if not (np.isfinite(value) and value > 0):
             raise TerrainError(f"{name} must be a positive number, got {value}")
     n = int(round(size_m / resolution_m)) + 1
@@ -146,20 +155,22 @@ def generate_terrain(
     size_m: float = DEFAULT_SIZE_M,
     relief_m: float = DEFAULT_RELIEF_M,
     resolution_m: float = 1.0,
+    feature_m: float = FEATURE_M,
 ) -> ElevationMap:
-    """A square, seeded terrain ``size_m`` across with ``relief_m`` from its lowest to highest node."""
-    n = _check(seed, size_m, relief_m, resolution_m)
+    """A square, seeded terrain ``size_m`` across with ``relief_m`` from its lowest to highest node
+    and hills up to ``feature_m`` long (the default: the paper's scale)."""
+    n = _check(seed, size_m, relief_m, resolution_m, feature_m)
     coords = np.arange(n, dtype=np.float64) * resolution_m
     x, y = np.meshgrid(coords, coords)
-    octaves = _octaves(resolution_m)
-    warp_m = 0.18 * FEATURE_M
-    wx = x + warp_m * fbm(x, y, seed + 1, FEATURE_M, 3)
-    wy = y + warp_m * fbm(x, y, seed + 2, FEATURE_M, 3)
-    crests = ridged(wx, wy, seed, FEATURE_M, octaves)
-    foothills = fbm(wx, wy, seed + 3, 1.5 * FEATURE_M, octaves)
+    octaves = _octaves(feature_m, resolution_m)
+    warp_m = 0.18 * feature_m
+    wx = x + warp_m * fbm(x, y, seed + 1, feature_m, 3)
+    wy = y + warp_m * fbm(x, y, seed + 2, feature_m, 3)
+    crests = ridged(wx, wy, seed, feature_m, octaves)
+    foothills = fbm(wx, wy, seed + 3, 1.5 * feature_m, octaves)
     z = 0.7 * crests / 2.0 + 0.3 * (foothills + 1.0)
     z = (z - z.min()) / max(float(np.ptp(z)), 1e-12)
-    z = z**1.8 * 100.0  # a nominal 100 m hill range for erosion's talus test, rescaled below
+    z = z**1.8 * (NOMINAL_RANGE_M * feature_m / FEATURE_M)  # the hill range erosion's talus test sees
     z = thermal_erosion(z, resolution_m)
     z = (z - z.min()) / max(float(np.ptp(z)), 1e-12) * relief_m
     z = np.round(z / QUANTUM_M) * QUANTUM_M

@@ -75,8 +75,17 @@ def test_gradient_noise_is_zero_on_lattice_nodes_and_bounded() -> None:
         ({"resolution_m": 0.05}, "over the limit"),
         ({"seed": -1}, "seed"),
         ({"size_m": 0.4}, "smaller than one cell"),
+        ({"feature_m": -360.0}, "feature_m"),
     ],
 )
 def test_bad_arguments(kwargs: dict, match: str) -> None:
     with pytest.raises(NoeError, match=match):
         generate_terrain(**kwargs)
+
+
+def test_every_length_times_k_gives_the_same_terrain_k_times_larger() -> None:
+    """Size, grid, feature and relief times 10: a true-size map is the small one scaled up."""
+    small = generate_terrain(seed=3, size_m=200.0, relief_m=20.0, resolution_m=2.0, feature_m=90.0)
+    large = generate_terrain(seed=3, size_m=2000.0, relief_m=200.0, resolution_m=20.0, feature_m=900.0)
+    assert large.shape == small.shape
+    assert np.abs(large.elevations - 10 * small.elevations).max() <= 10 * 2.0**-10
