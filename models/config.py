@@ -50,12 +50,16 @@ def _positive(obj: object, *names: str) -> None:
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    """The OMPL expert (paper Section 4.2)."""
+    """The OMPL expert (paper Section 4.2), for one vehicle (``models.vehicle.expert_config_for``)."""
 
+    vehicle: str = "paper"
+    """Name of the vehicle profile (``models.vehicle``) the limits below are those of."""
     turn_radius_m: float = 3.0
     """Minimum turn radius of the Dubins airplane."""
     max_climb_rad: float = 0.6
     """Maximum flight-path angle (the paper's "0.6 rad/s" read as an angle)."""
+    max_descent_rad: float | None = None
+    """Maximum descent angle; None: the same as ``max_climb_rad``."""
     cruise_speed_mps: float = 5.0
     """Constant speed the path is sampled at."""
     range_m: float = 300.0
@@ -94,6 +98,8 @@ class ExpertConfig:
         _positive(self, "turn_radius_m", "max_climb_rad", "cruise_speed_mps", "range_m",
                   "validity_resolution", "time_step_s", "time_budget_s", "goal_tolerance_m",
                   "max_check_step_m")
+        if self.max_descent_rad is not None:
+            _positive(self, "max_descent_rad")
         if not self.gamma >= 0:
             raise NoeError(f"ExpertConfig.gamma must be non-negative, got {self.gamma!r}")
         if self.search_margin_m is not None and not self.search_margin_m >= 0:
@@ -109,6 +115,16 @@ class ExpertConfig:
     def step_m(self) -> float:
         """Arc length between output samples."""
         return self.cruise_speed_mps * self.time_step_s
+
+    @property
+    def descent_limit_rad(self) -> float:
+        """Steepest descent angle allowed."""
+        return self.max_climb_rad if self.max_descent_rad is None else self.max_descent_rad
+
+    @property
+    def owen_climb_rad(self) -> float:
+        """The one flight-path angle of OMPL's Owen space (symmetric): the smaller of the two limits."""
+        return min(self.max_climb_rad, self.descent_limit_rad)
 
 
 @dataclass(frozen=True)

@@ -111,8 +111,10 @@ def is_collision_free(positions: np.ndarray, emap: ElevationMap) -> bool:
     return len(p) >= 2 and path_metrics(p, emap).min_clearance_m > 0.0
 
 
-def dynamic_infeasible_share(positions: np.ndarray, turn_radius_m: float, max_climb_rad: float) -> float:
-    """Share of segments steeper than ``max_climb_rad`` or turning tighter than ``turn_radius_m``.
+def dynamic_infeasible_share(positions: np.ndarray, turn_radius_m: float, max_climb_rad: float,
+                             max_descent_rad: float | None = None) -> float:
+    """Share of segments climbing steeper than ``max_climb_rad``, descending steeper than
+    ``max_descent_rad`` (None: the climb limit) or turning tighter than ``turn_radius_m``.
 
     Segment i runs from vertex i to i + 1; its turn is the horizontal circle through vertices
     i - 1, i, i + 1 (the first segment has none). A relative tolerance of 1e-6 keeps arcs flown
@@ -124,7 +126,9 @@ def dynamic_infeasible_share(positions: np.ndarray, turn_radius_m: float, max_cl
         p = p[keep]
     if len(p) < 2:
         return float("nan")
-    bad = np.abs(climb_angles(p)) > max_climb_rad * (1 + 1e-6)
+    climb = climb_angles(p)
+    descent_limit = max_climb_rad if max_descent_rad is None else max_descent_rad
+    bad = (climb > max_climb_rad * (1 + 1e-6)) | (-climb > descent_limit * (1 + 1e-6))
     if len(p) >= 3:
         bad[1:] |= turn_radius(p[:-2, :2], p[1:-1, :2], p[2:, :2]) < turn_radius_m * (1 - 1e-6)
     return float(bad.mean())
@@ -176,7 +180,7 @@ def result_for(planner: str, pair: EvaluationPair, path: PlannedPath, emap: Elev
         metrics=path.metrics(emap, pair.observers),
         collision_free=has_path and is_collision_free(path.positions, emap),
         dynamic_infeasible_share=(dynamic_infeasible_share(path.positions, expert.turn_radius_m,
-                                                           expert.max_climb_rad)
+                                                           expert.max_climb_rad, expert.descent_limit_rad)
                                   if has_path else float("nan")),
         inference_ms=inference_ms,
         depth=depth,

@@ -4,7 +4,8 @@ Independent of the planner on purpose: it shares no code with :mod:`models.exper
 lookups on a dense resampling instead of the planner's scalar checks at its motion resolution)
 and looks only at the positions, not at OMPL's states. The tests, the evaluation and every server
 reply use it to check any planner's path: inside the map, clear of the terrain, between the layers,
-within the Dubins airplane's turn radius and climb angle.
+within the Dubins airplane's turn radius, climb angle and descent angle (``ExpertConfig.descent_limit_rad``:
+a vehicle profile may allow a steeper descent than climb, though the planner flies the smaller both ways).
 
 Two verdicts, because the two questions differ:
 
@@ -52,7 +53,7 @@ class Failure:
 
     kind: str
     """What breaks: ``outside the map``, ``under the terrain``, ``outside the elevation layers``,
-    ``turn too tight`` or ``climb too steep``."""
+    ``turn too tight``, ``climb too steep`` or ``descent too steep``."""
     along_m: float
     """Arc length from the path's first point to where it first breaks, metres."""
     x: float
@@ -83,11 +84,15 @@ class PathVerification:
     max_curvature_per_m: float
     """Largest horizontal curvature (1 / turn radius) between consecutive samples."""
     max_climb_rad: float
-    """Largest flight-path angle, up or down, between consecutive samples."""
+    """Largest flight-path angle upwards between consecutive samples (0 on a path that never climbs)."""
+    max_descent_rad: float
+    """Largest flight-path angle downwards, as a positive angle (0 on a path that never descends)."""
     curvature_limit_per_m: float
     """1 / minimum turn radius."""
     climb_limit_rad: float
-    """Maximum flight-path angle."""
+    """Maximum flight-path angle upwards."""
+    descent_limit_rad: float
+    """Maximum flight-path angle downwards."""
     inside_map: bool = True
     """Every dense sample is inside the map."""
     failures: tuple[Failure, ...] = ()
@@ -96,7 +101,8 @@ class PathVerification:
     @property
     def within_limits(self) -> bool:
         return (self.max_curvature_per_m <= self.curvature_limit_per_m * (1 + CURVATURE_TOLERANCE)
-                and self.max_climb_rad <= self.climb_limit_rad + CLIMB_TOLERANCE_RAD)
+                and self.max_climb_rad <= self.climb_limit_rad + CLIMB_TOLERANCE_RAD
+                and self.max_descent_rad <= self.descent_limit_rad + CLIMB_TOLERANCE_RAD)
 
     @property
     def ok(self) -> bool:
@@ -117,6 +123,8 @@ class PathVerification:
             problems.append(f"turns at radius {1 / self.max_curvature_per_m:.2f} m")
         if self.max_climb_rad > self.climb_limit_rad + CLIMB_TOLERANCE_RAD:
             problems.append(f"climbs at {self.max_climb_rad:.3f} rad")
+        if self.max_descent_rad > self.descent_limit_rad + CLIMB_TOLERANCE_RAD:
+            problems.append(f"descends at {self.max_descent_rad:.3f} rad")
         return "; ".join(problems) or "within every constraint"
 
     def unsafe_reason(self, offset_m: float = 0.0) -> str:
@@ -196,15 +204,17 @@ def verify_path(
     ground, lower, upper = elevations_at((emap, layers.lower, layers.upper), x, y)
     margin = np.where(inside, np.minimum(z - lower, upper - z), -np.inf)
     clearance = np.where(inside, z - ground, np.inf)
-    curvature, climb, limit_failures = _limits(p, config)
+    curvature, climb, descent, limit_failures = _limits(p, config)
     return PathVerification(
         between_layers=bool((margin >= 0).all()),
         min_clearance_m=float(clearance.min()) if inside.any() else float("-inf"),
         min_layer_margin_m=float(margin.min()),
         max_curvature_per_m=curvature,
         max_climb_rad=climb,
+        max_descent_rad=descent,
         curvature_limit_per_m=1.0 / config.turn_radius_m,
         climb_limit_rad=config.max_climb_rad,
+        descent_limit_rad=config.descent_limit_rad,
         inside_map=bool(inside.all()),
         failures=_sorted(_terrain_failures(dense, inside, clearance, margin) + limit_failures),
     )
@@ -229,23 +239,26 @@ def verify_joined(positions: np.ndarray, parts: list[tuple[np.ndarray, PathVerif
         return verify_path(p, emap, config, layers)
     if len(parts) == 1:
         return parts[0][1]
-    curvature, climb, failures = _limits(p, config)
+    curvature, climb, descent, failures = _limits(p, config)
     return PathVerification(
         between_layers=True,
         min_clearance_m=min(c.min_clearance_m for _, c in parts),
         min_layer_margin_m=min(c.min_layer_margin_m for _, c in parts),
         max_curvature_per_m=curvature,
         max_climb_rad=climb,
+        max_descent_rad=descent,
         curvature_limit_per_m=1.0 / config.turn_radius_m,
         climb_limit_rad=config.max_climb_rad,
+        descent_limit_rad=config.descent_limit_rad,
         inside_map=True,
         failures=_sorted(failures),
     )
 
 
-def _limits(p: np.ndarray, config: ExpertConfig) -> tuple[float, float, list[Failure]]:
-    """Largest curvature and climb of a path's samples, and the first turn and climb past the limits."""
-    climb = np.abs(climb_angles(p))
+def _limits(p: np.ndarray, config: ExpertConfig) -> tuple[float, float, float, list[Failure]]:
+    """Largest curvature, climb and descent of a path's samples, and the first turn, climb and descent
+    past the limits."""
+    climb = climb_angles(p)
     corners = thinned(p, CURVATURE_MIN_STEP_M)
     curvature = horizontal_curvature(corners)
     found: list[Failure] = []
@@ -254,7 +267,10 @@ def _limits(p: np.ndarray, config: ExpertConfig) -> tuple[float, float, list[Fai
            True, slice(1, -1))
     steep = climb > config.max_climb_rad + CLIMB_TOLERANCE_RAD
     _first(found, p, steep, "climb too steep", f"{climb.max(initial=0.0):.3f} rad", True, slice(None, -1))
-    return float(curvature.max(initial=0.0)), float(climb.max(initial=0.0)), found
+    steep = -climb > config.descent_limit_rad + CLIMB_TOLERANCE_RAD
+    _first(found, p, steep, "descent too steep", f"{-climb.min(initial=0.0):.3f} rad", True, slice(None, -1))
+    return (float(curvature.max(initial=0.0)), float(climb.max(initial=0.0)), float(-climb.min(initial=0.0)),
+            found)
 
 
 def _terrain_failures(dense: np.ndarray, inside: np.ndarray, clearance: np.ndarray,

@@ -37,12 +37,12 @@ must take an Owen curve at its steepest as it is."""
 
 def climb_limit_rad(expert: ExpertConfig) -> float:
     """The steepest flight-path angle of the Owen curves of a flyable path."""
-    return expert.max_climb_rad * (1.0 - CLIMB_MARGIN)
+    return expert.owen_climb_rad * (1.0 - CLIMB_MARGIN)
 
 
 def profile_slope(expert: ExpertConfig) -> float:
     """The steepest |dz / ds| (s horizontal, on the samples' chords) a guard's altitude profile uses."""
-    return math.tan(expert.max_climb_rad * (1.0 - CLIMB_MARGIN / 2))
+    return math.tan(expert.owen_climb_rad * (1.0 - CLIMB_MARGIN / 2))
 
 
 @dataclass(frozen=True)
