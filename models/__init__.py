@@ -4,6 +4,7 @@ Built on ``terrains``; knows nothing of zenoh, HTTP or the browser. One subpacka
 the pipeline, the shared vocabulary at the top:
 
 - ``models.config`` — the frozen configuration dataclasses and the ``lite``/``paper`` presets;
+- ``models.vehicle`` — vehicle profiles (``paper``, ``fixed-wing``, TOML files) and the expert config each implies;
 - ``models.path`` — :class:`PlannedPath`, the one answer every planner gives, and its metrics;
 - ``models.expert`` — the OMPL RRT* expert: planner, NOE objective, validity, verification;
 - ``models.data`` — training samples, collection, the dataset, the contact sheet;

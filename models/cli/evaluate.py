@@ -12,6 +12,7 @@
     noe evaluate ... --set expert.algorithm=rrtconnect  # another expert than the checkpoints' own
     noe evaluate ... --cluster tcp://HEAD:8786   # or on a running Dask cluster (docs/scaling.md)
     noe evaluate ... --expert-cache runs/expert.json   # plan the expert once for many evaluations
+    noe evaluate --terrain big.tif --vehicle fixed-wing --min-distance-m 2000 --max-distance-m 6000 --out runs/fw
     noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
     noe reproduce --out runs/small --set data.trajectories=300 --config recipe.toml
 
@@ -34,9 +35,11 @@ from ..config import PRESET_NAMES, TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..config_overrides import add_config_arguments
 from ..policy.inference import BACKENDS
 from .collect import add_cluster_argument
+from .expert import add_vehicle_argument
 
 if TYPE_CHECKING:
     from ..evaluation.flown import Conditions
+    from ..vehicle import VehicleProfile
 
 EVALUATE_SECTIONS = ("expert",)
 """The policies plan with their checkpoints' configuration; the expert's may change."""
@@ -74,6 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--max-distance-m", type=float, default=100.0, help="longest start-goal distance (paper: 100)")
     ev.add_argument("--policy-backend", choices=BACKENDS, default="onnx",
                     help="what runs the policies: onnx (default, onnxruntime, as `noe serve`) or torch")
+    add_vehicle_argument(ev)
     ev.add_argument("--out", required=True, type=Path, help="output directory")
     ev.set_defaults(func=run_evaluate)
 
@@ -149,6 +153,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from ..config_overrides import overrides
     from ..evaluation.results import evaluate_to_dir
     from ..evaluation.runs import machine_cores
+    from ..vehicle import load_vehicle
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
     guards = parse_guards(args.guard, args.receding_horizon)
@@ -157,7 +162,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
                        f"and {args.max_distance_m:g}")
     table = overrides(args, EVALUATE_SECTIONS, "evaluate")
     policies = parse_policies(args.policy)
-    expert = evaluation_expert(policies, table.get("expert"), args.policy_backend)
+    vehicle = None if args.vehicle is None else load_vehicle(args.vehicle)
+    expert = evaluation_expert(policies, table.get("expert"), args.policy_backend, vehicle)
     workers = min(machine_cores(), args.pairs) if args.workers is None else args.workers
     emap = load_terrain(args.terrain)
     fly = flight_conditions(args, expert or ExpertConfig()) if args.fly else None
@@ -187,19 +193,30 @@ def flight_conditions(args: argparse.Namespace, expert: ExpertConfig) -> Conditi
     return conditions
 
 
-def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: str) -> ExpertConfig | None:
-    """The expert with ``--set``/``--config``'s ``expert`` table put in, over the first checkpoint's
-    (the defaults without one); None without a table: ``evaluate_to_dir`` takes the first checkpoint's."""
+def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: str,
+                      vehicle: VehicleProfile | None = None) -> ExpertConfig | None:
+    """The expert over the first checkpoint's (the defaults without one): for ``--vehicle``'s profile
+    (``models.vehicle.expert_config_for``; refused when the policies were trained for another), then
+    with ``--set``/``--config``'s ``expert`` table put in; None with neither: ``evaluate_to_dir`` takes
+    the first checkpoint's."""
     from ..config_overrides import updated
+    from ..vehicle import expert_config_for
 
-    if not table:
+    if not table and vehicle is None:
         return None
     if not policies:
-        return updated(ExpertConfig(), table, "expert")
-    from ..policy.inference import PolicyPlanner
+        base = ExpertConfig()
+    else:
+        from ..policy.inference import PolicyPlanner
 
-    first = PolicyPlanner.load(next(iter(policies.values())), backend=backend)  # type: ignore[arg-type]  # a --policy-backend choice
-    return updated(first.config.expert, table, "expert")
+        first = PolicyPlanner.load(next(iter(policies.values())), backend=backend)  # type: ignore[arg-type]  # a --policy-backend choice
+        base = first.config.expert
+    if vehicle is not None:
+        if policies and vehicle.name != base.vehicle:
+            raise NoeError(f"the policies were trained for vehicle {base.vehicle!r}, not {vehicle.name!r}: "
+                           "evaluate the expert alone (no --policy) or give checkpoints trained for it")
+        base = expert_config_for(vehicle, base)
+    return updated(base, table, "expert") if table else base
 
 
 def print_summary(doc: dict, out: Path) -> None:

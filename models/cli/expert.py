@@ -3,11 +3,14 @@
     noe expert --terrain T.tif --start 100,120 --goal 180,160 --out path.json
     noe expert --terrain T.tif --start 100,120,25,0.5 --goal 180,160 --time-s 10 --seed 3 --out path.json
     noe expert --terrain T.tif --start 100,120 --goal 180,160 --observers "150,300;60,200,5" --out path.json
+    noe expert --terrain big.tif --start 4000,5000 --goal 8000,7500 --vehicle fixed-wing --time-s 30 --out path.json
 
 A start or goal is ``X,Y`` (z halfway between the elevation layers, yaw toward the goal) or
 ``X,Y,Z[,YAW]``. ``--observers`` (``X,Y[,HEIGHT[,RANGE]]`` separated by ``;``, height 2 m above the
 ground by default) adds the exposure term ``gamma * exposed length`` to the NOE cost
 (``--exposure-weight``, default the configuration's gamma) and ``"exposure"`` to path.json.
+``--vehicle NAME|FILE.toml`` plans for another aircraft (``models.vehicle``: its limits, band and the
+search lengths scaled to it; default ``paper``).
 Exit status: 0 with a feasible path; 1 when the expert finds none within its budget
 (``path.json`` is still written, with ``"feasible": false`` and the ``reason``); 2 on bad input,
 including what is known before planning: a start or goal outside the map, under the terrain or
@@ -28,6 +31,8 @@ from terrains.errors import NoeError, Refusal
 
 from ..config import ALGORITHMS
 
+from ..config import ExpertConfig
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("expert", help="plan one path with the OMPL expert (RRT*, NOE cost)",
@@ -43,8 +48,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="observers on the ground to hide from (eye H m above the ground, default 2; range R m)")
     p.add_argument("--exposure-weight", type=float, default=None, metavar="GAMMA",
                    help="cost per metre of path an observer sees (default: the configuration's, 15)")
+    add_vehicle_argument(p)
     p.add_argument("--out", required=True, type=Path, help="output path.json")
     p.set_defaults(func=run_expert)
+
+
+def add_vehicle_argument(parser: argparse.ArgumentParser) -> None:
+    """``--vehicle NAME|FILE.toml``, for every command whose expert limits follow a vehicle profile."""
+    parser.add_argument("--vehicle", default=None, metavar="NAME|FILE.toml",
+                        help="vehicle profile: paper, fixed-wing or a profile .toml file (docs/vehicles.md; "
+                             "default: the configuration's, paper)")
+
+
+def vehicle_config(spec: str | None, base: ExpertConfig) -> ExpertConfig:
+    """``base`` for the vehicle ``--vehicle`` names (``base`` itself when it names none)."""
+    from ..vehicle import expert_config_for, load_vehicle
+
+    return base if spec is None else expert_config_for(load_vehicle(spec), base)
 
 
 def run_expert(args: argparse.Namespace) -> int:
@@ -52,7 +72,6 @@ def run_expert(args: argparse.Namespace) -> int:
 
     from terrains import check_observers, load_terrain, parse_observers
 
-    from ..config import ExpertConfig
     from ..expert.planner import ExpertPlanner
     from ..path import Waypoint
 
@@ -67,7 +86,7 @@ def run_expert(args: argparse.Namespace) -> int:
         raise NoeError(f"--exposure-weight must be non-negative, got {args.exposure_weight}")
     observers = () if args.observers is None else parse_observers(args.observers)
     weight = {} if args.exposure_weight is None else {"gamma": args.exposure_weight}
-    config = ExpertConfig(time_budget_s=args.time_s, algorithm=args.algorithm, **weight)
+    config = vehicle_config(args.vehicle, ExpertConfig(time_budget_s=args.time_s, algorithm=args.algorithm, **weight))
     emap = load_terrain(args.terrain)
     observers = check_observers(emap, observers)
     planner = ExpertPlanner(emap, config)

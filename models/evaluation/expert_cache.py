@@ -36,8 +36,12 @@ def cache_key(emap: ElevationMap, pairs: list[EvaluationPair], config: ExpertCon
     """Hash of everything the expert's answers depend on."""
     from terrains import terrain_id
 
+    expert = asdict(config)
+    del expert["vehicle"]  # a name: the answers depend on the limits, which are all here
+    if expert["max_descent_rad"] is None:  # the climb limit's: the key of a cache made before the field stays
+        del expert["max_descent_rad"]
     inputs = {"terrain": terrain_id(emap), "pairs": [[p.start.tolist(), p.goal.tolist()] for p in pairs],
-              "expert": asdict(config), "time_s": float(time_s), "seed": int(seed)}
+              "expert": expert, "time_s": float(time_s), "seed": int(seed)}
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -47,10 +47,12 @@ from .exposure_cost import ExposureFloor
 from .objective import NoeObjective
 from .owen import owen_space, sample_quaternions, sample_states
 from .validity import LayerValidity
-from .verification import verify_path
+from .verification import PathVerification, verify_path
 
-PLANNING_MARGIN_M = 0.05
-"""The planner keeps this far inside the band, so its output passes the exact dense verification."""
+PLANNING_MARGIN_PER_CHECK_STEP = 0.05
+"""The planner keeps this share of its motion-check step inside the band (5 cm at the paper's 1 m),
+so its output passes the exact dense verification: between two checks the layer can rise above the
+curve by an amount that grows with the distance between them."""
 
 PROGRESS_PERIOD_S = 0.25
 """How often ``plan`` reports progress to its caller."""
@@ -96,7 +98,9 @@ class ExpertPlanner:
         self.layers = ElevationLayers.build(emap, config.min_clearance_m, config.max_clearance_m, config.clearance_mode)
         self.z_datum = emap.z_min
         """Where the NOE cost measures z from (see :mod:`models.expert.objective`)."""
-        self._validity = LayerValidity(self.layers, PLANNING_MARGIN_M)
+        self.margin_m = PLANNING_MARGIN_PER_CHECK_STEP * config.max_check_step_m
+        """How far inside the band the planner keeps."""
+        self._validity = LayerValidity(self.layers, self.margin_m)
         self._floor: ExposureFloor | None = None
         """The last plan's exposure floor, reused while observers and window repeat (the console's case)."""
 
@@ -121,7 +125,7 @@ class ExpertPlanner:
             ground = float(self.emap.elevation(x, y))
             if z < ground:
                 return Refusal(f"{what} z = {z:.1f} m is under the terrain ({ground:.1f} m) at ({x:.1f}, {y:.1f})")
-            if not lo + PLANNING_MARGIN_M <= z <= hi - PLANNING_MARGIN_M:
+            if not lo + self.margin_m <= z <= hi - self.margin_m:
                 return Refusal(f"{what} z = {z:.1f} m is outside the elevation layers "
                                f"({lo:.1f}..{hi:.1f} m) at ({x:.1f}, {y:.1f})")
             states.append((x, y, z, yaw))
@@ -180,17 +184,36 @@ class ExpertPlanner:
         extras["cost"] = solution.cost(problem.objective).value()
         states = [solution.getState(i) for i in range(solution.getStateCount())]
         positions, yaws, _ = sample_states(problem.space, states, self.config.step_m)
-        quats = sample_quaternions(positions, yaws)
         check = verify_path(positions, self.emap, self.config, self.layers)
+        if check.safe and not check.between_layers:
+            positions, check, extras["band_repair_m"] = self._into_band(positions)
+        quats = sample_quaternions(positions, yaws)
         extras["verification"] = check
         elapsed = time.perf_counter() - t0
         if not check.ok:
             return PlannedPath.infeasible(self.name, f"the solution {check.describe()}", elapsed, **extras)
         return PlannedPath(self.name, True, positions, quats, elapsed, "", extras)
 
+    def _into_band(self, positions: np.ndarray) -> tuple[np.ndarray, PathVerification, float]:
+        """The samples moved back into the band where the curve between two motion checks left it
+        (under a ridge of the lower layer sharper than the planning margin covers), and their check.
+
+        The altitude profile is refitted as the map guard fits a policy's (``fit_profile``: the
+        smallest change within the climb limit, start and end pinned), so the horizontal curve and
+        its turns are the Owen curve's; returns the largest change too.
+        """
+        from ..flight.flyable import profile_slope
+        from ..flight.guard import band, fit_profile
+
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(positions[:, :2], axis=0).T))])
+        floor, ceiling = band(self.layers, positions[:, :2], self.margin_m)
+        z = fit_profile(s, positions[:, 2], floor, ceiling, profile_slope(self.config), pin_end=True)
+        repaired = np.column_stack([positions[:, :2], z])
+        return repaired, verify_path(repaired, self.emap, self.config, self.layers), float(np.abs(z - positions[:, 2]).max())
+
     def _problem(self, start: State, goal: State, observers: tuple[Observer, ...] = ()) -> _Problem:
         cfg = self.config
-        space = owen_space(cfg.turn_radius_m, cfg.max_climb_rad)
+        space = owen_space(cfg.turn_radius_m, cfg.owen_climb_rad)
         bounds = ob.RealVectorBounds(3)
         box = self._search_box(start, goal)
         for axis, (low, high) in enumerate(box):

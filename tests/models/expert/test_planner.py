@@ -249,3 +249,18 @@ def test_motions_without_an_owen_path_are_rejected() -> None:
     assert missing
     assert not any(si.checkMotion(a, b) for a, b in missing)
     assert np.isfinite(space.distance(*missing[0]))
+
+
+def test_a_dip_under_the_lower_layer_between_motion_checks_is_lifted_back_into_the_band(flat_terrain) -> None:
+    """What the planner does with a curve that left the band between two motion checks: the profile
+    refitted within the climb limit, the horizontal curve kept, the path checked again."""
+    planner = ExpertPlanner(flat_terrain)
+    x = np.arange(10.0, 60.0, 0.15)
+    z = 16.0 - 1.5 * np.exp(-(((x - 35.0) / 3.0) ** 2))  # down to 14.5: 0.5 m under the 15 m layer
+    dipped = np.column_stack([x, np.full_like(x, 50.0), z])
+    before = verify_path(dipped, flat_terrain)
+    assert before.safe and not before.between_layers
+    repaired, check, lifted = planner._into_band(dipped)
+    assert check.ok and np.array_equal(repaired[:, :2], dipped[:, :2])
+    assert repaired[:, 2].min() >= 15.0 + planner.margin_m - 1e-9 and lifted == pytest.approx(0.55, abs=0.01)
+    assert repaired[0, 2] == dipped[0, 2] and repaired[-1, 2] == dipped[-1, 2]
