@@ -29,9 +29,7 @@ from typing import Any
 from terrains.atomic import atomic_write_bytes
 from terrains.errors import NoeError, Refusal
 
-from ..config import ALGORITHMS
-
-from ..config import ExpertConfig
+from ..config import ALGORITHMS, ExpertConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

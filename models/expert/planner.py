@@ -40,6 +40,7 @@ from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError, Refusal
 from terrains.layers import ElevationLayers
 from terrains.observers import Observer, check_observers
+from terrains.polyline import arc_length
 
 from ..config import ExpertConfig
 from ..path import PlannedPath
@@ -205,9 +206,9 @@ class ExpertPlanner:
         from ..flight.flyable import profile_slope
         from ..flight.guard import band, fit_profile
 
-        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(positions[:, :2], axis=0).T))])
         floor, ceiling = band(self.layers, positions[:, :2], self.margin_m)
-        z = fit_profile(s, positions[:, 2], floor, ceiling, profile_slope(self.config), pin_end=True)
+        z = fit_profile(arc_length(positions, horizontal=True), positions[:, 2], floor, ceiling,
+                        profile_slope(self.config), pin_end=True)
         repaired = np.column_stack([positions[:, :2], z])
         return repaired, verify_path(repaired, self.emap, self.config, self.layers), float(np.abs(z - positions[:, 2]).max())
 

@@ -115,13 +115,13 @@ class Airframe:
 
     @classmethod
     def of(cls, expert: ExpertConfig) -> Airframe:
-        """The airframe of the limits the expert and the guards plan with (climb and descent alike).
+        """The airframe of the limits the expert and the guards plan with (the profile's climb and descent).
 
         Its response scales with the vehicle: a quarter of the time a turn radius takes to fly
         (``R / V``), within 0.1-1 s (0.15 s for the paper's scaled-down 3 m / 5 m/s vehicle, 1 s for a
         66 m / 16 m/s fixed-wing, about what small airframes' attitude loops achieve)."""
         tau = min(max(RESPONSE_PER_TURN_TIME * expert.turn_radius_m / expert.cruise_speed_mps, 0.1), 1.0)
-        return cls(expert.cruise_speed_mps, expert.turn_radius_m, expert.max_climb_rad, expert.max_climb_rad,
+        return cls(expert.cruise_speed_mps, expert.turn_radius_m, expert.max_climb_rad, expert.descent_limit_rad,
                    roll_time_constant_s=tau, pitch_time_constant_s=tau)
 
     @property
