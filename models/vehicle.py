@@ -37,9 +37,9 @@ from typing import Any
 import tomllib
 
 from terrains.camera import CameraConfig
-from terrains.errors import NoeError
+from terrains.errors import NoeError, Refusal, alternatives
 
-from .config import DataConfig, ExpertConfig
+from .config import DataConfig, ExpertConfig, NoeConfig
 
 
 class VehicleError(NoeError):
@@ -168,7 +168,7 @@ def load_vehicle(name_or_path: str | Path) -> VehicleProfile:
         return BUILTIN[text]
     path = Path(text)
     if not (text.endswith(".toml") or path.is_file()):
-        raise VehicleError(f"unknown vehicle {text!r}: use one of {', '.join(BUILTIN)} or a profile .toml file")
+        raise VehicleError(f"unknown vehicle {text!r}: use one of {alternatives([*BUILTIN, 'a profile .toml file'])}")
     try:
         raw = tomllib.loads(path.read_text())
     except OSError as exc:
@@ -210,3 +210,38 @@ def expert_config_for(profile: VehicleProfile, base: ExpertConfig | None = None)
         goal_tolerance_m=base.goal_tolerance_m * k,
         time_step_s=base.time_step_s * k * (base.cruise_speed_mps / profile.cruise_speed_mps),
     )
+
+
+SCALE_TOLERANCE = 1e-6
+"""Relative slack when a vehicle's lengths are compared with a world's times k (rounding in a TOML file)."""
+LENGTHS = ("turn_radius_m", "min_clearance_m", "max_clearance_m", "horizon_m")
+"""The profile's lengths: a scaled copy has each times the same k."""
+ANGLES = ("max_climb_rad", "max_descent_rad", "camera_tilt_deg", "camera_fov_deg")
+"""The profile's angles: a scaled copy keeps each. The cruise speed is free: any speed is the world's
+with time scaled, and a policy plans positions, not times."""
+
+
+def training_world(config: NoeConfig) -> VehicleProfile:
+    """The vehicle a policy was trained for, from the configuration its checkpoint stores: the expert's
+    limits and band, the reach of its N_T waypoints d apart, its cameras (the shipped ones: ``paper``)."""
+    expert = config.expert
+    return VehicleProfile(
+        name=expert.vehicle, turn_radius_m=expert.turn_radius_m, max_climb_rad=expert.max_climb_rad,
+        max_descent_rad=expert.descent_limit_rad, cruise_speed_mps=expert.cruise_speed_mps,
+        min_clearance_m=expert.min_clearance_m, max_clearance_m=expert.max_clearance_m,
+        horizon_m=config.data.n_waypoints * config.data.spacing_m,
+        camera_tilt_deg=config.camera.tilt_deg, camera_fov_deg=config.camera.fov_deg)
+
+
+def world_scale(world: VehicleProfile, vehicle: VehicleProfile) -> float | Refusal:
+    """k where ``vehicle`` is ``world`` with every length times k and every angle the same; otherwise
+    why a policy trained in ``world`` cannot fly it (what differs, in one line)."""
+    k = vehicle.turn_radius_m / world.turn_radius_m
+    wrong = [f"{name} {getattr(vehicle, name):g} against {getattr(world, name):g} x{k:.3g}" for name in LENGTHS[1:]
+             if not math.isclose(getattr(vehicle, name), k * getattr(world, name), rel_tol=SCALE_TOLERANCE)]
+    wrong += [f"{name} {getattr(vehicle, name):g} against {getattr(world, name):g}" for name in ANGLES
+              if not math.isclose(getattr(vehicle, name), getattr(world, name), rel_tol=SCALE_TOLERANCE)]
+    if wrong:
+        return Refusal(f"vehicle {vehicle.name!r} is not the policy's world {world.name!r} scaled: turn radius "
+                       f"x{k:.3g} but {', '.join(wrong)}")
+    return k

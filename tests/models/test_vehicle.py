@@ -23,8 +23,10 @@ from models.vehicle import (
     expert_config_for,
     length_scale,
     load_vehicle,
+    training_world,
+    world_scale,
 )
-from terrains import generate_terrain, save_terrain
+from terrains import Refusal, generate_terrain, save_terrain
 
 FIELDS = dict(name="glider", turn_radius_m=40.0, max_climb_rad=0.1, max_descent_rad=0.3, cruise_speed_mps=12.0,
               min_clearance_m=30.0, max_clearance_m=100.0, horizon_m=1200.0)
@@ -181,3 +183,22 @@ def test_noe_evaluate_refuses_policies_trained_for_another_vehicle(tmp_path, tru
                    "--vehicle", "fixed-wing", "--out", str(tmp_path / "eval")])
     assert rc == 2 and not (tmp_path / "eval" / "results.json").exists()
     assert "the policies were trained for vehicle 'paper', not 'fixed-wing'" in capsys.readouterr().err
+
+
+def test_a_checkpoints_world_is_read_from_its_configuration() -> None:
+    for preset in PRESETS.values():  # the shipped checkpoints' configurations: the paper's world
+        assert training_world(preset) == PAPER
+
+
+def test_a_vehicle_that_is_the_world_scaled_gets_its_scale_and_any_other_is_refused_with_the_reason() -> None:
+    k = 22.5
+    copy = replace(PAPER, name="paper-x22.5", turn_radius_m=3 * k, min_clearance_m=5 * k, max_clearance_m=15 * k,
+                   horizon_m=100 * k, cruise_speed_mps=17.0)  # speed is free: time scales too
+    assert world_scale(PAPER, copy) == pytest.approx(k) and world_scale(PAPER, PAPER) == 1.0
+    refused = world_scale(PAPER, FIXED_WING)
+    assert isinstance(refused, Refusal)
+    assert refused.reason.startswith("vehicle 'fixed-wing' is not the policy's world 'paper' scaled: turn radius x22.2 "
+                                     "but min_clearance_m 50 against 5 x22.2")
+    assert "max_climb_rad 0.15 against 0.6" in refused.reason
+    tilted = world_scale(PAPER, replace(copy, camera_tilt_deg=45.0))
+    assert isinstance(tilted, Refusal) and "camera_tilt_deg 45 against 30" in tilted.reason
