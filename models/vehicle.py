@@ -34,9 +34,11 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomllib
 
 from terrains.camera import CameraConfig
+from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError, Refusal, alternatives
 
 from .config import DataConfig, ExpertConfig, NoeConfig
@@ -245,3 +247,10 @@ def world_scale(world: VehicleProfile, vehicle: VehicleProfile) -> float | Refus
         return Refusal(f"vehicle {vehicle.name!r} is not the policy's world {world.name!r} scaled: turn radius "
                        f"x{k:.3g} but {', '.join(wrong)}")
     return k
+
+
+def scaled_terrain(emap: ElevationMap, k: float) -> ElevationMap:
+    """The terrain as a world k times smaller sees it: every length (grid spacing, heights) divided by
+    k. A vehicle that is a policy's world scaled by k flies the policy on it; the geo-reference stays
+    with the true map."""
+    return ElevationMap(emap.elevations / np.float32(k), emap.resolution_m / k)

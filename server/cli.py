@@ -45,6 +45,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--bc", help="BC checkpoint (default models/checkpoints/bc.pt)")
     p.add_argument("--ours", help="combined-method checkpoint (default models/checkpoints/ours.pt)")
     p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
+    p.add_argument("--vehicle", action="append", metavar="FILE.toml",
+                   help="a vehicle profile requests may name besides paper and fixed-wing (repeatable; "
+                        "docs/vehicles.md)")
     p.add_argument("--render-workers", type=int,
                    help="renderer processes, one GL context each (default: one per core; 0 renders in the "
                         "server process, one at a time: the serving benchmark's baseline)")
@@ -95,13 +98,15 @@ def _render_threads(text: str) -> int | str:
 
 def build_service(settings: Any) -> Any:
     """The :class:`PlanningService` that ``settings`` describe (terrain, checkpoints, workers)."""
+    from models.vehicle import load_vehicle
     from terrains import default_terrain, load_terrain
 
     from .service import SHIPPED_CHECKPOINTS, PlanningService
 
+    vehicles = [load_vehicle(spec) for spec in settings.vehicles]
     emap = load_terrain(settings.terrain) if settings.terrain else default_terrain()
     policies = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
-    return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix)
+    return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix, vehicles=vehicles)
 
 
 def interrupt_on_signals() -> None:
@@ -151,7 +156,8 @@ def run_serve(args: argparse.Namespace) -> int:
         terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
         policy_workers=args.policy_workers, render_workers=args.render_workers,
         render_threads=args.render_threads, render=args.render,
-        policy_backend=args.policy_backend, config_file=args.zenoh_config)
+        policy_backend=args.policy_backend, config_file=args.zenoh_config,
+        vehicles=tuple(args.vehicle) if args.vehicle else None)
     access = http_access(args)
     from .http_transport import HttpServer
     from .zenoh_transport import ZenohServer

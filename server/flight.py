@@ -70,6 +70,7 @@ from .messages import (
 )
 from .resolve import ResolvedPlan
 from .service import PlanningService
+from .vehicles import VehicleWorld, unscaled
 
 MODEL_STEP_S = 0.05
 """Longest step of the vehicle model; poses are published every so many steps."""
@@ -94,7 +95,7 @@ class FlightManager:
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}
         self._lock = threading.Lock()
-        self._tube: ElevationMap | None = None
+        self._tubes: dict[str, ElevationMap] = {}
         self.per_client = ClientLimit("vehicles flying", FLIGHTS_PER_CLIENT)
 
     def start(self, request: FlightRequest, client: str | None = None) -> str:
@@ -102,9 +103,14 @@ class FlightManager:
         and so is one more flight than :data:`MAX_FLIGHTS`, or than ``client``'s
         :data:`~server.clients.FLIGHTS_PER_CLIENT` (``None``: no per-client limit)."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
-        speed = request.speed_mps or self.service.expert_config.cruise_speed_mps
+        world = self.service.vehicles.world(job.vehicle)
+        if job.planner != "expert" and not unscaled(self.service.policy_scale(job.planner, world)):
+            trained = self.service.policy_worlds[job.planner].name
+            raise RequestError(f"a flight flies {job.planner} only for the vehicle it was trained for ({trained!r}); "
+                               f"a plan request flies it for {world.name!r} through the scaled world")
+        speed = request.speed_mps or world.expert.cruise_speed_mps
         check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
-        vehicle = replace(self.service.expert_config, cruise_speed_mps=speed)
+        vehicle = replace(world.expert, cruise_speed_mps=speed)
         settings = flight_settings(request)
         try:
             settings.wind.check_against(speed)
@@ -116,7 +122,7 @@ class FlightManager:
                 raise RequestError(f"{MAX_FLIGHTS} vehicles are flying already; try again later", 503)
             self.per_client.acquire(client)
             vehicle_id = uuid.uuid4().hex[:8]
-            flight = _Flight(self, vehicle_id, job, vehicle, settings, request, client)
+            flight = _Flight(self, vehicle_id, job, world, vehicle, settings, request, client)
             thread = threading.Thread(target=flight.run, name=f"noe-flight-{vehicle_id}", daemon=True)
             self._threads[vehicle_id] = thread
             self.service.flights_active = len(self._threads)
@@ -126,12 +132,13 @@ class FlightManager:
     def publish(self, suffix: str, message: Message) -> None:
         self._publish(suffix, message)
 
-    def tube(self) -> ElevationMap:
-        """The terrain's tracking-tube layer (``models.flight.closed_loop.tube_layer``), built once."""
+    def tube(self, world: VehicleWorld) -> ElevationMap:
+        """The terrain's tracking-tube layer for ``world``'s vehicle (``models.flight.closed_loop.tube_layer``),
+        built once."""
         with self._lock:
-            if self._tube is None:
-                self._tube = tube_layer(self.service.emap, self.service.expert_config)
-            return self._tube
+            if world.name not in self._tubes:
+                self._tubes[world.name] = tube_layer(self.service.emap, world.expert)
+            return self._tubes[world.name]
 
     def finished(self, client: str | None) -> None:
         self.per_client.release(client)
@@ -162,14 +169,16 @@ class FlightManager:
 class _Flight:
     """One vehicle: the fixed-wing model flying what the gatekeeper commits, publishing its poses."""
 
-    def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, vehicle: ExpertConfig,
-                 settings: FlightSettings, request: FlightRequest, client: str | None) -> None:
+    def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, world: VehicleWorld,
+                 vehicle: ExpertConfig, settings: FlightSettings, request: FlightRequest, client: str | None) -> None:
         self.manager = manager
         self.client = client
         self.vehicle_id = vehicle_id
         self.job = job
+        self.world = world
+        """The vehicle profile flown, its layers over the terrain."""
         self.vehicle = vehicle
-        """The limits flown with (the server's, at the request's speed)."""
+        """The limits flown with (the profile's, at the request's speed)."""
         self.settings = settings
         self.publish_every = round(1.0 / (request.rate_hz * settings.dt_s))
         self.period_s = 1.0 / (request.rate_hz * request.time_scale)
@@ -202,19 +211,21 @@ class _Flight:
 
     def _fly(self) -> str:
         service = self.manager.service
-        loop = ClosedLoop(service.emap, service.layers, self.vehicle, self.settings, on_pose=self._on_pose,
+        layers = self.world.layers
+        loop = ClosedLoop(service.emap, layers, self.vehicle, self.settings, on_pose=self._on_pose,
                           on_plan=self._on_plan, on_intervention=self._on_intervention,
-                          stopping=lambda: self.manager.stopping, tube=self.manager.tube())
+                          stopping=lambda: self.manager.stopping, tube=self.manager.tube(self.world))
         if self.job.planner == "expert":
             x, y, z = map(float, self.job.start)
             request = PlanRequest("expert", StartPose(x, y, z, yaw=self.job.start_yaw),
-                                  GoalPoint(*map(float, self.job.goal)), timeout_s=self.timeout_s, seed=self.job.seed)
+                                  GoalPoint(*map(float, self.job.goal)), timeout_s=self.timeout_s, seed=self.job.seed,
+                                  vehicle=self.world.name)
             reply = service.plan(request)
             self._announce(reply)
             if not reply.feasible:
                 return f"no plan: {reply.reason}"
             path = np.asarray(reply.waypoints, dtype=np.float64)
-            propose = path_proposer(path, service.emap, service.layers, self.vehicle, self.settings.wind,
+            propose = path_proposer(path, service.emap, layers, self.vehicle, self.settings.wind,
                                     service.runner.rollout_config.execute_m)
             return loop.fly(path[0], float(path_headings(path)[0]), propose).reason
         rollout = service.runner.rollout(self.job.planner, self.job.guard, plan_at=self._plan_at,
@@ -253,6 +264,7 @@ class _Flight:
         result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
                                step.raw, [step], step.final, check=step.check)
         self._announce(service.replies.plan_reply(uuid.uuid4().hex[:12], result.path, check=result.check,
+                                                  world=self.world,
                                                   **service.replies.rollout_extras(result, "rollout", guard)))
 
     def _on_intervention(self, reason: str) -> None:

@@ -41,7 +41,7 @@ from .codec import PayloadTooLarge as PayloadTooLarge
 from .codec import Request, json_schema
 from .codec import check_bounds as check_bounds
 
-API_VERSION = "3.3"
+API_VERSION = "3.4"
 """Version of this wire interface, carried by health and every reply. The minor number grows when
 a message gains an optional field (old clients and servers keep working with new ones); the major
 number when something a client relies on changes: a field removed, renamed or retyped, a default or
@@ -81,6 +81,9 @@ Longitude = Annotated[float, Meta(ge=-180.0, le=180.0)]
 """WGS84 longitude in degrees."""
 Timeout = Annotated[float, Meta(gt=0.0, le=MAX_TIMEOUT_S)]
 """A request's budget in seconds."""
+VehicleName = Annotated[str, Meta(min_length=1, max_length=64)]
+"""A vehicle profile's name (``models.vehicle``): a built-in or one the server loaded; the server
+says which it knows."""
 
 Planner = Literal["expert", "bc", "ours"]
 """The three planners: the OMPL expert and the two student policies."""
@@ -180,6 +183,11 @@ class PlanRequest(Request, frozen=True):
     """Client-chosen id (1-64 letters, digits, ``-`` or ``_``): echoed in the reply, and over zenoh
     a policy rollout publishes a :class:`PlanProgress` on ``<prefix>/plan/progress/<request_id>``
     after each plan. ``None``: the server picks the reply's id and publishes no progress."""
+    vehicle: VehicleName = "paper"
+    """The vehicle profile planned for (``paper``, ``fixed-wing`` or one the server loaded; health
+    lists them): its limits, band and speed. A policy flies it only if it is the policy's training
+    world scaled (every length times k, angles the same): then in that world's frame, the reply
+    saying ``policy_scale``; otherwise the policy is refused with the reason (the expert still plans)."""
 
 
 class WindSpec(Request, frozen=True):
@@ -221,6 +229,8 @@ class FlightRequest(Request, frozen=True):
     airspeed is refused (the vehicle could not make headway, nor keep a loiter)."""
     pose_noise_m: Annotated[float, Meta(ge=0.0, le=MAX_POSE_NOISE_M)] = 0.0
     """Standard deviation, per axis, of the error in the position the planners see."""
+    vehicle: VehicleName = "paper"
+    """The vehicle profile flown (as a plan request's); a policy flies only the vehicle it was trained for."""
 
 
 MISSION_FORMATS: tuple[MissionFormat, ...] = typing.get_args(MissionFormat)
@@ -244,6 +254,8 @@ class MissionPath(Request, frozen=True, forbid_unknown_fields=False):
     """Its mean altitude, carried into GeoJSON and KML."""
     min_clearance_m: Coordinate | None = None
     """Its smallest height above the terrain, carried into GeoJSON and KML."""
+    vehicle: VehicleName = "paper"
+    """The vehicle it was planned for (a plan reply says): its band is what the legs must keep to."""
 
 
 class MissionRequest(Request, frozen=True):
@@ -406,6 +418,12 @@ class PlanReply(Message, frozen=True):
     geo-referenced terrain."""
     agl_m: list[float] | None = None
     """(T,) height of each waypoint above the terrain under it; only on a geo-referenced terrain."""
+    vehicle: str = "paper"
+    """The vehicle profile the path was planned for and checked against."""
+    policy_scale: float | None = None
+    """Policies flown through a scaled world: k, the vehicle's lengths over those of the world the
+    policy was trained in (the policy planned on the terrain divided by k; the path is multiplied
+    back). ``None``: not scaled."""
     api_version: str = API_VERSION
     """The wire interface's version (:data:`API_VERSION`) that the server speaks."""
 
@@ -442,6 +460,8 @@ class Health(Message, frozen=True):
     router_connected: bool | None = None
     """Whether the server's zenoh session reaches a router now; ``None`` when it is configured to
     connect to none (a lone peer, or the router itself)."""
+    vehicles: list[str] | None = None
+    """The vehicle profiles a request may name (the built-ins and those the server loaded)."""
 
 
 class FlightStarted(Message, frozen=True):
@@ -453,6 +473,8 @@ class FlightStarted(Message, frozen=True):
     """Key expression of its :class:`VehiclePose` publications."""
     plan_key: str
     """Key expression of its :class:`VehiclePlan` publications."""
+    vehicle: str = "paper"
+    """The vehicle profile flown."""
     api_version: str = API_VERSION
     """The wire interface's version (:data:`API_VERSION`) that the server speaks."""
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Mapping
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from .messages import (
 )
 from .resolve import ResolvedPlan
 
+if TYPE_CHECKING:
+    from .vehicles import VehicleWorld
+
 Progress = Callable[[PlanProgress], None]
 """Receives a policy rollout's progress after each plan (the zenoh transport publishes it)."""
 
@@ -55,11 +58,14 @@ class ReplyBuilder:
         self._terrain_lock = threading.Lock()
 
     def plan_reply(self, request_id: str, path: PlannedPath, observers: tuple[Observer, ...] = (),
-                   check: PathVerification | None = None, **extra: Any) -> PlanReply:
+                   check: PathVerification | None = None, world: VehicleWorld | None = None,
+                   **extra: Any) -> PlanReply:
         """The wire form of a planner's answer, with its metrics (exposure to ``observers``) on this terrain.
 
         ``reason`` names the planner's failure, or the check's first one and where. ``check``: that
-        verification of ``path``, where its planner already made it (a rollout's)."""
+        verification of ``path``, where its planner already made it (a rollout's); ``world``: the
+        vehicle the path is checked for (default: the server's own)."""
+        expert, layers = (self.expert_config, self.layers) if world is None else (world.expert, world.layers)
         metrics = path.metrics(self.emap, observers)
         doc = path.to_json(self.emap, observers, metrics)
         mean_agl = metrics.mean_agl_m if np.isfinite(metrics.mean_agl_m) else None
@@ -67,7 +73,7 @@ class ReplyBuilder:
             extra["exposure"] = ExposureReply(**doc["exposure"])
         feasible, reason, between = path.feasible and len(path.positions) >= 2, path.reason, None
         if len(path.positions) >= 2:
-            check = check or verify_path(path.positions, self.emap, self.expert_config, self.layers)
+            check = check or verify_path(path.positions, self.emap, expert, layers)
             between = check.between_layers
             if not check.safe:
                 feasible = False
@@ -83,16 +89,20 @@ class ReplyBuilder:
             length_m=doc["length_m"], mean_z_m=doc["mean_z_m"], min_clearance_m=doc["min_clearance_m"],
             planning_time_s=doc["planning_time_s"], reason=reason, mean_agl_m=mean_agl,
             quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id,
-            between_layers=between, **extra)
+            between_layers=between, vehicle=expert.vehicle, **extra)
 
-    def rollout_reply(self, request_id: str, result: RolloutResult, job: ResolvedPlan) -> PlanReply:
-        """A policy's answer to ``job``: its rollout's path and what the rollout did."""
-        return self.plan_reply(request_id, result.path, observers=job.observers, check=result.check,
-                               **self.rollout_extras(result, job.mode, job.guard, images=job.include_images))
+    def rollout_reply(self, request_id: str, result: RolloutResult, job: ResolvedPlan,
+                      world: VehicleWorld | None = None, policy_scale: float | None = None) -> PlanReply:
+        """A policy's answer to ``job`` for ``world``'s vehicle: its rollout's path and what the rollout
+        did; ``policy_scale``: k of the scaled world it flew in (its result already in true metres)."""
+        extra = self.rollout_extras(result, job.mode, job.guard, images=job.include_images, depth_scale=policy_scale or 1.0)
+        return self.plan_reply(request_id, result.path, observers=job.observers, check=result.check, world=world,
+                               policy_scale=policy_scale, **extra)
 
     def rollout_extras(self, result: RolloutResult, mode: Mode, guard: GuardName, *,
-                       images: bool = False) -> dict[str, Any]:
-        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs."""
+                       images: bool = False, depth_scale: float = 1.0) -> dict[str, Any]:
+        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs
+        (``depth_scale``: the images' depths are in metres this many times the policy's own)."""
         extra: dict[str, Any] = {
             "mode": mode, "guard": guard, "reached_goal": result.reached_goal, "plans": result.plans,
             "repairs": wire_repairs(result.repairs), "raw_waypoints": np.round(result.raw, 6).tolist(),
@@ -106,24 +116,25 @@ class ReplyBuilder:
                          mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(),
                          chosen_mode=plan.chosen if first.mode is None else first.mode)
             if images:
-                extra["images"] = self._images(result.path.planner, first.images, plan)
+                extra["images"] = self._images(result.path.planner, first.images, plan, depth_scale)
         return extra
 
-    def _images(self, name: str, images: Any, plan: Any) -> PlanImages:
-        far = self.depth_max_m[name]
+    def _images(self, name: str, images: Any, plan: Any, depth_scale: float) -> PlanImages:
+        far = self.depth_max_m[name] * depth_scale
         predicted = np.asarray(plan.depth_m, dtype=np.float64)
         return PlanImages(encode_png(images.rgb_forward), encode_png(images.rgb_tilted),
                           encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)
 
     def health(self, *, planners: list[Planner], missing: dict[str, str], prefix: str, flights_active: int,
-               uptime_s: float, preset: str | None, router_connected: bool | None) -> Health:
+               uptime_s: float, preset: str | None, router_connected: bool | None,
+               vehicles: list[str] | None = None) -> Health:
         geo = self.emap.geo
         place: dict[str, Any] = {} if geo is None else {"crs": geo.crs_label,
                                                         "bounds_lonlat": list(geo.bounds_lonlat(self.emap.size_m))}
         return Health(version=_noe_version(), planners=planners, missing=missing, terrain_id=self.terrain_id,
                       terrain_size_m=list(self.emap.size_m), prefix=prefix, flights_active=flights_active,
                       uptime_s=round(uptime_s, 3), preset=preset, server_id=self.server_id,
-                      router_connected=router_connected, **place)
+                      router_connected=router_connected, vehicles=vehicles, **place)
 
     def terrain(self) -> TerrainReply:
         """The terrain reply, built once: compressing the grid takes about a second on the default map."""

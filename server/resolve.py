@@ -56,10 +56,12 @@ class ResolvedPlan:
     """Policies: ``map``, ``onboard`` or ``none``."""
     request_id: str | None = None
     """The client's id, if it chose one."""
+    vehicle: str = "paper"
+    """The vehicle profile planned for (``server.vehicles``)."""
 
 
 class Resolver:
-    """Checks requests against one terrain and the expert's elevation layers over it."""
+    """Checks requests against one terrain and one vehicle's elevation layers over it."""
 
     def __init__(self, emap: ElevationMap, expert_config: ExpertConfig, layers: ElevationLayers) -> None:
         self.emap = emap
@@ -89,7 +91,8 @@ class Resolver:
         return ResolvedPlan(request.planner, start, goal, getattr(request.start, "yaw", None), float(timeout),
                             bool(getattr(request, "include_images", False)), int(getattr(request, "seed", 0)),
                             self._observers(getattr(request, "observers", None)),
-                            getattr(request, "mode", None) or "rollout", getattr(request, "guard", "map"), request_id)
+                            getattr(request, "mode", None) or "rollout", getattr(request, "guard", "map"), request_id,
+                            self.expert_config.vehicle)
 
     def _observers(self, specs: list[Any] | None) -> tuple[Observer, ...]:
         """The request's observers, each on the map with a valid height and range, not too many."""

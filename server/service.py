@@ -5,14 +5,16 @@ from their own threads and turn :class:`RequestError` into an error reply. The s
 four parts, each with one job: :class:`~server.resolve.Resolver` checks a request against the
 terrain, :class:`~server.expert_pool.ExpertPool` runs the expert in its processes,
 :class:`~server.policy_runner.PolicyRunner` runs the policies' rollouts on their renderers, and
-:class:`~server.replies.ReplyBuilder` turns an answer into its checked wire form.
+:class:`~server.replies.ReplyBuilder` turns an answer into its checked wire form. Each request names a
+vehicle (:mod:`server.vehicles`): its limits and layers, and, for a policy, the frame it flies in.
 """
 
 from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ from models.config import PRESETS, ExpertConfig
 from models.mission import MEDIA_TYPES, export_mission
 from models.path import Waypoint
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
+from models.vehicle import VehicleProfile, training_world
 from terrains import ElevationLayers, ElevationMap, terrain_id
 from terrains.errors import NoeError
 from terrains.render_pool import default_workers
@@ -44,9 +47,18 @@ from .metrics import Metrics
 from .policy_runner import PolicyRunner, load_policies
 from .render_detail import lod_pixels_for
 from .replies import Progress, ReplyBuilder, progress_reporter
-from .resolve import ResolvedPlan, Resolver
+from .resolve import ResolvedPlan
 from .scaleout import new_server_id
 from .session import ServiceOptions
+from .vehicles import (
+    ScaledPolicies,
+    Vehicles,
+    VehicleWorld,
+    policy_scale,
+    scaled_result,
+    scaled_step,
+    unscaled,
+)
 
 
 class PlanningService:
@@ -54,10 +66,11 @@ class PlanningService:
 
     def __init__(self, emap: ElevationMap, *, policies: Mapping[str, str | Path] | None = None,
                  expert: ExpertConfig | None = None, options: ServiceOptions | None = None,
-                 prefix: str = "noe") -> None:
+                 prefix: str = "noe", vehicles: Iterable[VehicleProfile] = ()) -> None:
         """``policies``: checkpoint (or ONNX file) per method; ``expert``: the expert's settings
-        (default: those the first policy was trained with, else the ``lite`` preset's); ``prefix``:
-        the zenoh key prefix, reported in health."""
+        (default: those the first policy was trained with, else the ``lite`` preset's), the world of
+        the vehicle it names; ``prefix``: the zenoh key prefix, reported in health; ``vehicles``:
+        profiles requests may name beyond the built-ins."""
         self.options = options or ServiceOptions()
         self.prefix = prefix
         self.emap = emap
@@ -79,22 +92,39 @@ class PlanningService:
         self.expert_config = expert or (first.config.expert if first is not None else PRESETS["lite"].expert)
         self.layers = ElevationLayers.build(emap, self.expert_config.min_clearance_m,
                                             self.expert_config.max_clearance_m, self.expert_config.clearance_mode)
-        self.resolver = Resolver(emap, self.expert_config, self.layers)
+        self.vehicles = Vehicles(emap, self.expert_config, self.layers, vehicles)
+        """The vehicles requests may name, each with its limits and layers (:mod:`server.vehicles`)."""
+        self.policy_worlds = {name: training_world(p.config) for name, p in loaded.items()}
+        """The vehicle each policy was trained for (a checkpoint's configuration says)."""
         self.expert = self._start_expert()
         """The expert's processes; ``None`` where the expert cannot run (see :attr:`missing`)."""
-        options = self.options
         try:
-            self.runner = PolicyRunner(
-                emap, loaded, self.expert_config, self.layers, lod_pixels=lod_pixels_for(emap, options.render),
-                render_workers=default_workers() if options.render_workers is None else options.render_workers,
-                render_threads=None if options.render_threads == "auto" else options.render_threads,
-                policy_workers=options.policy_workers)
+            self.runner = self._policy_runner(emap, loaded, self.expert_config, self.layers)
         except BaseException:
             if self.expert is not None:
                 self.expert.close()
             raise
+        self.scaled = ScaledPolicies(emap, self._scaled_runner)
+        """The policies' runners in scaled worlds, started as requests need them."""
         self.replies = ReplyBuilder(emap, self.terrain_id, self.expert_config, self.layers, self.server_id,
                                     {name: p.config.camera.max_depth_m for name, p in loaded.items()})
+
+    def _policy_runner(self, emap: ElevationMap, policies: dict[str, Any], expert: ExpertConfig,
+                       layers: ElevationLayers) -> PolicyRunner:
+        options = self.options
+        return PolicyRunner(
+            emap, policies, expert, layers, lod_pixels=lod_pixels_for(emap, options.render),
+            render_workers=default_workers() if options.render_workers is None else options.render_workers,
+            render_threads=None if options.render_threads == "auto" else options.render_threads,
+            policy_workers=options.policy_workers)
+
+    def _scaled_runner(self, terrain: ElevationMap, world: str) -> PolicyRunner:
+        """The policies trained in ``world`` on ``terrain`` (this one divided by k), with that world's
+        own limits and layers (their checkpoints' expert configuration)."""
+        policies = {name: p for name, p in self.runner.policies.items() if self.policy_worlds[name].name == world}
+        expert = next(iter(policies.values())).config.expert
+        layers = ElevationLayers.build(terrain, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
+        return self._policy_runner(terrain, policies, expert, layers)
 
     def _start_expert(self) -> ExpertPool | None:
         why = expert_unavailable()
@@ -123,7 +153,8 @@ class PlanningService:
     def health(self) -> Health:
         return self.replies.health(planners=self.planners, missing=self.missing, prefix=self.prefix,
                                    flights_active=self.flights_active, uptime_s=time.monotonic() - self._started,
-                                   preset=self.preset, router_connected=self.router_connected())
+                                   preset=self.preset, router_connected=self.router_connected(),
+                                   vehicles=self.vehicles.names)
 
     def terrain(self) -> TerrainReply:
         return self.replies.terrain()
@@ -149,7 +180,8 @@ class PlanningService:
         try:
             request = MissionRequest.from_json(payload, max_bytes=MAX_MISSION_BYTES)
             path = request.path.to_dict()
-            text = export_mission(path, self.emap, request.format, request.altitude, self.expert_config)
+            expert = self.vehicles.world(request.path.vehicle).expert
+            text = export_mission(path, self.emap, request.format, request.altitude, expert)
         except MessageError as exc:
             raise RequestError.of(exc) from None
         except NoeError as exc:
@@ -180,21 +212,35 @@ class PlanningService:
             self.metrics.record(request.planner, ok, time.perf_counter() - t0)
 
     def resolve(self, request: PlanRequest | Any) -> ResolvedPlan:
-        """A plan or flight request checked and in world coordinates (:meth:`Resolver.resolve`)."""
-        return self.resolver.resolve(request, self.planners, self._missing)
+        """A plan or flight request checked, for its vehicle, and in world coordinates (:meth:`Resolver.resolve`)."""
+        world = self.vehicles.world(getattr(request, "vehicle", self.expert_config.vehicle))
+        return world.resolver.resolve(request, self.planners, self._missing)
 
     def _expert_reply(self, job: ResolvedPlan, request_id: str) -> PlanReply:
         assert self.expert is not None  # resolve() refuses the expert where it is missing
         x, y, z = map(float, job.start)
         start = Waypoint(x, y, z, yaw=job.start_yaw)
         goal = Waypoint(*map(float, job.goal))
-        path = self.expert.plan(start, goal, timeout_s=job.timeout_s, seed=job.seed, observers=job.observers)
+        world = self.vehicles.world(job.vehicle)
+        path = self.expert.plan(start, goal, timeout_s=job.timeout_s, seed=job.seed, observers=job.observers,
+                                config=world.expert)
         return self.replies.plan_reply(request_id, path, observers=job.observers,
-                                       check=path.extras.get("verification"))
+                                       check=path.extras.get("verification"), world=world)
 
     def _policy_reply(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None) -> PlanReply:
+        world = self.vehicles.world(job.vehicle)
+        k = self.policy_scale(job.planner, world)
         report = None if on_progress is None else progress_reporter(request_id, job, on_progress)
-        return self.replies.rollout_reply(request_id, self.runner.answer(job, report), job)
+        if unscaled(k):
+            return self.replies.rollout_reply(request_id, self.runner.answer(job, report), job, world=world)
+        runner = self.scaled.runner(self.policy_worlds[job.planner].name, k)
+        step_report = None if report is None else lambda step: report(scaled_step(step, k))
+        result = runner.answer(replace(job, start=job.start / k, goal=job.goal / k), step_report)
+        return self.replies.rollout_reply(request_id, scaled_result(result, k), job, world=world, policy_scale=k)
+
+    def policy_scale(self, planner: str, world: VehicleWorld) -> float:
+        """k at which policy ``planner`` flies ``world``'s vehicle (:func:`server.vehicles.policy_scale`)."""
+        return policy_scale(planner, self.policy_worlds[planner], world.profile)
 
     def close(self) -> None:
         """Stop the pools: queued work is cancelled and running expert workers and renderer processes
@@ -203,6 +249,7 @@ class PlanningService:
         self.closed = True
         if self.expert is not None:
             self.expert.close()
+        self.scaled.close()
         self.runner.close()
 
     def __enter__(self) -> PlanningService:

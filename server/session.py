@@ -186,10 +186,13 @@ class ServerSettings(ServiceOptions):
     """BC checkpoint; empty: ``models/checkpoints/bc.pt`` if it exists."""
     ours: str = ""
     """Combined-method checkpoint; empty: ``models/checkpoints/ours.pt`` if it exists."""
+    vehicles: tuple[str, ...] = ()
+    """Vehicle profiles (``.toml`` files, ``models.vehicle``) requests may name besides the built-ins."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.http_port < 65536:
             raise NoeError(f"http port must be in 0..65535, got {self.http_port}")
+        object.__setattr__(self, "vehicles", tuple(self.vehicles))  # a TOML list
         super().__post_init__()
 
 

@@ -208,7 +208,7 @@ class ZenohServer:
             raise RequestError.of(exc) from None
         vehicle_id = self.flights.start(request, incoming.client)
         base = f"{self.prefix}/vehicle/{vehicle_id}"
-        return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan")
+        return FlightStarted(vehicle_id, f"{base}/pose", f"{base}/plan", vehicle=request.vehicle)
 
     def _progress(self, progress: PlanProgress) -> None:
         self.publish(f"plan/progress/{progress.request_id}", progress)

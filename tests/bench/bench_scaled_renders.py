@@ -44,13 +44,6 @@ STATISTICS = ("log_depth_mean", "log_depth_std", "sky_share", "agl_m", "luminanc
               "red_mean", "green_mean", "blue_mean", "gradient_energy")
 
 
-def scaled(emap, k: float):  # noqa: ANN001, ANN201
-    """The terrain seen by a vehicle k times smaller: every length divided by k."""
-    from terrains import ElevationMap
-
-    return ElevationMap(emap.elevations / np.float32(k), emap.resolution_m / k)
-
-
 def poses(emap, region, n_pairs: int, seed: int) -> list[tuple[np.ndarray, float]]:  # noqa: ANN001
     """(position, yaw toward the goal) every ``POSE_SPACING_M`` along paper-expert paths in ``region``."""
     from models.expert.planner import ExpertPlanner
@@ -126,13 +119,14 @@ def main() -> None:
     args = parser.parse_args()
 
     from models.config import preset
+    from models.vehicle import scaled_terrain
     from terrains import default_terrain, generate_terrain, load_terrain
     from terrains.regions import Region, TerrainSplit
 
     t0 = time.perf_counter()
     camera = preset("lite").camera
     true_size = generate_terrain(**STAND_IN) if args.terrain is None else load_terrain(args.terrain)
-    small = scaled(true_size, args.k)
+    small = scaled_terrain(true_size, args.k)
     default = default_terrain()
     split = TerrainSplit.of(default, margin_m=30.0)
     steep = generate_terrain(7, relief_m=140.0)

@@ -23,6 +23,7 @@ from models.vehicle import (
     expert_config_for,
     length_scale,
     load_vehicle,
+    scaled_terrain,
     training_world,
     world_scale,
 )
@@ -202,3 +203,10 @@ def test_a_vehicle_that_is_the_world_scaled_gets_its_scale_and_any_other_is_refu
     assert "max_climb_rad 0.15 against 0.6" in refused.reason
     tilted = world_scale(PAPER, replace(copy, camera_tilt_deg=45.0))
     assert isinstance(tilted, Refusal) and "camera_tilt_deg 45 against 30" in tilted.reason
+
+
+def test_a_scaled_terrain_divides_every_length() -> None:
+    emap = generate_terrain(seed=3, size_m=200.0, relief_m=20.0, resolution_m=2.0)
+    small = scaled_terrain(emap, 20.0)
+    assert small.resolution_m == 0.1 and small.size_m == (10.0, 10.0) and small.shape == emap.shape
+    assert np.allclose(small.elevations * 20.0, emap.elevations, atol=1e-4)

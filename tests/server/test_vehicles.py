@@ -1,0 +1,124 @@
+"""Requests that name a vehicle: its limits for the expert and the check, a scaled world for the
+policies when the vehicle is theirs scaled, a refusal naming what differs when it is not."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from models.expert.verification import verify_path
+from models.vehicle import PAPER, expert_config_for
+from server.errors import RequestError
+from server.flight import FlightManager
+from server.messages import FlightRequest, GoalPoint, PlanRequest, StartPose
+from server.session import ServiceOptions
+from terrains import ElevationMap
+
+K = 20.0
+COPY = replace(PAPER, name="paper-x20", turn_radius_m=3 * K, min_clearance_m=5 * K, max_clearance_m=15 * K,
+               horizon_m=100 * K, cruise_speed_mps=15.0)
+"""The paper vehicle 20 times larger (its speed is free: time scales too)."""
+
+
+@pytest.fixture(scope="module")
+def true_size(small_terrain: ElevationMap) -> ElevationMap:
+    """The small hills 20 times larger: 2.4 km on a 20 m grid."""
+    return ElevationMap(small_terrain.elevations * np.float32(K), small_terrain.resolution_m * K)
+
+
+@pytest.fixture(scope="module")
+def big_service(true_size: ElevationMap, checkpoints: dict[str, Path]):
+    from server.service import PlanningService
+
+    with PlanningService(true_size, policies=checkpoints, vehicles=[COPY],
+                         options=ServiceOptions(policy_workers=2, render_workers=1)) as svc:
+        yield svc
+
+
+def request(planner: str, start: tuple[float, float], goal: tuple[float, float], **fields) -> PlanRequest:
+    return PlanRequest(planner, StartPose(*start), GoalPoint(*goal), **fields)
+
+
+def test_health_lists_the_vehicles_and_a_plain_request_is_the_papers(big_service) -> None:
+    assert big_service.health().vehicles == ["paper", "fixed-wing", "paper-x20"]
+    reply = big_service.plan(request("ours", (400.0, 400.0), (1800.0, 1400.0), mode="single"))
+    assert reply.vehicle == "paper" and reply.policy_scale is None
+
+
+def test_a_policy_flies_a_scaled_copy_of_its_world_in_that_worlds_frame(big_service, service) -> None:
+    """The same untrained policy on the small hills, and on them 20 times larger for the vehicle 20 times
+    larger: the same plan, 20 times larger."""
+    small = service.plan(request("ours", (20.0, 20.0), (90.0, 70.0), mode="single", guard="none"))
+    big = big_service.plan(request("ours", (400.0, 400.0), (1800.0, 1400.0), mode="single", guard="none",
+                                   vehicle="paper-x20"))
+    assert big.vehicle == "paper-x20" and big.policy_scale == pytest.approx(K)
+    assert np.allclose(big.waypoints, K * np.asarray(small.waypoints), atol=0.05)  # 2 mm measured
+    assert np.allclose(big.modes, K * np.asarray(small.modes), atol=0.05)
+    assert "in the policy's frame" in big.reason or not small.reason
+    unscaled = big_service.plan(request("ours", (400.0, 400.0), (1800.0, 1400.0), mode="single", guard="none"))
+    assert not np.allclose(unscaled.waypoints, big.waypoints, atol=10.0)  # the paper vehicle there: another plan
+
+
+def test_a_scaled_rollout_is_checked_at_true_scale_against_the_vehicles_own_limits(big_service, true_size) -> None:
+    reply = big_service.plan(request("ours", (400.0, 400.0), (1800.0, 1400.0), vehicle="paper-x20", timeout_s=60))
+    assert reply.policy_scale == pytest.approx(K) and len(reply.waypoints) > 2
+    check = verify_path(np.asarray(reply.waypoints), true_size, big_service.vehicles.world("paper-x20").expert)
+    assert reply.feasible == (check.safe and reply.reached_goal)
+    assert check.curvature_limit_per_m == pytest.approx(1 / (3 * K))
+
+
+def test_the_expert_plans_for_the_vehicle_named(big_service, true_size) -> None:
+    reply = big_service.plan(request("expert", (400.0, 400.0), (1800.0, 1400.0), vehicle="paper-x20", timeout_s=3))
+    assert reply.vehicle == "paper-x20" and reply.policy_scale is None and reply.feasible, reply.reason
+    check = verify_path(np.asarray(reply.waypoints), true_size, expert_config_for(COPY))
+    assert check.ok and reply.min_clearance_m >= 5 * K - 1e-6
+
+
+@pytest.mark.parametrize("planner, vehicle, message", [
+    ("ours", "fixed-wing", "ours cannot fly vehicle 'fixed-wing': vehicle 'fixed-wing' is not the policy's world "
+                           "'paper' scaled: turn radius x22.2 but min_clearance_m 50 against 5 x22.2"),
+    ("expert", "cessna", "unknown vehicle 'cessna': use paper, fixed-wing or paper-x20"),
+    ("bc", "cessna", "unknown vehicle 'cessna'"),
+])
+def test_a_vehicle_a_planner_cannot_fly_is_a_400_saying_why(big_service, planner, vehicle, message) -> None:
+    with pytest.raises(RequestError, match=message) as err:
+        big_service.plan(request(planner, (400.0, 400.0), (1800.0, 1400.0), vehicle=vehicle))
+    assert err.value.status == 400
+
+
+def test_a_flight_flies_the_vehicle_named_and_a_policy_only_for_its_own(big_service) -> None:
+    flights = FlightManager(big_service, lambda suffix, message: None)
+    try:
+        fly = FlightRequest("ours", StartPose(400.0, 400.0), GoalPoint(1800.0, 1400.0), vehicle="paper-x20")
+        with pytest.raises(RequestError, match="a flight flies ours only for the vehicle it was trained for"):
+            flights.start(fly)
+        assert flights.start(msgspec.structs.replace(fly, planner="expert", time_scale=100.0, rate_hz=1.0))
+    finally:
+        flights.close()
+
+
+def test_the_known_vehicles_are_the_built_ins_and_those_loaded_and_must_agree(small_terrain) -> None:
+    from models.config import ExpertConfig
+    from server.vehicles import Vehicles
+    from terrains import ElevationLayers, NoeError
+
+    layers = ElevationLayers.build(small_terrain)
+    with pytest.raises(NoeError, match="two vehicle profiles are named 'paper-x20'"):
+        Vehicles(small_terrain, ExpertConfig(), layers, [COPY, replace(COPY, horizon_m=50.0)])
+    with pytest.raises(NoeError, match=r"the expert configuration is for vehicle 'glider': load its profile"):
+        Vehicles(small_terrain, ExpertConfig(vehicle="glider"), layers)
+    vehicles = Vehicles(small_terrain, ExpertConfig(), layers, [COPY])
+    assert vehicles.world("paper").layers is layers and vehicles.world("paper-x20") is vehicles.world("paper-x20")
+
+
+def test_serve_settings_name_profile_files(tmp_path) -> None:
+    from server.session import load_settings
+
+    config = tmp_path / "serve.toml"
+    config.write_text('[planners]\nvehicles = ["glider.toml"]\n')
+    assert load_settings(config).vehicles == ("glider.toml",)
+    assert load_settings(config, vehicles=("a.toml", "b.toml")).vehicles == ("a.toml", "b.toml")
