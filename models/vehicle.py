@@ -25,6 +25,11 @@ OMPL's ``OwenStateSpace`` has one flight-path angle, up and down alike. A profil
 descent limits differ is planned with the smaller (the Owen space, the flyable paths, the guards'
 profiles), and the independent verification checks climbs against the climb limit and descents
 against the descent limit.
+
+A policy is trained for one vehicle, its world (:func:`training_world`, read from the configuration
+its checkpoint stores). A vehicle whose every length is that world's times k, angles unchanged
+(:func:`world_scale`), flies it in the world's own frame, over the terrain divided by k
+(:func:`scaled_terrain`); any other vehicle it cannot fly.
 """
 
 from __future__ import annotations
