@@ -101,7 +101,8 @@ def test_a_joined_path_checks_as_a_whole(small_terrain, height: float, cuts: lis
     whole = verify_path(p, small_terrain, cfg, layers)
     assert verify_joined(p, parts, small_terrain, cfg, layers) == whole
     assert (whole.min_clearance_m > 0) is (height > 0) and whole.between_layers is (height == 9.0)
-    assert whole.failures[-1].kind == "climb too steep" and whole.failures[-1].along_m > 15.0
+    steep = [f for f in whole.failures if f.kind in ("climb too steep", "descent too steep")]
+    assert {f.kind for f in steep} == {"climb too steep", "descent too steep"} and min(f.along_m for f in steep) > 15.0
 
 
 def test_a_corner_at_a_join_is_a_tight_turn_of_the_whole(flat_terrain) -> None:
