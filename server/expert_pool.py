@@ -35,6 +35,7 @@ from models.config import ExpertConfig
 from models.path import PlannedPath, Waypoint
 from terrains import ElevationMap, Observer
 from terrains.errors import NoeError
+from terrains.processes import exit_reason, has_ended
 
 from .errors import SHUTTING_DOWN, RequestError
 
@@ -158,7 +159,7 @@ class ExpertPool:
                     raise RequestError(SHUTTING_DOWN, 503)
                 worker = self._idle.popleft()
                 self._busy.add(worker)
-            if not _ended(worker):
+            if not has_ended(worker.process):
                 return worker
             self._stop(worker, "ended while idle")  # before the keeper saw it
 
@@ -252,7 +253,7 @@ class ExpertPool:
             failed = isinstance(message, tuple) and message[0] == "failed"
             self._stop(worker, f"could not start: {message[1]}" if failed else "could not start", level=logging.ERROR)
             return False
-        if not _ended(worker):
+        if not has_ended(worker.process):
             return True  # an idle worker's pipe is readable only when it ends
         self._stop(worker, "ended while idle")
         return True
@@ -278,7 +279,7 @@ class ExpertPool:
         worker.conn.close()
         if not closed:
             log.log(level, "expert worker %s %s (%s); starting another", worker.process.pid, what,
-                    _exit_reason(worker.process))
+                    exit_reason(worker.process))
 
     def close(self) -> None:
         """End the workers at once, running jobs included (their requests get a 503)."""
@@ -312,20 +313,6 @@ def _answer(reply: tuple) -> PlannedPath:
     raise RuntimeError(f"expert worker: {payload}")  # a bug: not the client's, the worker lives on
 
 
-def _ended(worker: _Worker) -> bool:
-    return bool(wait([worker.process.sentinel], timeout=0))
-
-
-def _exit_reason(process: Any) -> str:
-    code = process.exitcode
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
 
 
 # -- the worker process -----------------------------------------------------------------------

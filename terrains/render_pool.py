@@ -56,6 +56,7 @@ import numpy as np
 from .camera import CameraConfig
 from .elevation_map import ElevationMap
 from .errors import NoeError
+from .processes import exit_reason, has_ended
 from .rendering import LOD_PIXELS, CameraImages, TerrainRenderer
 
 log = logging.getLogger(__name__)
@@ -171,7 +172,7 @@ class RenderPool:
     def pids(self) -> list[int]:
         """Process ids of the renderer processes that can render now (idle or busy, not still starting)."""
         with self._lock:
-            return [w.process.pid for w in self._all if w not in self._starting and not _ended(w)]
+            return [w.process.pid for w in self._all if w not in self._starting and not has_ended(w.process)]
 
     @property
     def busy(self) -> int:
@@ -199,7 +200,7 @@ class RenderPool:
             if self._closed.is_set():
                 raise RenderError("the render pool is shut down")
             what = f"did not answer within {RENDER_TIMEOUT_S:g} s" if reply is _HUNG else \
-                f"died while rendering ({_exit_reason(worker.process)})"
+                f"died while rendering ({exit_reason(worker.process)})"
             raise RenderLost(f"renderer process {worker.process.pid} {what}; it is being restarted")
         self._idle.put(worker)
         kind, *payload = reply
@@ -223,7 +224,7 @@ class RenderPool:
                 continue
             with self._lock:
                 known = worker in self._all
-                if known and not _ended(worker):
+                if known and not has_ended(worker.process):
                     self._busy.add(worker)
                     return worker
             if known:
@@ -291,7 +292,7 @@ class RenderPool:
         self._stop(worker, polite=False)
         if isinstance(message, tuple) and message[0] == "failed":
             raise RenderError(f"a renderer process could not start: {message[1]}")
-        why = "timed out" if not ready else _exit_reason(worker.process)
+        why = "timed out" if not ready else exit_reason(worker.process)
         raise RenderError(f"a renderer process could not start ({why})")
 
     def _replace(self, dead: _Worker) -> None:
@@ -301,7 +302,7 @@ class RenderPool:
             return
         with self._lock:
             self.restarts += 1
-        log.warning("renderer process %s ended (%s); starting another", dead.process.pid, _exit_reason(dead.process))
+        log.warning("renderer process %s ended (%s); starting another", dead.process.pid, exit_reason(dead.process))
         threading.Thread(target=self._restart, name="noe-render-restart", daemon=True).start()
 
     def _restart(self) -> None:
@@ -370,27 +371,12 @@ class RenderPool:
         self.close()
 
 
-def _ended(worker: _Worker) -> bool:
-    """Whether the worker's process has ended (its sentinel says so even before it can be reaped)."""
-    return bool(wait([worker.process.sentinel], timeout=0))
-
 
 _LOST = ("lost",)
 """The reply of a renderer process that ended before answering."""
 _HUNG = ("hung",)
 """The reply of a renderer process that did not answer within ``RENDER_TIMEOUT_S``."""
 
-
-def _exit_reason(process: Any) -> str:
-    code = process.exitcode
-    if code is None:
-        return "still running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
 
 
 def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, camera: CameraConfig,

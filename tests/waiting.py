@@ -6,6 +6,7 @@ shared and their speed varies tenfold).
 
 from __future__ import annotations
 
+import threading
 import time
 import urllib.request
 from collections.abc import Callable
@@ -28,3 +29,18 @@ def healthy(port: int) -> bool:
             return r.status == 200
     except OSError:
         return False
+
+
+def in_background(call: Callable[..., object], *args: object) -> tuple[threading.Thread, dict]:
+    """Start ``call(*args)`` on a daemon thread; the dict gets its ``value`` or its ``error``."""
+    out: dict = {}
+
+    def run() -> None:
+        try:
+            out["value"] = call(*args)
+        except Exception as exc:  # noqa: BLE001 (the test looks at it)
+            out["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, out

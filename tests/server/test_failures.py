@@ -14,7 +14,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from waiting import wait_for
+from waiting import in_background, wait_for
 
 from server.client import NoeClient, ServerError
 from server.clients import EXPERT_PER_CLIENT, FLIGHTS_PER_CLIENT
@@ -63,19 +63,6 @@ def post_plan(url: str, request: PlanRequest) -> tuple[int, bytes]:
     except urllib.error.HTTPError as exc:
         return exc.code, exc.read()
 
-
-def in_background(call, *args) -> tuple[threading.Thread, dict]:
-    out: dict = {}
-
-    def run() -> None:
-        try:
-            out["value"] = call(*args)
-        except Exception as exc:  # noqa: BLE001 (the test looks at it)
-            out["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    return thread, out
 
 
 LONG_EXPERT = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 90.0), timeout_s=60.0)

@@ -8,14 +8,13 @@ from __future__ import annotations
 import json
 import os
 import signal
-import threading
 import urllib.error
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-from waiting import wait_for
+from waiting import in_background, wait_for
 
 from server.images import decode_images
 from server.messages import GoalPoint, PlanRequest, StartPose
@@ -55,7 +54,7 @@ def test_a_renderer_lost_mid_plan_costs_the_plan_nothing(small_terrain: Elevatio
         pool = _pool(svc)
         first = pool.pids[0]  # the first idle one: it gets the first render
         os.kill(first, signal.SIGSTOP)
-        thread, out = _in_background(svc.plan, request)
+        thread, out = in_background(svc.plan, request)
         wait_for(lambda: pool.busy == 1, 60.0, "the render to reach the renderer", interval_s=0.02)
         os.kill(first, signal.SIGKILL)
         thread.join(60)
@@ -74,7 +73,7 @@ def test_a_render_lost_twice_is_a_clear_error_for_that_request(small_terrain: El
         first, second = pool.pids  # idle in this order
         for pid in (first, second):
             os.kill(pid, signal.SIGSTOP)
-        thread, out = _in_background(svc.plan, request)
+        thread, out = in_background(svc.plan, request)
         wait_for(lambda: pool.busy == 1, 60.0, "the render to reach the first renderer", interval_s=0.02)
         os.kill(first, signal.SIGKILL)
         wait_for(lambda: first not in pool.pids and pool.busy == 1, 60.0, "the render to reach the second",
@@ -114,7 +113,7 @@ def test_a_full_policy_line_is_busy_with_a_retry_after(small_terrain: ElevationM
         pool = _pool(svc)
         (pid,) = pool.pids
         os.kill(pid, signal.SIGSTOP)
-        thread, _ = _in_background(svc.plan, request)
+        thread, _ = in_background(svc.plan, request)
         wait_for(lambda: pool.busy == 1, 60.0, "the first plan to render", interval_s=0.02)
         http = HttpServer(svc, "127.0.0.1", 0)
         try:
@@ -127,19 +126,6 @@ def test_a_full_policy_line_is_busy_with_a_retry_after(small_terrain: ElevationM
     assert refused.value.code == 503 and refused.value.headers["Retry-After"] == "1"
     assert "busy: 1 policy plans in hand already" in json.loads(refused.value.read())["error"]
 
-
-def _in_background(call, *args) -> tuple[threading.Thread, dict]:
-    out: dict = {}
-
-    def run() -> None:
-        try:
-            out["value"] = call(*args)
-        except Exception as exc:  # noqa: BLE001 (the test looks at it)
-            out["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    return thread, out
 
 
 def test_requests_built_in_python_are_bounded_too(service: PlanningService) -> None:
