@@ -204,20 +204,10 @@ def verify_path(
     ground, lower, upper = elevations_at((emap, layers.lower, layers.upper), x, y)
     margin = np.where(inside, np.minimum(z - lower, upper - z), -np.inf)
     clearance = np.where(inside, z - ground, np.inf)
-    curvature, climb, descent, limit_failures = _limits(p, config)
-    return PathVerification(
-        between_layers=bool((margin >= 0).all()),
-        min_clearance_m=float(clearance.min()) if inside.any() else float("-inf"),
-        min_layer_margin_m=float(margin.min()),
-        max_curvature_per_m=curvature,
-        max_climb_rad=climb,
-        max_descent_rad=descent,
-        curvature_limit_per_m=1.0 / config.turn_radius_m,
-        climb_limit_rad=config.max_climb_rad,
-        descent_limit_rad=config.descent_limit_rad,
-        inside_map=bool(inside.all()),
-        failures=_sorted(_terrain_failures(dense, inside, clearance, margin) + limit_failures),
-    )
+    return _with_limits(p, config, between_layers=bool((margin >= 0).all()),
+                        min_clearance_m=float(clearance.min()) if inside.any() else float("-inf"),
+                        min_layer_margin_m=float(margin.min()), inside_map=bool(inside.all()),
+                        terrain_failures=_terrain_failures(dense, inside, clearance, margin))
 
 
 def verify_joined(positions: np.ndarray, parts: list[tuple[np.ndarray, PathVerification]], emap: ElevationMap,
@@ -239,19 +229,22 @@ def verify_joined(positions: np.ndarray, parts: list[tuple[np.ndarray, PathVerif
         return verify_path(p, emap, config, layers)
     if len(parts) == 1:
         return parts[0][1]
-    curvature, climb, descent, failures = _limits(p, config)
+    return _with_limits(p, config, between_layers=True,
+                        min_clearance_m=min(c.min_clearance_m for _, c in parts),
+                        min_layer_margin_m=min(c.min_layer_margin_m for _, c in parts), inside_map=True,
+                        terrain_failures=[])
+
+
+def _with_limits(p: np.ndarray, config: ExpertConfig, *, between_layers: bool, min_clearance_m: float,
+                 min_layer_margin_m: float, inside_map: bool, terrain_failures: list[Failure]) -> PathVerification:
+    """The verification of ``p``: the terrain verdicts given, the turns and climbs measured on ``p``."""
+    curvature, climb, descent, limit_failures = _limits(p, config)
     return PathVerification(
-        between_layers=True,
-        min_clearance_m=min(c.min_clearance_m for _, c in parts),
-        min_layer_margin_m=min(c.min_layer_margin_m for _, c in parts),
-        max_curvature_per_m=curvature,
-        max_climb_rad=climb,
-        max_descent_rad=descent,
-        curvature_limit_per_m=1.0 / config.turn_radius_m,
-        climb_limit_rad=config.max_climb_rad,
-        descent_limit_rad=config.descent_limit_rad,
-        inside_map=True,
-        failures=_sorted(failures),
+        between_layers=between_layers, min_clearance_m=min_clearance_m, min_layer_margin_m=min_layer_margin_m,
+        max_curvature_per_m=curvature, max_climb_rad=climb, max_descent_rad=descent,
+        curvature_limit_per_m=1.0 / config.turn_radius_m, climb_limit_rad=config.max_climb_rad,
+        descent_limit_rad=config.descent_limit_rad, inside_map=inside_map,
+        failures=_sorted(terrain_failures + limit_failures),
     )
 
 
