@@ -17,6 +17,7 @@ Choices the paper leaves open (also docs/method.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from typing import Any, Literal, get_args
@@ -187,7 +188,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class LossWeights:
-    """The k's of the paper's six-term loss (Section 4.4)."""
+    """The k's of the paper's six-term loss (Section 4.4), and of L_flyability."""
 
     bc: float = 0.5
     collision: float = 2.0
@@ -195,6 +196,15 @@ class LossWeights:
     depth: float = 1e6
     terrain: float = 1e3
     elevation: float = 1.0
+    flyability: float = 0.0
+    """Ours' waypoints kept within the vehicle's turn radius and climb and descent limits, per metre
+    by which a segment breaks one (``models.policy.losses.l_flyability``); 0: the paper's six terms."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (math.isfinite(value) and value >= 0):
+                raise NoeError(f"LossWeights.{f.name} must be a non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)

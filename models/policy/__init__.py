@@ -2,7 +2,7 @@
 
 - ``network`` — :class:`StudentPolicy`, a pure ``nn.Module``;
 - ``output`` — :class:`PolicyOutput`, what it predicts, free of torch;
-- ``losses`` — the six-term objective as plain functions of tensors;
+- ``losses`` — the six-term objective (and L_flyability) as plain functions of tensors;
 - ``training`` — ``train_step``, ``validate`` and the loop :func:`fit`;
 - ``checkpoint`` — saving and loading checkpoints safely;
 - ``inference`` — :class:`PolicyPlanner`: images and a pose in, a world-frame path out;

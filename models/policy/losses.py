@@ -1,6 +1,8 @@
-"""The paper's six-term training objective (Section 3.3), as plain functions of tensors.
+"""The paper's six-term training objective (Section 3.3), and a seventh for the vehicle's limits, as
+plain functions of tensors.
 
     L = k_bc L_bc + k_c L_c + k_alt L_alt + k_depth L_depth + k_terrain L_terrain + k_elevation L_elevation
+        + k_flyability L_flyability
 
 - ``relaxed_wta`` (L_bc): the relaxed winner-takes-all of Loquercio et al. 2021 on x, y ("ours")
   or on x, y, z ("bc"), in the yaw frame, against the expert's next N_T positions.
@@ -13,12 +15,19 @@
 - ``l_terrain`` (L_terrain): ``ReLU(Elevation(x, y) - z)``, mean over every waypoint of every mode
   (and, with ``TrainConfig.terrain_samples_per_segment``, over points inside the path's segments).
 - ``l_elevation`` (L_elevation): ``(z - (dz_des + Elevation(x, y)))^2``, the same mean.
+- ``l_flyability`` (L_flyability, "ours" only; k = 0 by default, the paper's six terms): the mean
+  over the segments of every mode's path (vehicle, then its waypoints) of the metres by which a
+  segment breaks the Dubins airplane's limits (:func:`limit_excess`). A segment has a positive
+  excess exactly where the evaluation counts it dynamically infeasible
+  (``models.evaluation.metrics.dynamic_infeasible_share``), so the term trains against what the
+  paper names as its limitation. It is a hinge, not squared: the count is one per segment however
+  slightly it breaks a limit, so a small excess gets the same pull as a large one.
 
-With ``TrainConfig.clearance_radius_m`` r > 0 the last two measure height above the terrain
+With ``TrainConfig.clearance_radius_m`` r > 0 L_terrain and L_elevation measure height above the terrain
 dilated by a disc of radius r (``LossTerrain.floor``): the highest ground within r, so the
 clearance grows with the slope; L_altitude and L_c keep the true ground.
 
-The last two look the terrain up differentiably in x and y (``terrains.elevation_torch``,
+L_terrain and L_elevation look the terrain up differentiably in x and y (``terrains.elevation_torch``,
 bilinear), so they move the waypoints' x, y as well as z, unless ``TrainConfig.stop_gradient_xy``
 detaches the lookup: then they refine z only and x, y follow L_bc alone (the paper: "BC identifies
 the modes, self-supervision refines within them"). BC drops them and imitates z instead.
@@ -28,8 +37,9 @@ their meaning whatever the batch size.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import cast
 
 import numpy as np
@@ -40,11 +50,16 @@ from terrains import ElevationMap, elevation_torch
 from terrains.collision import CollisionCost
 from terrains.errors import NoeError
 
-from ..config import Method, TrainConfig
+from ..config import ExpertConfig, Method, TrainConfig
 from .network import PolicyOutput
 
-LOSS_TERMS = ("bc", "collision", "altitude", "depth", "terrain", "elevation")
-"""Names of the six terms, as in ``LossWeights`` and the training CSV."""
+LOSS_TERMS = ("bc", "collision", "altitude", "depth", "terrain", "elevation", "flyability")
+"""Names of the terms, as in ``LossWeights`` and the training CSV."""
+LIMIT_TOLERANCE = 1e-6
+"""Relative slack on each limit, the evaluation's: a segment flown exactly at a limit keeps it."""
+SAFE_LENGTH_M = 1e-6
+"""Added in quadrature to lengths that are divided by or differentiated, so that a repeated point
+gives a finite value and gradient (its effect on a length is at most this)."""
 
 
 def yaw_frame_to_world(local: Tensor, position: Tensor, yaw: Tensor) -> Tensor:
@@ -102,6 +117,50 @@ def l_elevation(z: Tensor, ground: Tensor, dz_des_m: float) -> Tensor:
     return (z - (dz_des_m + ground)).square().mean()
 
 
+def _length(v: Tensor) -> Tensor:
+    """Length of the vectors ``v`` (..., D), never zero (:data:`SAFE_LENGTH_M`)."""
+    return (v.square().sum(dim=-1) + SAFE_LENGTH_M**2).sqrt()
+
+
+def limit_excess(points: Tensor, vehicle: ExpertConfig) -> Tensor:
+    """(..., S) metres by which each segment of the polylines ``points`` (..., S + 1, 3) breaks the
+    vehicle's limits, as ``models.evaluation.metrics.dynamic_infeasible_share`` counts them; zero
+    where the segment keeps them.
+
+    Segment i runs from point i to i + 1. Its climb excess is the height it gains beyond what the
+    climb limit allows over its horizontal length, ``ReLU(dz - tan(climb) h)`` (and the same for
+    descent), which is positive exactly where its flight-path angle is over the limit. Its turn
+    shortfall (from the second segment on) is ``R - r`` where the radius r of the horizontal circle
+    through points i - 1, i, i + 1 is under the minimum turn radius R, and R where the three points
+    reverse on one line, as the evaluation counts a reversal. Rotations about z and translations
+    leave it unchanged, so the policy's yaw frame gives the world's values.
+    """
+    d = points[..., 1:, :] - points[..., :-1, :]  # (..., S, 3)
+    h = _length(d[..., :2])
+    climb, descent = (math.tan(min(limit * (1 + LIMIT_TOLERANCE), math.pi / 2))
+                      for limit in (vehicle.max_climb_rad, vehicle.descent_limit_rad))
+    excess = torch.relu(d[..., 2] - climb * h) + torch.relu(-d[..., 2] - descent * h)
+    if points.shape[-2] < 3:
+        return excess
+    a, b, c = points[..., :-2, :2], points[..., 1:-1, :2], points[..., 2:, :2]
+    ab, bc, ca = _length(b - a), _length(c - b), _length(a - c)
+    u, v = b - a, c - a
+    cross = (u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]).abs()
+    radius = vehicle.turn_radius_m * (1 - LIMIT_TOLERANCE)
+    tightness = 2.0 * radius * cross / (ab * bc * ca)  # R / r: over 1 where the turn is too tight
+    shortfall = radius * torch.relu(tightness - 1) / tightness.clamp(min=1.0)  # R - r where r < R
+    reversal = (cross <= 1e-12 * ab * bc) & (ca < torch.maximum(ab, bc))
+    shortfall = torch.where(reversal, torch.full_like(shortfall, radius), shortfall)
+    return excess + torch.cat([torch.zeros_like(shortfall[..., :1]), shortfall], dim=-1)
+
+
+def l_flyability(waypoints: Tensor, vehicle: ExpertConfig) -> Tensor:
+    """Mean :func:`limit_excess` over every segment of every mode's path: the vehicle (the yaw
+    frame's origin) to the first of ``waypoints`` (B, M, N, 3), then waypoint to waypoint."""
+    start = waypoints.new_zeros(waypoints.shape[:-2] + (1, 3))
+    return limit_excess(torch.cat([start, waypoints], dim=-2), vehicle).mean()
+
+
 def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
     """(B, M, N k, 3) points at fractions j / (k + 1), j = 1..k, inside each straight segment of the
     paths ``world`` (B, M, N, 3) flown from ``position`` (B, 3): vehicle to first waypoint, then
@@ -116,7 +175,8 @@ def segment_points(world: Tensor, position: Tensor, k: int) -> Tensor:
 
 @dataclass
 class LossTerrain:
-    """The terrains as the losses need them: torch grids for lookups and the collision costs.
+    """The terrains as the losses need them: torch grids for lookups and the collision costs, and
+    the vehicle whose limits L_flyability keeps.
 
     A batch may mix samples of several terrains (``models.data.dataset.MultiTerrainDataset``):
     ``terrain_index`` (B,) names each sample's, and its points are looked up on that one.
@@ -131,17 +191,21 @@ class LossTerrain:
     floors: list[Tensor] | None = None
     """(ny, nx) per terrain: the highest ground within the clearance radius (``dilated``), what
     L_elevation and L_terrain clear; None: the elevations themselves (radius 0)."""
+    vehicle: ExpertConfig = field(default_factory=ExpertConfig)
+    """The Dubins airplane the data's expert flew (``NoeConfig.expert``): its turn radius and climb
+    and descent limits."""
 
     @classmethod
     def of(cls, emaps: ElevationMap | Sequence[ElevationMap], device: torch.device | str = "cpu",
-           clearance_radius_m: float = 0.0) -> LossTerrain:
+           clearance_radius_m: float = 0.0, vehicle: ExpertConfig | None = None) -> LossTerrain:
         emaps = [emaps] if isinstance(emaps, ElevationMap) else list(emaps)
         grids = [torch.tensor(np.array(e.elevations), dtype=torch.float32, device=device) for e in emaps]
         floors = None
         if clearance_radius_m > 0:
             floors = [torch.tensor(dilated(np.asarray(e.elevations), e.resolution_m, clearance_radius_m),
                                    dtype=torch.float32, device=device) for e in emaps]
-        return cls(grids, [e.resolution_m for e in emaps], [CollisionCost(e) for e in emaps], floors)
+        return cls(grids, [e.resolution_m for e in emaps], [CollisionCost(e) for e in emaps], floors,
+                   vehicle or ExpertConfig())
 
     def _per_terrain(self, terrain_index: Tensor | None) -> list[tuple[int, Tensor | None]]:
         """(terrain, the batch rows on it; None: all rows) for each terrain the batch touches."""
@@ -216,6 +280,7 @@ def objective(out: PolicyOutput, batch: dict[str, Tensor], terrain: LossTerrain,
             inside = segment_points(world, batch["position"], config.terrain_samples_per_segment)  # (B, M, N k, 3)
             z, under = torch.cat([z, inside[..., 2]], dim=-1), torch.cat([floor, terrain.floor(inside, on)], dim=-1)
         terms["terrain"] = l_terrain(z, under.detach() if stop else under)
+        terms["flyability"] = l_flyability(out.waypoints, terrain.vehicle)
     weights = config.loss_weights
     terms["total"] = cast(Tensor, sum(getattr(weights, name) * value for name, value in terms.items()))
     return terms

@@ -350,7 +350,8 @@ def fit(dataset: Dataset, config: NoeConfig, *, method: Method, out: str | Path,
         scheduler.last_epoch = tc.depth_epochs * steps_per_epoch  # the joint stage starts at factor 1, as the lr is
     net: nn.Module = model
     wrapped_frozen: bool | None = None
-    terrain = LossTerrain.of(dataset.terrains, device, tc.clearance_radius_m)  # type: ignore[attr-defined]  # likewise
+    terrain = LossTerrain.of(dataset.terrains, device, tc.clearance_radius_m,  # type: ignore[attr-defined]  # likewise
+                             config.expert)
     ckpt = {"config": config, "method": method, "terrain_id": terrain_id, "dataset_id": dataset_id,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(), "epoch": len(history), "history": history}

@@ -1,4 +1,4 @@
-"""The six loss terms: values against hand computations, and where each term's gradient goes."""
+"""The loss terms: values against hand computations, and where each term's gradient goes."""
 
 from __future__ import annotations
 
@@ -9,13 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-from models.config import TrainConfig
+from models.config import ExpertConfig, LossWeights, TrainConfig
+from models.evaluation.metrics import dynamic_infeasible_share
 from models.policy.losses import (
     LOSS_TERMS,
     LossTerrain,
     dilated,
     l_elevation,
+    l_flyability,
     l_terrain,
+    limit_excess,
     objective,
     relaxed_wta,
     segment_points,
@@ -100,7 +103,7 @@ def test_each_term_reaches_exactly_its_outputs(small_terrain, method):
     terrain, cfg = LossTerrain.of(small_terrain), TrainConfig()
     expected = {  # term -> outputs that must receive a gradient (all others must not)
         "bc": {"waypoints"}, "collision": {"cost"}, "altitude": {"elevation"}, "depth": {"log_depth"},
-        "terrain": {"waypoints"}, "elevation": {"waypoints"},
+        "terrain": {"waypoints"}, "elevation": {"waypoints"}, "flyability": {"waypoints"},
     }
     out = _output()
     # bury one waypoint so that the terrain term is active
@@ -246,3 +249,114 @@ def test_clearance_radius_raises_what_the_terrain_terms_clear_and_not_the_altitu
     assert grad[..., 2].abs().sum() > 0 and grad[..., :2].abs().sum() == 0  # still z only
     flat = objective(out, batch, LossTerrain.of(flat_terrain, clearance_radius_m=5.0), "ours", cfg)
     assert torch.equal(flat["elevation"], objective(out, batch, LossTerrain.of(flat_terrain), "ours", cfg)["elevation"])
+
+
+PAPER = ExpertConfig()
+"""The paper's vehicle: turn radius 3 m, climb and descent 0.6 rad (tan 0.684)."""
+
+
+def _excess(points: list[list[float]], vehicle: ExpertConfig = PAPER) -> torch.Tensor:
+    return limit_excess(torch.tensor(points, dtype=torch.float64), vehicle)
+
+
+def test_flyability_is_zero_for_a_flyable_polyline():
+    """Level, climbing and descending at 0.5 rad, and turning 40 degrees every 10 m (radius 14.6 m)."""
+    heading = np.cumsum(np.radians([0, 40, -40, 40, 0]))
+    xy = np.vstack([[0, 0], np.cumsum(10 * np.stack([np.cos(heading), np.sin(heading)], 1), 0)])
+    z = np.array([0, 0, 10 * math.tan(0.5), 0, -10 * math.tan(0.5), -10 * math.tan(0.5)])
+    points = np.column_stack([xy, z])
+    assert _excess(points.tolist()).abs().max().item() == 0.0
+    assert dynamic_infeasible_share(points, 3.0, 0.6) == 0.0
+    waypoints = torch.tensor(points[1:], dtype=torch.float32)[None, None].requires_grad_()
+    loss = l_flyability(waypoints, PAPER)  # the vehicle at the origin of its yaw frame
+    loss.backward()
+    assert loss.item() == 0.0 and waypoints.grad.abs().sum() == 0.0
+
+
+def test_a_too_steep_segment_is_penalised_by_its_excess_height_and_pushed_flatter():
+    """10 m up over 10 m: 10 - 10 tan(0.6) = 3.16 m over the climb limit; 8 m down over 10 m: 1.16 m
+    over the descent limit. The gradient lowers the climb's end and raises the descent's."""
+    points = torch.tensor([[0.0, 0, 0], [10, 0, 10], [20, 0, 2]], dtype=torch.float64, requires_grad=True)
+    excess = limit_excess(points, PAPER)
+    expected = [10 - 10 * math.tan(0.6 * (1 + 1e-6)), 8 - 10 * math.tan(0.6 * (1 + 1e-6))]
+    assert excess.tolist() == pytest.approx(expected, abs=1e-5)
+    (grad,) = torch.autograd.grad(excess[0], points, retain_graph=True)
+    assert grad[1, 2] > 0 and grad[0, 2] < 0  # descending along the gradient flattens the climb
+    assert grad[1, 0] < 0  # ... as does a longer segment
+    (grad,) = torch.autograd.grad(excess[1], points)
+    assert grad[2, 2] < 0 and grad[1, 2] > 0  # the descent flattens from both ends
+    steeper = limit_excess(points.detach() * torch.tensor([1.0, 1.0, 1.5], dtype=torch.float64), PAPER)
+    assert (steeper > excess).all()
+
+
+def test_a_too_sharp_turn_is_penalised_by_its_radius_shortfall_and_pushed_wider():
+    """A right angle after 4 m: the circle through (0, 0), (4, 0), (4, 4) has radius 2.83 m, 0.17 m
+    short of 3 m; the first segment has no turn. Moving the last point on straightens the turn."""
+    points = torch.tensor([[0.0, 0, 0], [4, 0, 0], [4, 4, 0]], dtype=torch.float64, requires_grad=True)
+    excess = limit_excess(points, PAPER)
+    assert excess.tolist() == pytest.approx([0.0, 3.0 * (1 - 1e-6) - 2 * math.sqrt(2)], abs=1e-6)
+    (grad,) = torch.autograd.grad(excess[1], points)
+    assert grad[2, 0] < 0 and grad[2, 1] < 0  # the last point further out on either axis: a wider circle
+    for _ in range(50):  # plain gradient descent on the excess alone makes the turn flyable
+        (grad,) = torch.autograd.grad(limit_excess(points, PAPER).sum(), points)
+        with torch.no_grad():
+            points -= 0.5 * grad
+    assert limit_excess(points, PAPER).max().item() == 0.0
+    assert dynamic_infeasible_share(points.detach().numpy(), 3.0, 0.6) == 0.0
+    reversal = _excess([[0, 0, 0], [10, 0, 0], [5, 0, 0]])
+    assert reversal[1].item() == pytest.approx(3.0)  # straight back: radius 0, as the evaluation counts it
+
+
+@pytest.mark.parametrize("vehicle", [PAPER, ExpertConfig(turn_radius_m=66.67, max_climb_rad=0.2, max_descent_rad=0.35)],
+                         ids=["paper", "fixed-wing"])
+def test_flyability_penalises_exactly_the_segments_the_evaluation_counts(vehicle):
+    """Random polylines (segments of a third of the turn radius to seven times it) turning and
+    climbing around the limits: a segment has a positive excess where ``dynamic_infeasible_share``
+    counts it, so the shares agree polyline for polyline, and a polyline has a positive penalty
+    exactly when any of it is counted."""
+    rng = np.random.default_rng(7)
+    counted = penalised = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        length = rng.uniform(1.0, 20.0, n) * vehicle.turn_radius_m / 3.0  # the same shapes at every scale
+        heading = np.cumsum(rng.normal(0.0, 0.8, n))
+        climb = rng.normal(0.0, 0.8 * vehicle.max_climb_rad, n)
+        steps = np.stack([length * np.cos(heading), length * np.sin(heading), length * np.tan(climb)], 1)
+        points = np.vstack([rng.normal(0, 50, (1, 3)), steps]).cumsum(0)
+        excess = limit_excess(torch.tensor(points), vehicle).numpy()
+        share = dynamic_infeasible_share(points, vehicle.turn_radius_m, vehicle.max_climb_rad,
+                                         vehicle.descent_limit_rad)
+        assert (excess > 0).mean() == share
+        counted += share > 0
+        penalised += excess.sum() > 0
+    assert counted == penalised and 50 < counted < 290  # both kinds of polyline are drawn
+
+
+def test_flyability_of_the_yaw_frame_is_that_of_the_world_path():
+    """The policy's frame (vehicle at the origin, rotated by its yaw) gives the world path's values:
+    the planned path is the vehicle's position followed by the waypoints."""
+    out, batch = _output(), _batch()
+    world = yaw_frame_to_world(out.waypoints.detach(), batch["position"], batch["yaw"]).double()
+    starts = batch["position"].double()[:, None, None].expand(-1, world.shape[1], 1, 3)
+    in_world = limit_excess(torch.cat([starts, world], dim=2), PAPER).mean()
+    assert l_flyability(out.waypoints, PAPER).item() == pytest.approx(in_world.item(), rel=1e-5)
+    assert in_world > 0  # the test paths descend and turn beyond the limits in places
+
+
+def test_flyability_is_ours_only_and_off_by_default(small_terrain):
+    """k = 0 by default: the total is the six terms' sum and the gradient theirs; with k > 0 the
+    term adds its weighted value; BC never has it. A negative weight is refused."""
+    terrain, out, batch = LossTerrain.of(small_terrain), _output(), _batch()
+    assert TrainConfig().loss_weights.flyability == 0.0
+    off = objective(out, batch, terrain, "ours", TrainConfig())
+    on = objective(out, batch, terrain, "ours", TrainConfig(loss_weights=LossWeights(flyability=10.0)))
+    assert off["flyability"].item() > 0 and torch.equal(off["flyability"], on["flyability"])
+    assert on["total"].item() == pytest.approx(off["total"].item() + 10.0 * off["flyability"].item(), rel=1e-6)
+    six = sum(getattr(TrainConfig().loss_weights, name) * off[name] for name in LOSS_TERMS if name != "flyability")
+    assert torch.equal(torch.autograd.grad(off["total"], out.waypoints, retain_graph=True)[0],
+                       torch.autograd.grad(six, out.waypoints)[0])
+    assert "flyability" not in objective(out, batch, terrain, "bc", TrainConfig(loss_weights=LossWeights(flyability=10.0)))
+    strict = LossTerrain.of(small_terrain, vehicle=ExpertConfig(turn_radius_m=30.0))
+    assert objective(out, batch, strict, "ours", TrainConfig())["flyability"] > off["flyability"]
+    with pytest.raises(NoeError, match="LossWeights.flyability must be a non-negative number"):
+        LossWeights(flyability=-1.0)

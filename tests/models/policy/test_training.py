@@ -128,6 +128,33 @@ def test_bfloat16_runs_the_convolutions_only_and_lowers_the_loss_like_float32(ti
         replace(config.train, precision="float16")
 
 
+def test_flyability_trains_within_the_data_vehicles_limits(tiny_data, tmp_path):
+    """k_flyability > 0 lowers L_flyability where the other terms raise it (for a vehicle of a
+    0.05 rad climb limit, which the descent L_elevation asks of the tiny data breaks);
+    at k = 0 it is only logged, and ``fit`` reads the limits from the data's expert
+    (``NoeConfig.expert``): that vehicle raises the logged term and leaves the training as it was."""
+    config = tiny_config(epochs=1)
+    vehicle = replace(config.expert, max_climb_rad=0.05, turn_radius_m=30.0)
+    terrain = LossTerrain.of(tiny_data.terrains, vehicle=vehicle)
+    batch = torch.utils.data.default_collate([tiny_data[i] for i in range(8)])
+    after = {}
+    for k in (0.0, 100.0):
+        train = replace(config.train, lr=3e-3, loss_weights=replace(config.train.loss_weights, flyability=k))
+        torch.manual_seed(0)
+        model = build_policy(config)
+        optimizer, scheduler = make_optimizer(model, train, (0, 1000))
+        before = validate(model, [batch], terrain, "ours", train)["flyability"]
+        for _ in range(8):
+            train_step(model, batch, optimizer, scheduler, terrain, "ours", train)
+        after[k] = validate(model, [batch], terrain, "ours", train)["flyability"]
+    assert after[0.0] > before > after[100.0] and after[100.0] < 0.5 * after[0.0]  # L_elevation asks the descent
+    plain = fit(tiny_data, config, method="ours", out=tmp_path / "plain.pt", progress=False)["history"][-1]
+    strict = fit(tiny_data, replace(config, expert=vehicle), method="ours", out=tmp_path / "strict.pt",
+                 progress=False)["history"][-1]
+    assert strict["val_flyability"] > plain["val_flyability"] >= 0
+    assert all(strict[k] == plain[k] for k in plain if "flyability" not in k)
+
+
 class Interrupted(TinyDataset):
     """The same data, but the run is killed (Ctrl-C) after ``reads`` samples."""
 
