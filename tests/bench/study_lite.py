@@ -42,7 +42,7 @@ from models.policy import network  # noqa: E402,F401  torchvision before any GL 
 
 RECIPES = Path(__file__).resolve().with_name("recipes")
 """The study's rows as data: ``base.toml`` under every row, then one file per chapter of the study."""
-RECIPE_FILES = ("levers", "expectile", "paths", "terrains")
+RECIPE_FILES = ("levers", "expectile", "paths", "terrains", "flyable")
 """In the order the tables list the rows."""
 
 
