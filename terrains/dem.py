@@ -13,6 +13,15 @@ square grid whose south-west node is the south-west corner of the source's pixel
 in the target CRS. That footprint's envelope includes slivers the source does not cover (a
 lon/lat rectangle is a slightly rotated quadrilateral in UTM); they, and nodata holes, take the
 height of the nearest valid node and are counted in ``GeoReference.nodata_filled``.
+
+Resampling never shows a planner a hill lower than the source has it. The source's pixels are the
+only heights known; after the warp (bilinear onto a grid as fine as the source's or finer, the
+area average onto a coarser one), every pixel centre the map's bilinear surface passes under
+lifts the four nodes around it by what it misses (:func:`cover`), so the map's surface is at or
+above the source at every one of its pixels, summits included. Only what interpolation misses is
+added: valleys come out no deeper than the source has them (bilinear never undershoots; a cubic
+kernel would) and hills a few metres fuller, both on the safe side for a clearance above the
+terrain. A window over the cell limit is read pooled to the highest pixel of each block.
 """
 
 from __future__ import annotations
@@ -33,6 +42,13 @@ from .geo import UNKNOWN_DATUM, WGS84, GeoError, GeoReference, parse_crs, utm_cr
 BboxCrs = Literal["lonlat", "source"]
 Bbox = tuple[float, float, float, float]
 
+COARSER = 1.01
+"""An output spacing more than this many times the source's makes a coarser grid, warped by area
+average (the default spacing, rounded to a centimetre, stays bilinear)."""
+STRIP_CELLS = 16_000_000
+"""Source cells handled at a time when a window over the cell limit is pooled down, or a warped grid
+is lifted over the source's pixels (64 MB of float32)."""
+
 
 @dataclass(frozen=True)
 class Raster:
@@ -44,8 +60,8 @@ class Raster:
     """rasterio ``Affine`` of the pixel edges: (col, row) -> the source CRS's (x, y)."""
     crs: str | None
     """The source CRS as WKT, None when the file has none (a local metric grid)."""
-    read: Callable[[Any, tuple[int, int] | None], np.ndarray]
-    """``read(window, out_shape)``: float32 heights of a window, NaN where the source has none."""
+    read: Callable[[Any], np.ndarray]
+    """``read(window)``: float32 heights of a window, NaN where the source has none."""
     vertical_datum: str | None = None
     """What the file says the heights are above, if it says."""
     nodata_filled: int = 0
@@ -75,7 +91,6 @@ def open_raster(path: Path, suffix: str, source_resolution_m: float) -> Iterator
 @contextmanager
 def _open_geotiff(path: Path) -> Iterator[Raster]:
     import rasterio
-    from rasterio.enums import Resampling
     from rasterio.errors import NotGeoreferencedWarning, RasterioError
 
     try:
@@ -85,9 +100,9 @@ def _open_geotiff(path: Path) -> Iterator[Raster]:
     except RasterioError as exc:
         raise TerrainError(f"{path}: not a readable GeoTIFF ({exc})") from exc
 
-    def read(window: Any, out_shape: tuple[int, int] | None) -> np.ndarray:
+    def read(window: Any) -> np.ndarray:
         try:
-            band = src.read(1, window=window, masked=True, out_shape=out_shape, resampling=Resampling.average)
+            band = src.read(1, window=window, masked=True)
         except RasterioError as exc:
             raise TerrainError(f"{path}: not a readable GeoTIFF ({exc})") from exc
         return np.ma.filled(band.astype(np.float32), np.nan)
@@ -171,7 +186,7 @@ def _numeric_grid(path: Path, z: np.ndarray) -> np.ndarray:
 
 
 def _memory_raster(z: np.ndarray, transform: Any, crs: str | None, datum: str | None, filled: int) -> Raster:
-    def read(window: Any, out_shape: tuple[int, int] | None) -> np.ndarray:
+    def read(window: Any) -> np.ndarray:
         rows, cols = window.toslices()
         return z[rows, cols]
 
@@ -226,19 +241,30 @@ def check_cells(ny: int, nx: int, what: str) -> None:
 
 
 def _read(src: Raster, window: Any) -> tuple[np.ndarray, Any]:
-    """The window's heights and the transform of what was read: a window over the cell limit is read
-    averaged down to fit (a GeoTIFF's; an in-memory grid comes whole, and the map refuses it if too big)."""
+    """The window's heights and the transform of what was read. A window over the cell limit is read
+    in strips and pooled f x f to its highest pixel (a planner must not see a hill lower than it
+    is); the last rows and columns that do not fill a block are left out."""
     from rasterio.transform import Affine
+    from rasterio.windows import Window
     from rasterio.windows import transform as window_transform
 
-    cells = int(window.height) * int(window.width)
-    shape = None
-    if cells > MAX_CELLS:
-        factor = int(np.ceil(np.sqrt(cells / MAX_CELLS)))
-        shape = max(2, int(window.height) // factor), max(2, int(window.width) // factor)
-    z = src.read(window, shape)
-    return z, window_transform(window, src.transform) @ Affine.scale(window.width / z.shape[1],
-                                                                       window.height / z.shape[0])
+    height, width = int(window.height), int(window.width)
+    t = window_transform(window, src.transform)
+    if height * width <= MAX_CELLS:
+        return src.read(window), t
+    f = int(np.ceil(np.sqrt(height * width / MAX_CELLS)))
+    ny, nx = height // f, width // f
+    if ny < 2 or nx < 2:
+        raise TerrainError(f"a {height} x {width} window cannot be pooled to fit {MAX_CELLS:,} cells")
+    z = np.empty((ny, nx), dtype=np.float32)
+    rows = max(1, STRIP_CELLS // (nx * f * f)) * f  # source rows per strip, whole blocks
+    for r in range(0, ny * f, rows):
+        n = min(rows, ny * f - r)
+        strip = src.read(Window(window.col_off, window.row_off + r, nx * f, n)).reshape(n // f, f, nx, f)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-nodata block stays NaN
+            z[r // f : (r + n) // f] = np.nanmax(strip, axis=(1, 3))
+    return z, t @ Affine.scale(f, f)
 
 
 def read_kept(src: Raster, window: Any, vertical_datum: str | None) -> ElevationMap:
@@ -290,11 +316,12 @@ def read_projected(src: Raster, window: Any, target: str | None, resolution_m: f
     if nx < 2 or ny < 2:
         raise TerrainError(f"resolution_m {resolution_m:g} is coarser than the area ({(right - left) * k:.1f} m east)")
     out = np.full((ny, nx), np.nan, dtype=np.float32)
-    resampling = Resampling.bilinear if resolution_m <= 2.0 * spacing else Resampling.average
-    reproject(source=z, destination=out, src_transform=t, src_crs=src.crs, src_nodata=np.nan,
-              dst_transform=from_origin(left - 0.5 * r, bottom + (ny - 0.5) * r, r, r), dst_crs=dst_wkt,
-              dst_nodata=np.nan, resampling=resampling)
+    dst_t = from_origin(left - 0.5 * r, bottom + (ny - 0.5) * r, r, r)
+    resampling = Resampling.average if resolution_m > COARSER * spacing else Resampling.bilinear
+    reproject(source=z, destination=out, src_transform=t, src_crs=src.crs, src_nodata=np.nan, dst_transform=dst_t,
+              dst_crs=dst_wkt, dst_nodata=np.nan, resampling=resampling)
     grid, filled = _filled(out[::-1])
+    _cover_warped(grid, resolution_m, z, t, src.crs, dst_wkt, (left, bottom), k)
     datum = vertical_datum or src.vertical_datum or UNKNOWN_DATUM
     geo = GeoReference(dst_wkt, (left, bottom), datum, _earlier(src, window) + filled)
     return ElevationMap(grid, resolution_m, geo)
@@ -349,4 +376,56 @@ def square_pixels(z: np.ndarray, dx: float, dy: float) -> tuple[np.ndarray, floa
     ny2 = int(round((ny - 1) * dy / res)) + 1
     check_cells(ny2, nx2, "square-pixel resampling")
     u, v = np.meshgrid(np.arange(nx2) * res / dx, np.arange(ny2) * res / dy)
-    return np.asarray(bilinear(z, 1.0, u, v), dtype=np.float32), res
+    out = np.asarray(bilinear(z, 1.0, u, v), dtype=np.float32)
+    for rows in _row_chunks(z):
+        i, j = np.meshgrid(rows, np.arange(nx), indexing="ij")
+        cover(out, res, j.ravel() * dx, i.ravel() * dy, z[rows].ravel())
+    return out, res
+
+
+def _row_chunks(z: np.ndarray) -> Iterator[np.ndarray]:
+    """Row indices of ``z`` in chunks of about :data:`STRIP_CELLS` cells."""
+    step = max(1, STRIP_CELLS // (4 * z.shape[1]))  # the chunk's float64 temporaries stay near 64 MB each
+    for r in range(0, z.shape[0], step):
+        yield np.arange(r, min(r + step, z.shape[0]))
+
+
+def cover(grid: np.ndarray, resolution_m: float, x: np.ndarray, y: np.ndarray, heights: np.ndarray) -> None:
+    """Lift nodes of ``grid`` (node-registered, row 0 south) in place so that its bilinear surface is
+    at or above each sample ``heights`` at map ``(x, y)``: a sample the surface misses by d lifts the
+    four nodes around it to at least their height plus d (their weights sum to one, so the surface
+    there rises by at least d). Nothing is lowered; NaN samples are skipped."""
+    ny, nx = grid.shape
+    u = np.clip(np.asarray(x, dtype=np.float64) / resolution_m, 0.0, nx - 1)
+    v = np.clip(np.asarray(y, dtype=np.float64) / resolution_m, 0.0, ny - 1)
+    j0, i0 = np.minimum(u.astype(np.intp), nx - 2), np.minimum(v.astype(np.intp), ny - 2)
+    fu, fv = u - j0, v - i0
+    corners = ((i0, j0, (1 - fu) * (1 - fv)), (i0, j0 + 1, fu * (1 - fv)), (i0 + 1, j0, (1 - fu) * fv),
+               (i0 + 1, j0 + 1, fu * fv))
+    surface = sum(grid[i, j].astype(np.float64) * w for i, j, w in corners)
+    miss = np.asarray(heights, dtype=np.float64) - surface
+    short = miss > 0
+    if not short.any():
+        return
+    nodes = np.concatenate([i[short] * nx + j[short] for i, j, _ in corners])
+    wanted = np.tile(miss[short], 4) + grid.flat[nodes]
+    nodes, which = np.unique(nodes, return_inverse=True)
+    lifted = grid.flat[nodes].astype(np.float64)
+    np.maximum.at(lifted, which, wanted)
+    up = lifted.astype(np.float32)
+    np.nextafter(up, np.float32(np.inf), out=up, where=up < lifted)  # float32 rounds up, never down
+    grid.flat[nodes] = up
+
+
+def _cover_warped(grid: np.ndarray, resolution_m: float, z: np.ndarray, t: Any, src_crs: str, dst_crs: str,
+                  origin: tuple[float, float], k: float) -> None:
+    """:func:`cover` with every pixel centre of a warped source (``t``, ``src_crs``), placed on the
+    map (``dst_crs``, its south-west node at ``origin``, ``k`` metres per unit)."""
+    from pyproj import CRS, Transformer
+
+    to_dst = Transformer.from_crs(CRS.from_user_input(src_crs), CRS.from_user_input(dst_crs), always_xy=True)
+    for rows in _row_chunks(z):
+        r, c = np.meshgrid(rows + 0.5, np.arange(z.shape[1]) + 0.5, indexing="ij")
+        wx, wy = to_dst.transform(*(t @ (c.ravel(), r.ravel())))
+        cover(grid, resolution_m, (np.asarray(wx) - origin[0]) * k, (np.asarray(wy) - origin[1]) * k,
+              z[rows].ravel())

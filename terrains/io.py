@@ -88,9 +88,10 @@ def import_dem(
         if target is not None and src.crs is None:
             raise TerrainError(f"{path} has no CRS to project from: --crs needs a geo-referenced source")
         window = bbox_window(src, bbox, bbox_crs) if bbox is not None else _full_window(src)
-        if src.crs is not None and (target is not None and not _same_crs(target, src.crs)
-                                    or _is_geographic(src.crs)):
+        if src.crs is not None and _is_geographic(src.crs):
             return read_projected(src, window, target, resolution_m, vertical_datum)
+        if src.crs is not None and (resolution_m is not None or target is not None and not _same_crs(target, src.crs)):
+            return read_projected(src, window, target or src.crs, resolution_m, vertical_datum)
         emap = read_kept(src, window, vertical_datum)
     return emap if resolution_m is None else rescale_terrain(emap, resolution_m=resolution_m)
 

@@ -33,7 +33,10 @@ def source_transform():
 def test_jacksboro_true_size_in_utm_16n(jacksboro: ElevationMap) -> None:
     geo = jacksboro.geo
     assert geo is not None and geo.crs_label == "EPSG:32616" and geo.vertical_datum == "unknown"
-    assert jacksboro.z_max - jacksboro.z_min == pytest.approx(840.0, rel=0.01)  # 236..1076 m in the source
+    _, z = source_transform()
+    assert float(z.max() - z.min()) == 840.0  # 236..1076 m in the source
+    assert jacksboro.z_max - jacksboro.z_min == pytest.approx(840.0, abs=2.0)  # 838.5 m: the lowest valley 3.5 m up
+    assert 1076.0 <= jacksboro.z_max < 1081.0 and 236.0 <= jacksboro.z_min < 241.0  # no hill lower, no valley deeper
     sx, sy = jacksboro.size_m
     assert 30_000 < sx < 31_500 and 31_800 < sy < 33_000  # the source's footprint and its rotated slivers
     w, s, e, n = geo.bounds_lonlat(jacksboro.size_m)
@@ -81,8 +84,9 @@ def test_heights_land_where_the_source_has_them(jacksboro: ElevationMap) -> None
     rows, cols = rng.integers(2, z.shape[0] - 2, 400), rng.integers(2, z.shape[1] - 2, 400)
     lon, lat = xy(t, rows, cols)
     x, y = jacksboro.geo.from_lonlat(lon, lat)
-    error = np.abs(np.asarray(jacksboro.elevation(x, y)) - z[rows, cols])
-    assert np.median(error) < 4.0  # 75-93 m pixels on steep ridges; the map 32 km off would be hundreds
+    error = np.asarray(jacksboro.elevation(x, y)) - z[rows, cols]
+    assert (error >= 0).all()  # the map is nowhere below the source's pixels
+    assert np.median(error) < 2.0  # 75-93 m pixels on steep ridges; the map 32 km off would be hundreds
     peak = np.unravel_index(np.argmax(z), z.shape)
     px, py = jacksboro.geo.from_lonlat(*xy(t, *peak))
     assert jacksboro.elevation(px, py) == pytest.approx(1076.0, abs=15.0)

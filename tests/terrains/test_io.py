@@ -162,7 +162,7 @@ def test_bare_image_reads_as_north_up(tmp_path: Path) -> None:
     np.testing.assert_array_equal(emap.elevations, z[::-1])
 
 
-def test_dem_over_the_cell_limit_is_read_averaged_down(tmp_path: Path, monkeypatch) -> None:
+def test_dem_over_the_cell_limit_is_read_pooled_down(tmp_path: Path, monkeypatch) -> None:
     import terrains.dem
 
     z = np.add.outer(np.arange(40.0), np.arange(60.0))
@@ -170,7 +170,7 @@ def test_dem_over_the_cell_limit_is_read_averaged_down(tmp_path: Path, monkeypat
     monkeypatch.setattr(terrains.dem, "MAX_CELLS", 600)  # a 2400-cell raster is 'too big' here
     emap = load_terrain(tmp_path / "big.tif")
     assert emap.shape == (20, 30) and emap.resolution_m == 2.0
-    assert emap.z_max - emap.z_min == pytest.approx(96.0, abs=2.0)
+    assert (emap.z_min, emap.z_max) == (2.0, 98.0)  # each 2 x 2 block's highest pixel
 
 
 def test_rescale_to_extent_relief_and_resolution(small_terrain) -> None:
