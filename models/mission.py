@@ -177,6 +177,18 @@ def _check(points: np.ndarray, emap: ElevationMap, config: ExpertConfig, layers:
                        f"(lat {float(lat):.6f}, lon {float(lon):.6f}); no mission written")
 
 
+def mission_vehicle(planned: Any, requested: str | None) -> str:
+    """The vehicle whose band and turn radius a mission keeps to: the one ``requested``, else the one
+    the path was ``planned`` for, else ``paper``. A path planned for another vehicle than the one
+    requested is refused: its turns and heights are that vehicle's."""
+    if planned is not None and not (isinstance(planned, str) and planned):
+        raise MissionError(f"the path's vehicle must be a profile's name, got {planned!r}")
+    if requested is not None and planned is not None and requested != planned:
+        raise MissionError(f"the path was planned for vehicle {planned!r}, not {requested!r}: name the vehicle "
+                           "it was planned for, or none")
+    return requested or planned or "paper"
+
+
 def mission_text(m: Mission, fmt: str) -> str:
     """``m`` written in format ``fmt``."""
     writers = {"qgc": qgc_plan, "wpl": wpl_text, "geojson": geojson_text, "kml": kml_text}

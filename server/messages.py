@@ -254,8 +254,8 @@ class MissionPath(Request, frozen=True, forbid_unknown_fields=False):
     """Its mean altitude, carried into GeoJSON and KML."""
     min_clearance_m: Coordinate | None = None
     """Its smallest height above the terrain, carried into GeoJSON and KML."""
-    vehicle: VehicleName = "paper"
-    """The vehicle it was planned for (a plan reply says): its band is what the legs must keep to."""
+    vehicle: VehicleName | None = None
+    """The vehicle it was planned for (a plan reply says; a ``path.json`` does not)."""
 
 
 class MissionRequest(Request, frozen=True):
@@ -268,6 +268,10 @@ class MissionRequest(Request, frozen=True):
     """``qgc`` (QGroundControl .plan), ``wpl`` (MAVLink QGC WPL 110), ``geojson`` or ``kml``."""
     altitude: AltitudeReference = "amsl"
     """Altitudes above the vertical datum (``amsl``), home (``relative``) or the terrain (``terrain``)."""
+    vehicle: VehicleName | None = None
+    """The vehicle profile whose band the legs keep to and whose turn radius is the acceptance radius
+    (as a plan request's). ``None``: the one the path was planned for, else ``paper``; a path planned
+    for another vehicle is refused."""
 
 
 REQUESTS: tuple[type[Message], ...] = (PlanRequest, FlightRequest, MissionRequest)

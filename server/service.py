@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from models.config import PRESETS, ExpertConfig
-from models.mission import MEDIA_TYPES, export_mission
+from models.mission import MEDIA_TYPES, export_mission, mission_vehicle
 from models.path import Waypoint
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
 from models.vehicle import VehicleProfile, training_world
@@ -180,7 +180,7 @@ class PlanningService:
         try:
             request = MissionRequest.from_json(payload, max_bytes=MAX_MISSION_BYTES)
             path = request.path.to_dict()
-            expert = self.vehicles.world(request.path.vehicle).expert
+            expert = self.vehicles.world(mission_vehicle(request.path.vehicle, request.vehicle)).expert
             text = export_mission(path, self.emap, request.format, request.altitude, expert)
         except MessageError as exc:
             raise RequestError.of(exc) from None

@@ -51,11 +51,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_expert)
 
 
-def add_vehicle_argument(parser: argparse.ArgumentParser) -> None:
+def add_vehicle_argument(parser: argparse.ArgumentParser, default: str = "the configuration's, paper") -> None:
     """``--vehicle NAME|FILE.toml``, for every command whose expert limits follow a vehicle profile."""
     parser.add_argument("--vehicle", default=None, metavar="NAME|FILE.toml",
                         help="vehicle profile: paper, fixed-wing or a profile .toml file (docs/vehicles.md; "
-                             "default: the configuration's, paper)")
+                             f"default: {default})")
 
 
 def vehicle_config(spec: str | None, base: ExpertConfig) -> ExpertConfig:

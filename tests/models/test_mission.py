@@ -14,7 +14,14 @@ from pyproj import Geod
 
 import noe
 from models.config import ExpertConfig
-from models.mission import FORMATS, MissionError, build_mission, export_mission, reduce_to_legs
+from models.mission import (
+    FORMATS,
+    MissionError,
+    build_mission,
+    export_mission,
+    mission_vehicle,
+    reduce_to_legs,
+)
 from terrains import ElevationLayers, ElevationMap, GeoReference, NoeError, save_terrain
 from terrains.polyline import densify
 
@@ -170,3 +177,57 @@ def test_noe_mission_command(placed: ElevationMap, tmp_path: Path, capsys) -> No
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1 and err.startswith("noe: error: "), (name, err)
         assert sorted(p.name for p in tmp_path.iterdir()) == before, name
+
+
+LOW_WING = """name = "low-wing"
+turn_radius_m = 7.5
+max_climb_rad = 0.6
+max_descent_rad = 0.6
+cruise_speed_mps = 8.0
+min_clearance_m = 2.0
+max_clearance_m = 12.0
+horizon_m = 200.0
+"""
+
+
+def test_mission_vehicle_is_the_one_named_else_the_paths() -> None:
+    assert mission_vehicle(None, None) == "paper"
+    assert mission_vehicle("fixed-wing", None) == "fixed-wing"
+    assert mission_vehicle(None, "fixed-wing") == "fixed-wing" == mission_vehicle("fixed-wing", "fixed-wing")
+    with pytest.raises(MissionError, match="planned for vehicle 'paper', not 'fixed-wing'"):
+        mission_vehicle("paper", "fixed-wing")
+    with pytest.raises(MissionError, match="must be a profile's name"):
+        mission_vehicle(3, None)
+
+
+def test_noe_mission_takes_the_vehicles_band_and_turn_radius(placed: ElevationMap, tmp_path: Path, capsys) -> None:
+    save_terrain(placed, tmp_path / "t.tif")
+    (tmp_path / "low.toml").write_text(LOW_WING)
+    path = weaving_path(placed)  # 10 m above the ground: inside paper's 5-15 m and low-wing's 2-12 m
+    (tmp_path / "path.json").write_text(json.dumps(path))
+
+    def run(out: str, *extra: str, path_file: str = "path.json") -> tuple[int, str]:
+        argv = ["mission", str(tmp_path / path_file), "--terrain", str(tmp_path / "t.tif"), "--format", "wpl",
+                "--out", str(tmp_path / out), *extra]
+        return noe.main(argv), capsys.readouterr().err
+
+    def radii(out: str) -> set[float]:
+        loader = mavwp.MAVWPLoader()
+        loader.load(str(tmp_path / out))
+        return {loader.wp(i).param2 for i in range(1, loader.count())}
+
+    rc, err = run("low.waypoints", "--vehicle", str(tmp_path / "low.toml"))
+    assert rc == 0 and "vehicle low-wing, legs inside 2-12 m" in err and radii("low.waypoints") == {7.5}
+    rc, err = run("wide.waypoints", "--vehicle", str(tmp_path / "low.toml"), "--max-clearance-m", "30")
+    assert rc == 0 and "legs inside 2-30 m" in err  # an edge given overrides the profile's
+    rc, err = run("paper.waypoints")
+    assert rc == 0 and "vehicle paper, legs inside 5-15 m" in err and radii("paper.waypoints") == {3.0}
+    (tmp_path / "planned.json").write_text(json.dumps({**path, "vehicle": "fixed-wing"}))
+    bad = {"cannot be flown in the band 50-120 m": ("path.json", "fixed-wing"),
+           "planned for vehicle 'fixed-wing', not 'low-wing'": ("planned.json", str(tmp_path / "low.toml")),
+           "unknown vehicle 'glider'": ("path.json", "glider")}
+    for match, (path_file, vehicle) in bad.items():
+        before = sorted(p.name for p in tmp_path.iterdir())
+        rc, err = run("refused.waypoints", "--vehicle", vehicle, path_file=path_file)
+        assert rc == 2 and err.count("\n") == 1 and match in err, (match, err)
+        assert sorted(p.name for p in tmp_path.iterdir()) == before

@@ -156,6 +156,33 @@ def test_missions_over_zenoh_and_http(placed: ElevationMap, transports, tmp_path
         assert text.startswith("{" if fmt != "kml" else "<kml")
 
 
+def test_a_mission_request_names_its_vehicle(placed: ElevationMap, transports, tmp_path: Path) -> None:
+    from pymavlink import mavwp
+
+    from server.messages import MissionRequest
+
+    client, url = transports
+    high = placed.z_max + 60.0  # a level pass 60 m over the highest hill: the fixed-wing's 50-120 m band
+    path = {"waypoints": [[10.0, 60.0, high], [110.0, 60.0, high]]}  # a path.json: it names no vehicle
+    body = {"path": path, "format": "wpl", "vehicle": "fixed-wing"}
+    by_zenoh = client.mission(MissionRequest.from_dict(body))
+    request = urllib.request.Request(f"{url}/mission", data=json.dumps(body).encode())
+    with urllib.request.urlopen(request, timeout=60) as response:
+        assert response.read().decode() == by_zenoh
+    (tmp_path / "m.waypoints").write_text(by_zenoh)
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(tmp_path / "m.waypoints")) == 3 and loader.wp(1).param2 == pytest.approx(66.67)
+    refused = {"cannot be flown in the band 5-15 m": {"vehicle": None},
+               "planned for vehicle 'paper', not 'fixed-wing'": {"path": {**path, "vehicle": "paper"}},
+               "unknown vehicle 'glider'": {"vehicle": "glider"}}
+    for match, change in refused.items():
+        request = urllib.request.Request(f"{url}/mission", data=json.dumps(body | change).encode())
+        with pytest.raises(urllib.error.HTTPError) as info:
+            urllib.request.urlopen(request, timeout=60)
+        error = json.loads(info.value.read())["error"]
+        assert info.value.code == 400 and match in error and "\n" not in error, error
+
+
 @pytest.mark.parametrize(
     ("change", "status", "match"),
     [({"format": "gpx"}, 400, "format"), ({"path": {"waypoints": [[1, 2, 3]]}}, 400, "at least two"),
