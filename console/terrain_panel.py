@@ -6,14 +6,20 @@ draw at about 21 fps in software WebGL, a full 820 m grid at 1 fps). The trainin
 unseen region are translucent copies of the mesh's faces lifted a little above it, toggled from
 the GUI, so the user can see whether a start/goal pair lies where the policies were trained.
 The grid is decompressed no further than the shape the reply declares (:func:`received_terrain`).
+
+viser reports clicks but not pointer moves, so the place a user reads off without clicking is the
+view's centre: each browser gets a crosshair on the terrain where the ray from its camera through
+its look-at point meets the full grid, and its lon/lat and ground height in the Terrain folder,
+following the camera as it moves (:class:`ViewCentres`).
 """
 
 from __future__ import annotations
 
 import base64
 import binascii
+import threading
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import viser
@@ -24,6 +30,9 @@ from terrains.elevation_map import MAX_CELLS
 from terrains.errors import NoeError
 from terrains.geo import UNKNOWN_DATUM, GeoReference
 from terrains.mesh import terrain_mesh
+
+from .picking import lat_lon
+from .raycast import intersect_heightfield
 
 MAX_BROWSER_FACES = 32_000
 """Triangle budget of the terrain mesh sent to the browser."""
@@ -36,6 +45,16 @@ TRAIN_COLOR = (40, 110, 255)
 
 UNSEEN_COLOR = (255, 150, 30)
 """Overlay colour of the unseen (evaluation) region."""
+
+CROSSHAIR_COLOR = (255, 225, 40)
+"""Colour of the crosshair at the view's centre."""
+
+CROSSHAIR_SIZE = 0.03
+"""Half-length of the crosshair's arms as a fraction of the camera's distance to it: the same size on
+screen however near the camera is."""
+
+CROSSHAIR_NODES = 17
+"""Points along each arm, draped on the terrain."""
 
 
 def received_terrain(reply: TerrainReply) -> ElevationMap:
@@ -97,6 +116,89 @@ def add_scale_bar(server: viser.ViserServer, emap: ElevationMap) -> viser.LineSe
     return bar
 
 
+def view_centre(emap: ElevationMap, position: np.ndarray | tuple, look_at: np.ndarray | tuple) -> np.ndarray | None:
+    """The terrain point at the centre of a view, (3,) metres: where the ray from the camera through
+    its look-at point first meets the terrain; ``None`` where the centre is sky or off the map."""
+    origin = np.asarray(position, dtype=np.float64)
+    return intersect_heightfield(emap, origin, np.asarray(look_at, dtype=np.float64) - origin)
+
+
+def centre_markdown(emap: ElevationMap, point: np.ndarray | None) -> str:
+    """The readout of the view's centre: map x, y, lat/lon when geo-referenced, ground height."""
+    if point is None:
+        return "**View centre** (crosshair): off the map"
+    place = "" if emap.geo is None else f" · {lat_lon(emap.geo, point[0], point[1])}"
+    return f"**View centre** (crosshair): ({point[0]:.1f}, {point[1]:.1f}) m{place}, ground {point[2]:.1f} m"
+
+
+def crosshair_segments(emap: ElevationMap, point: np.ndarray, arm_m: float) -> np.ndarray:
+    """(N, 2, 3) segments of a cross of arms ``arm_m`` long along x and y, draped a little above the
+    terrain, and a tick of the same length straight up from ``point``."""
+    t = np.linspace(-arm_m, arm_m, CROSSHAIR_NODES)
+    sx, sy = emap.size_m
+    arms = []
+    for dx, dy in ((1.0, 0.0), (0.0, 1.0)):
+        x, y = np.clip(point[0] + dx * t, 0.0, sx), np.clip(point[1] + dy * t, 0.0, sy)
+        line = np.column_stack([x, y, np.asarray(emap.elevation(x, y)) + 0.1 * arm_m])
+        arms.append(np.stack([line[:-1], line[1:]], axis=1))
+    tick = np.array([[point, point + np.array([0.0, 0.0, arm_m])]])
+    return np.concatenate([*arms, tick]).astype(np.float32)
+
+
+@dataclass
+class ViewCentres:
+    """Each browser's view centre (each has its own camera): a crosshair in its scene and a readout
+    in its Terrain folder, redrawn from its newest camera whenever that moves."""
+
+    emap: ElevationMap
+    """The full-resolution terrain the centre ray is met with."""
+    folder: viser.GuiFolderHandle
+    """The Terrain folder, where each browser's readout goes."""
+    initial: tuple[np.ndarray, np.ndarray]
+    """(position, look_at) of the camera a browser opens with, for its first readout."""
+    readouts: dict[int, viser.GuiMarkdownHandle] = field(default_factory=dict)
+    """Each client's readout, by client id."""
+    points: dict[int, np.ndarray | None] = field(default_factory=dict)
+    """Each client's view centre as last shown (``None``: off the map)."""
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    """Camera updates arrive on a thread pool; one at a time, each from the camera's newest state."""
+
+    def attach(self, client: viser.ClientHandle) -> None:
+        """Give a newly connected browser its readout and crosshair, following its camera."""
+        point = view_centre(self.emap, *self.initial)
+        with self.lock:  # a folder is entered by one thread at a time
+            with self.folder:
+                readout = client.gui.add_markdown(centre_markdown(self.emap, point))
+            self.readouts[client.client_id] = readout
+            self._draw(client, point, float(np.linalg.norm(self.initial[0] - self.initial[1])))
+        client.camera.on_update(self.follow)
+
+    def follow(self, camera: viser.CameraHandle) -> None:
+        client = camera.client
+        with self.lock:
+            readout = self.readouts.get(client.client_id)
+            if readout is None:
+                return
+            position = np.array(camera.position)
+            point = view_centre(self.emap, position, camera.look_at)
+            readout.content = centre_markdown(self.emap, point)
+            self._draw(client, point, 0.0 if point is None else float(np.linalg.norm(position - point)))
+
+    def _draw(self, client: viser.ClientHandle, point: np.ndarray | None, distance_m: float) -> None:
+        self.points[client.client_id] = point
+        if point is None:
+            client.scene.remove_by_name("/view_centre")
+            return
+        segments = crosshair_segments(self.emap, point, CROSSHAIR_SIZE * max(distance_m, self.emap.resolution_m))
+        client.scene.add_line_segments("/view_centre", segments, CROSSHAIR_COLOR, thickness=3.0,
+                                       thickness_units="screen")
+
+    def detach(self, client: viser.ClientHandle) -> None:
+        with self.lock:
+            self.readouts.pop(client.client_id, None)
+            self.points.pop(client.client_id, None)
+
+
 @dataclass
 class TerrainPanel:
     """Handles of the terrain's scene nodes and its GUI toggles."""
@@ -113,6 +215,8 @@ class TerrainPanel:
     """Toggles :attr:`train_overlay`."""
     show_unseen: viser.GuiCheckboxHandle
     """Toggles :attr:`unseen_overlay`."""
+    view_centres: ViewCentres
+    """Each browser's crosshair and readout of the place at its view's centre."""
 
 
 def in_rects(points_xy: np.ndarray, rects: list[list[float]]) -> np.ndarray:
@@ -146,13 +250,17 @@ def add_terrain_panel(
             opacity=0.35, cast_shadow=False, receive_shadow=False, visible=False,
         )
     add_scale_bar(server, emap)
-    with server.gui.add_folder("Terrain"):
+    with server.gui.add_folder("Terrain") as folder:
         server.gui.add_markdown(place_markdown(emap) + "  \nBlue: training quarter. Orange: unseen region (evaluation).")
         show_train = server.gui.add_checkbox("Show training quarter", initial_value=False)
         show_unseen = server.gui.add_checkbox("Show unseen region", initial_value=False)
     show_train.on_update(lambda _: setattr(overlays["train"], "visible", show_train.value))
     show_unseen.on_update(lambda _: setattr(overlays["unseen"], "visible", show_unseen.value))
-    return TerrainPanel(emap, handle, overlays["train"], overlays["unseen"], show_train, show_unseen)
+    initial = (np.array(server.initial_camera.position), np.array(server.initial_camera.look_at))
+    centres = ViewCentres(emap, folder, initial)
+    server.on_client_disconnect(centres.detach)
+    server.on_client_connect(centres.attach)
+    return TerrainPanel(emap, handle, overlays["train"], overlays["unseen"], show_train, show_unseen, centres)
 
 
 def overview_camera(emap: ElevationMap) -> tuple[np.ndarray, np.ndarray]:
