@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,8 +46,9 @@ COARSER = 1.01
 """An output spacing more than this many times the source's makes a coarser grid, warped by area
 average (the default spacing, rounded to a centimetre, stays bilinear)."""
 STRIP_CELLS = 16_000_000
-"""Source cells handled at a time when a window over the cell limit is pooled down, or a warped grid
-is lifted over the source's pixels (64 MB of float32)."""
+"""Source cells read at a time when a window over the cell limit is pooled down (64 MB of float32)."""
+CHUNK_SAMPLES = 1_000_000
+"""Source pixels placed and checked at a time when a map is lifted over them (8 MB per float64 array)."""
 
 
 @dataclass(frozen=True)
@@ -377,44 +378,46 @@ def square_pixels(z: np.ndarray, dx: float, dy: float) -> tuple[np.ndarray, floa
     check_cells(ny2, nx2, "square-pixel resampling")
     u, v = np.meshgrid(np.arange(nx2) * res / dx, np.arange(ny2) * res / dy)
     out = np.asarray(bilinear(z, 1.0, u, v), dtype=np.float32)
-    for rows in _row_chunks(z):
-        i, j = np.meshgrid(rows, np.arange(nx), indexing="ij")
-        cover(out, res, j.ravel() * dx, i.ravel() * dy, z[rows].ravel())
+
+    def samples() -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        for rows in _row_chunks(z):
+            i, j = np.meshgrid(rows, np.arange(nx), indexing="ij")
+            yield j.ravel() * dx, i.ravel() * dy, z[rows].ravel()
+
+    cover(out, res, samples())
     return out, res
 
 
 def _row_chunks(z: np.ndarray) -> Iterator[np.ndarray]:
-    """Row indices of ``z`` in chunks of about :data:`STRIP_CELLS` cells."""
-    step = max(1, STRIP_CELLS // (4 * z.shape[1]))  # the chunk's float64 temporaries stay near 64 MB each
+    """Row indices of ``z`` in chunks of about :data:`CHUNK_SAMPLES` pixels."""
+    step = max(1, CHUNK_SAMPLES // z.shape[1])
     for r in range(0, z.shape[0], step):
         yield np.arange(r, min(r + step, z.shape[0]))
 
 
-def cover(grid: np.ndarray, resolution_m: float, x: np.ndarray, y: np.ndarray, heights: np.ndarray) -> None:
+def cover(grid: np.ndarray, resolution_m: float, samples: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
     """Lift nodes of ``grid`` (node-registered, row 0 south) in place so that its bilinear surface is
-    at or above each sample ``heights`` at map ``(x, y)``: a sample the surface misses by d lifts the
-    four nodes around it to at least their height plus d (their weights sum to one, so the surface
-    there rises by at least d). Nothing is lowered; NaN samples are skipped."""
+    at or above every sample: ``samples`` yields arrays ``(x, y, height)`` in map metres (in chunks,
+    to bound memory). A sample the surface misses by d lifts the four nodes around it to at least
+    their height plus d; their weights sum to one, so the surface there rises by at least d, and
+    other samples only lift it further. Nothing is lowered; NaN samples are skipped."""
     ny, nx = grid.shape
-    u = np.clip(np.asarray(x, dtype=np.float64) / resolution_m, 0.0, nx - 1)
-    v = np.clip(np.asarray(y, dtype=np.float64) / resolution_m, 0.0, ny - 1)
-    j0, i0 = np.minimum(u.astype(np.intp), nx - 2), np.minimum(v.astype(np.intp), ny - 2)
-    fu, fv = u - j0, v - i0
-    corners = ((i0, j0, (1 - fu) * (1 - fv)), (i0, j0 + 1, fu * (1 - fv)), (i0 + 1, j0, (1 - fu) * fv),
-               (i0 + 1, j0 + 1, fu * fv))
-    surface = sum(grid[i, j].astype(np.float64) * w for i, j, w in corners)
-    miss = np.asarray(heights, dtype=np.float64) - surface
-    short = miss > 0
-    if not short.any():
-        return
-    nodes = np.concatenate([i[short] * nx + j[short] for i, j, _ in corners])
-    wanted = np.tile(miss[short], 4) + grid.flat[nodes]
-    nodes, which = np.unique(nodes, return_inverse=True)
-    lifted = grid.flat[nodes].astype(np.float64)
-    np.maximum.at(lifted, which, wanted)
-    up = lifted.astype(np.float32)
-    np.nextafter(up, np.float32(np.inf), out=up, where=up < lifted)  # float32 rounds up, never down
-    grid.flat[nodes] = up
+    lifted = grid.astype(np.float64).reshape(-1)
+    for x, y, heights in samples:
+        u = np.clip(np.asarray(x, dtype=np.float64) / resolution_m, 0.0, nx - 1)
+        v = np.clip(np.asarray(y, dtype=np.float64) / resolution_m, 0.0, ny - 1)
+        j0, i0 = np.minimum(u.astype(np.intp), nx - 2), np.minimum(v.astype(np.intp), ny - 2)
+        fu, fv = u - j0, v - i0
+        k = i0 * nx + j0  # the south-west node of each sample's cell
+        corners = ((k, (1 - fu) * (1 - fv)), (k + 1, fu * (1 - fv)), (k + nx, (1 - fu) * fv), (k + nx + 1, fu * fv))
+        surface = sum(grid.flat[n].astype(np.float64) * w for n, w in corners)
+        miss = np.asarray(heights, dtype=np.float64) - surface
+        short = miss > 0
+        for n, _ in corners:
+            np.maximum.at(lifted, n[short], grid.flat[n[short]] + miss[short])
+    up = lifted.astype(np.float32).reshape(grid.shape)
+    np.nextafter(up, np.float32(np.inf), out=up, where=up < lifted.reshape(grid.shape))  # round up, never down
+    grid[...] = up
 
 
 def _cover_warped(grid: np.ndarray, resolution_m: float, z: np.ndarray, t: Any, src_crs: str, dst_crs: str,
@@ -424,8 +427,11 @@ def _cover_warped(grid: np.ndarray, resolution_m: float, z: np.ndarray, t: Any, 
     from pyproj import CRS, Transformer
 
     to_dst = Transformer.from_crs(CRS.from_user_input(src_crs), CRS.from_user_input(dst_crs), always_xy=True)
-    for rows in _row_chunks(z):
-        r, c = np.meshgrid(rows + 0.5, np.arange(z.shape[1]) + 0.5, indexing="ij")
-        wx, wy = to_dst.transform(*(t @ (c.ravel(), r.ravel())))
-        cover(grid, resolution_m, (np.asarray(wx) - origin[0]) * k, (np.asarray(wy) - origin[1]) * k,
-              z[rows].ravel())
+
+    def samples() -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        for rows in _row_chunks(z):
+            r, c = np.meshgrid(rows + 0.5, np.arange(z.shape[1]) + 0.5, indexing="ij")
+            wx, wy = to_dst.transform(*(t @ (c.ravel(), r.ravel())))
+            yield (np.asarray(wx) - origin[0]) * k, (np.asarray(wy) - origin[1]) * k, z[rows].ravel()
+
+    cover(grid, resolution_m, samples())

@@ -55,12 +55,12 @@ def test_cover_lifts_the_surface_over_each_sample_and_lowers_nothing() -> None:
     x, y = rng.uniform(0.0, 28.0, 300), rng.uniform(0.0, 22.0, 300)
     heights = rng.uniform(0.0, 14.0, 300)
     heights[:5] = np.nan  # no height: skipped
-    cover(grid, 2.0, x, y, heights)
+    cover(grid, 2.0, [(x[:100], y[:100], heights[:100]), (x[100:], y[100:], heights[100:])])
     surface = np.asarray(ElevationMap(grid, 2.0).elevation(x, y))
     assert (surface[5:] >= heights[5:]).all()  # float32 rounded up: not even a rounding below
     assert (grid >= before).all() and (grid > before).any()
     untouched = before.copy()
-    cover(untouched, 2.0, x, y, np.zeros(300))  # every sample already under the surface
+    cover(untouched, 2.0, [(x, y, np.zeros(300))])  # every sample already under the surface
     np.testing.assert_array_equal(untouched, before)
 
 
@@ -75,7 +75,10 @@ def test_a_grid_as_fine_as_the_source_is_nowhere_below_it(degrees) -> None:
 
 
 @pytest.mark.parametrize("resolution_m", [25.0, 150.0, 400.0])
-def test_finer_and_coarser_grids_are_nowhere_below_it_either(degrees, resolution_m: float) -> None:
+def test_finer_and_coarser_grids_are_nowhere_below_it_either(degrees, resolution_m: float, monkeypatch) -> None:
+    import terrains.dem
+
+    monkeypatch.setattr(terrains.dem, "CHUNK_SAMPLES", 700)  # the 4800 pixels placed in 7 chunks
     path, z, t = degrees
     emap = import_dem(path, resolution_m=resolution_m)
     assert emap.resolution_m == resolution_m and (surface_at_pixels(emap, t, z.shape) >= z).all()
