@@ -170,10 +170,11 @@ class ViewCentres:
             with self.folder:
                 readout = client.gui.add_markdown(centre_markdown(self.emap, point))
             self.readouts[client.client_id] = readout
-            self._draw(client, point, float(np.linalg.norm(self.initial[0] - self.initial[1])))
+            self._draw(client, point, self.initial[0])
         client.camera.on_update(self.follow)
 
     def follow(self, camera: viser.CameraHandle) -> None:
+        """Redraw the readout and crosshair of the camera's browser from its newest state."""
         client = camera.client
         with self.lock:
             readout = self.readouts.get(client.client_id)
@@ -182,18 +183,20 @@ class ViewCentres:
             position = np.array(camera.position)
             point = view_centre(self.emap, position, camera.look_at)
             readout.content = centre_markdown(self.emap, point)
-            self._draw(client, point, 0.0 if point is None else float(np.linalg.norm(position - point)))
+            self._draw(client, point, position)
 
-    def _draw(self, client: viser.ClientHandle, point: np.ndarray | None, distance_m: float) -> None:
+    def _draw(self, client: viser.ClientHandle, point: np.ndarray | None, camera_position: np.ndarray) -> None:
         self.points[client.client_id] = point
         if point is None:
             client.scene.remove_by_name("/view_centre")
             return
-        segments = crosshair_segments(self.emap, point, CROSSHAIR_SIZE * max(distance_m, self.emap.resolution_m))
+        arm_m = CROSSHAIR_SIZE * max(float(np.linalg.norm(camera_position - point)), self.emap.resolution_m)
+        segments = crosshair_segments(self.emap, point, arm_m)
         client.scene.add_line_segments("/view_centre", segments, CROSSHAIR_COLOR, thickness=3.0,
                                        thickness_units="screen")
 
     def detach(self, client: viser.ClientHandle) -> None:
+        """Forget a browser that left."""
         with self.lock:
             self.readouts.pop(client.client_id, None)
             self.points.pop(client.client_id, None)
