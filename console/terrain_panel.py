@@ -46,8 +46,8 @@ TRAIN_COLOR = (40, 110, 255)
 UNSEEN_COLOR = (255, 150, 30)
 """Overlay colour of the unseen (evaluation) region."""
 
-CROSSHAIR_COLOR = (255, 225, 40)
-"""Colour of the crosshair at the view's centre."""
+CROSSHAIR_COLOR = (0, 235, 255)
+"""Colour of the crosshair at the view's centre: cyan, which no path, overlay or marker uses."""
 
 CROSSHAIR_SIZE = 0.03
 """Half-length of the crosshair's arms as a fraction of the camera's distance to it: the same size on
@@ -192,7 +192,7 @@ class ViewCentres:
             return
         arm_m = CROSSHAIR_SIZE * max(float(np.linalg.norm(camera_position - point)), self.emap.resolution_m)
         segments = crosshair_segments(self.emap, point, arm_m)
-        client.scene.add_line_segments("/view_centre", segments, CROSSHAIR_COLOR, thickness=3.0,
+        client.scene.add_line_segments("/view_centre", segments, CROSSHAIR_COLOR, thickness=4.0,
                                        thickness_units="screen")
 
     def detach(self, client: viser.ClientHandle) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,6 @@ from pyproj import Transformer
 from waiting import wait_for
 
 from console.terrain_panel import (
-    CROSSHAIR_COLOR,
     CROSSHAIR_NODES,
     add_terrain_panel,
     centre_markdown,
@@ -84,12 +82,12 @@ def shows(page, lon: float, lat: float) -> bool:
     return readout is not None and abs(readout[2] - lat) < 2e-6 and abs(readout[3] - lon) < 2e-6
 
 
-def settled(client: viser.ClientHandle) -> bool:
-    """The browser's camera has stopped moving (the controls ease out after a drag)."""
-    before = client.camera.look_at.copy(), client.camera.position.copy()
-    time.sleep(0.8)
-    return np.allclose(client.camera.look_at, before[0], atol=1e-3) and np.allclose(client.camera.position, before[1],
-                                                                                     atol=1e-3)
+def shows_the_camera_centre(page, emap: ElevationMap, client: viser.ClientHandle) -> bool:
+    """The page reads out the place the browser's camera now points at (found here independently)."""
+    hit = first_ground(emap, np.array(client.camera.position), np.array(client.camera.look_at))
+    readout = page_readout(page)
+    return shows(page, *lonlat_of(hit[0], hit[1])) and readout is not None and \
+        np.hypot(readout[0] - hit[0], readout[1] - hit[1]) < 0.15
 
 
 @pytest.mark.browser
@@ -102,7 +100,7 @@ def test_the_readout_follows_the_camera_in_the_browser(browser, free_port) -> No
         position, look_at = overview_camera(emap)
         server.initial_camera.position, server.initial_camera.look_at = tuple(position), tuple(look_at)
         panel = add_terrain_panel(server, emap, [], [])
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page = browser.new_page(viewport={"width": 960, "height": 600})  # software WebGL: fewer pixels, faster frames
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         page.wait_for_selector("canvas", timeout=60_000)
         wait_for(lambda: len(panel.view_centres.readouts) == 1, 30.0, "the browser's readout")
@@ -122,16 +120,13 @@ def test_the_readout_follows_the_camera_in_the_browser(browser, free_port) -> No
         cx, cy = box["x"] + 0.4 * box["width"], box["y"] + 0.5 * box["height"]
         page.mouse.move(cx, cy)
         page.mouse.down(button="right")
-        page.mouse.move(cx - 180, cy + 60, steps=12)
+        page.mouse.move(cx - 140, cy + 50)  # one step: each mouse event waits for a software frame
         page.mouse.up(button="right")
         wait_for(lambda: not np.allclose(client.camera.look_at, (60.0, 140.0, ground), atol=2.0), 20.0, "the pan")
-        wait_for(lambda: settled(client), 20.0, "the camera to settle")
-        hit = first_ground(emap, np.array(client.camera.position), np.array(client.camera.look_at))
-        assert np.hypot(hit[0] - 60.0, hit[1] - 140.0) > 10.0
-        lon, lat = lonlat_of(hit[0], hit[1])
-        wait_for(lambda: shows(page, lon, lat), 30.0, "the readout at the place the drag moved to")
+        # the controls ease out over several frames: wait until the page shows where the camera ends up
+        wait_for(lambda: shows_the_camera_centre(page, emap, client), 60.0, "the readout at the place the drag moved to")
         x, y, _, _ = page_readout(page)
-        assert np.hypot(x - hit[0], y - hit[1]) < 0.15
+        assert np.hypot(x - 60.0, y - 140.0) > 10.0
 
         # the crosshair is drawn at the centre of the canvas
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
@@ -139,7 +134,7 @@ def test_the_readout_follows_the_camera_in_the_browser(browser, free_port) -> No
                            .convert("RGB")).astype(int)
         mx, my = int(box["x"] + box["width"] / 2), int(box["y"] + box["height"] / 2)
         around = image[my - 60 : my + 60, mx - 60 : mx + 60]
-        assert (np.abs(around - np.array(CROSSHAIR_COLOR)).max(axis=2) < 60).sum() > 20
+        assert ((around[..., 2] - around[..., 0]) > 60).sum() > 20  # its cyan, where terrain has red over blue
     finally:
         if page is not None:
             page.close()
