@@ -41,7 +41,7 @@ from .codec import PayloadTooLarge as PayloadTooLarge
 from .codec import Request, json_schema
 from .codec import check_bounds as check_bounds
 
-API_VERSION = "3.4"
+API_VERSION = "3.5"
 """Version of this wire interface, carried by health and every reply. The minor number grows when
 a message gains an optional field (old clients and servers keep working with new ones); the major
 number when something a client relies on changes: a field removed, renamed or retyped, a default or
