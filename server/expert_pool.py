@@ -8,11 +8,15 @@ priority, each with a pipe of its own, so that the pool knows which process runs
 - a request waits in line for an idle worker (first come, first served) and for its answer at
   most its budget plus :data:`EXPERT_GRACE_S`, all told; past that deadline it gets a 504, and a
   worker still running its job is killed (the job cannot be stopped any other way) and replaced;
+- long jobs (budgets over :data:`LONG_JOB_S`) hold at most ``workers`` processes; a shorter
+  request that finds them all held gets one more worker (the spare, at once), retired when the
+  long jobs no longer hold them all;
 - a worker that dies under a job (the OOM killer, a crash in OMPL) costs that request nothing:
   the job is retried once, on the next idle worker, with what is left of its budget;
-- a keeper thread replaces every worker that ends while idle or fails to start, within
-  :data:`WATCH_S` of its end (and the new worker's start-up), so the pool is whole again without
-  a request having to find the hole;
+- a worker taken out of service (dead, hung, or found dead while idle by the keeper within
+  :data:`~terrains.processes.WATCH_S`) is replaced by a spare started and ready beforehand, so the
+  pool is whole again at once, and the keeper (:class:`terrains.processes.Keeper`) starts the next
+  spare in the background;
 - a worker exits when its pipe closes, so a server killed with SIGKILL leaves none behind once
   they finish the job in hand.
 """
@@ -25,7 +29,6 @@ import signal
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -35,7 +38,7 @@ from models.config import ExpertConfig
 from models.path import PlannedPath, Waypoint
 from terrains import ElevationMap, Observer
 from terrains.errors import NoeError
-from terrains.processes import exit_reason, has_ended
+from terrains.processes import READY, Keeper, Worker, end, exit_reason, has_ended, spawn
 
 from .errors import SHUTTING_DOWN, RequestError
 
@@ -46,17 +49,13 @@ EXPERT_GRACE_S = 12.0
 path): less than the 15 s a ``NoeClient`` waits beyond it, so that a 504 reaches a client still waiting."""
 RETRY_RESERVE_S = 5.0
 """Of a request's deadline, what a retry keeps for its own overhead: it plans for at most the time left less this."""
+LONG_JOB_S = 60.0
+"""An expert request with a budget over this is long. Long jobs hold at most ``workers`` processes,
+and while they hold them all a shorter request gets one process more (the spare, at once), retired
+when they no longer do: a 600 s job holds up nobody's 2 s plan."""
 EXPERT_NICENESS = 10
 """Expert workers run at a lower CPU priority: on 2 cores a policy plan (interactive, ~30 ms) would
 otherwise share a core with an expert that is using its whole budget anyway."""
-START_TIMEOUT_S = 180.0
-"""How long a worker may take to start (import OMPL, build its planner; seconds on a loaded machine)."""
-WATCH_S = 0.25
-"""How often the keeper looks for workers that ended while idle."""
-RESTART_BACKOFF_S = (1.0, 5.0, 30.0)
-"""Waits after a worker that failed to start, before the next try (the last one repeats)."""
-STOP_TIMEOUT_S = 5.0
-"""How long stopping a worker waits for its process to be reaped."""
 
 
 def expert_unavailable() -> str | None:
@@ -68,47 +67,47 @@ def expert_unavailable() -> str | None:
     return None
 
 
-@dataclass(eq=False)
-class _Worker:
-    """The pool's handle on one expert process."""
-
-    process: Any
-    """The ``multiprocessing`` process."""
-    conn: Connection
-    """The pool's end of its pipe."""
-    started: float
-    """``time.monotonic()`` when it was spawned."""
-
-
 class ExpertPool:
-    """``workers`` expert processes over one terrain; :meth:`plan` from any thread."""
+    """``workers`` expert processes over one terrain, and ``spares`` ready to replace one; :meth:`plan` from any thread."""
 
-    def __init__(self, emap: ElevationMap, config: ExpertConfig, workers: int = 1) -> None:
+    def __init__(self, emap: ElevationMap, config: ExpertConfig, workers: int = 1, spares: int = 1) -> None:
         if workers < 1:
             raise NoeError(f"the expert pool needs at least one worker, got {workers}")
+        if spares < 0:
+            raise NoeError(f"the expert pool's spares must be 0 or more, got {spares}")
         self.emap = emap
         self.config = config
         """The expert's settings for a request that names none."""
         self.workers = workers
         """Expert processes the pool keeps running."""
+        self.spares = spares
+        """Processes kept started and ready beside them, to replace one at once."""
         self.restarts = 0
-        """Workers replaced after they died, hung past a deadline or failed to start."""
+        """Workers replaced after they died or hung past a deadline."""
         self._ctx = multiprocessing.get_context("spawn")
         self._elevations = np.ascontiguousarray(emap.elevations)
         self._cond = threading.Condition()
-        self._starting: list[_Worker] = []
-        self._idle: deque[_Worker] = deque()
-        self._busy: set[_Worker] = set()
+        self._idle: deque[Worker] = deque()
+        self._busy: set[Worker] = set()
+        self._long: set[Worker] = set()
+        """The busy workers running a long job (a budget over :data:`LONG_JOB_S`)."""
+        self._extra = 0
+        """Workers in service beyond ``workers``, for short jobs while long ones hold the rest."""
         self._closed = False
-        self._failures = 0
-        self._keeper = threading.Thread(target=self._keep, name="noe-expert-keeper", daemon=True)
-        self._keeper.start()
+        self._keeper = Keeper("expert worker", self._spawn, spares=spares, deliver=self._deliver,
+                              idle=self._idle_now, ended=lambda worker: self._stop(worker, "ended while idle"))
+        self._keeper.order(workers)
 
     @property
     def pids(self) -> list[int]:
-        """Process ids of the workers that can take a job now (idle or busy, not still starting)."""
+        """Process ids of the workers that can take a job now (idle or busy, not the spares)."""
         with self._cond:
             return sorted(w.process.pid for w in (*self._idle, *self._busy))
+
+    @property
+    def spare_pids(self) -> list[int]:
+        """Process ids of the ready spares."""
+        return self._keeper.spare_pids
 
     @property
     def busy(self) -> int:
@@ -144,26 +143,43 @@ class ExpertPool:
         raise RequestError("the expert worker died under this request and under its retry; both have been replaced",
                            500)
 
-    def _checkout(self, deadline: float, timeout_s: float) -> _Worker:
-        """The first idle worker that is alive, waiting in line until ``deadline``."""
+    def _checkout(self, deadline: float, timeout_s: float) -> Worker:
+        """The first idle worker that is alive and may take a job of ``timeout_s``, waiting in line
+        until ``deadline``; a short job behind long ones orders one more worker instead."""
+        long = timeout_s > LONG_JOB_S
         while True:
-            with self._cond:
-                while not self._idle:
-                    if self._closed:
-                        raise RequestError(SHUTTING_DOWN, 503)
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise _timed_out(timeout_s)
-                    self._cond.wait(left)
+            worker = self._take(long, deadline, timeout_s)
+            if worker is None:
+                self._keeper.order()  # the spare, at once: the short job takes it below
+            elif not has_ended(worker.process):
+                return worker
+            else:
+                self._stop(worker, "ended while idle")  # before the keeper saw it
+
+    def _take(self, long: bool, deadline: float, timeout_s: float) -> Worker | None:
+        """An idle worker once one may take the job; ``None`` where a short job should have one more."""
+        with self._cond:
+            while not (self._idle and (not long or len(self._long) < self.workers)):
                 if self._closed:
                     raise RequestError(SHUTTING_DOWN, 503)
-                worker = self._idle.popleft()
-                self._busy.add(worker)
-            if not has_ended(worker.process):
-                return worker
-            self._stop(worker, "ended while idle")  # before the keeper saw it
+                if not long and not self._extra and len(self._long) >= self.workers:
+                    self._extra += 1
+                    return None
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise _timed_out(timeout_s)
+                self._cond.wait(left)
+            if self._closed:
+                raise RequestError(SHUTTING_DOWN, 503)
+            if deadline <= time.monotonic():  # a worker came too late: the job would only end it
+                raise _timed_out(timeout_s)
+            worker = self._idle.popleft()
+            self._busy.add(worker)
+            if long:
+                self._long.add(worker)
+            return worker
 
-    def _run(self, worker: _Worker, job: tuple, deadline: float) -> Any:
+    def _run(self, worker: Worker, job: tuple, deadline: float) -> Any:
         """The worker's reply to ``job``; :data:`_LOST` if it died first, :data:`_HUNG` at the deadline."""
         try:
             worker.conn.send(job)
@@ -179,117 +195,72 @@ class ExpertPool:
                 pass
         return _LOST
 
-    def _checkin(self, worker: _Worker) -> None:
+    def _checkin(self, worker: Worker) -> None:
+        """Back to the idle ones, or retired if it is one more than the long jobs now need."""
         with self._cond:
             self._busy.discard(worker)
+            self._long.discard(worker)
             if self._closed:
                 return
-            self._idle.append(worker)
-            self._cond.notify()
+            surplus = self._extra > 0 and len(self._long) < self.workers
+            if surplus:
+                self._extra -= 1
+            else:
+                self._idle.append(worker)
+            self._cond.notify_all()  # a long job may take an idle worker now, whichever went
+        if surplus:
+            end(worker)
 
     # -- processes --------------------------------------------------------------------------
 
-    def _keep(self) -> None:
-        """Keep ``workers`` processes: start the missing ones, take in those that are ready, and
-        replace those that end while idle or starting (a busy one is its request's to handle)."""
-        next_start = 0.0
-        while True:
-            with self._cond:
-                if self._closed:
-                    return
-                missing = self.workers - len(self._starting) - len(self._idle) - len(self._busy)
-                starting, idle = list(self._starting), list(self._idle)
-            if missing > 0 and time.monotonic() >= next_start:
-                starting += [self._spawn() for _ in range(missing)]
-            try:
-                ready = wait([w.conn for w in starting] + [w.process.sentinel for w in starting + idle],
-                             timeout=WATCH_S)
-            except (OSError, ValueError):  # a pipe closed under the wait: close() stopped its worker
-                continue
-            for worker in starting + idle:
-                if worker.conn in ready or worker.process.sentinel in ready or self._overdue(worker):
-                    if not self._take_in(worker):
-                        self._failures += 1
-                        next_start = time.monotonic() + RESTART_BACKOFF_S[min(self._failures,
-                                                                              len(RESTART_BACKOFF_S)) - 1]
+    def _spawn(self) -> Worker:
+        return spawn(self._ctx, "noe-expert", _serve, (self._elevations, self.emap.resolution_m, self.config))
 
-    def _spawn(self) -> _Worker:
-        parent, child = self._ctx.Pipe(duplex=True)
-        process = self._ctx.Process(target=_serve, name="noe-expert", daemon=True,
-                                    args=(child, self._elevations, self.emap.resolution_m, self.config))
-        process.start()
-        child.close()
-        worker = _Worker(process, parent, time.monotonic())
+    def _deliver(self, worker: Worker) -> bool:
         with self._cond:
-            self._starting.append(worker)
-        return worker
-
-    def _overdue(self, worker: _Worker) -> bool:
-        with self._cond:
-            return worker in self._starting and time.monotonic() - worker.started > START_TIMEOUT_S
-
-    def _take_in(self, worker: _Worker) -> bool:
-        """Act on a worker the keeper watches: one that says it is ready goes idle, one that ended
-        (or sent something else) is stopped. False for a worker that failed to start."""
-        with self._cond:
-            starting = worker in self._starting
-            if not starting and worker not in self._idle:
-                return True  # taken by a request meanwhile: its business now
-        if starting:
-            message: Any = None
-            if worker.conn.poll():
-                try:
-                    message = worker.conn.recv()
-                except (OSError, EOFError):
-                    pass
-            if message == ("ready",):
-                with self._cond:
-                    self._starting.remove(worker)
-                    if not self._closed:
-                        self._idle.append(worker)
-                        self._cond.notify()
-                self._failures = 0
-                return True
-            failed = isinstance(message, tuple) and message[0] == "failed"
-            self._stop(worker, f"could not start: {message[1]}" if failed else "could not start", level=logging.ERROR)
-            return False
-        if not has_ended(worker.process):
-            return True  # an idle worker's pipe is readable only when it ends
-        self._stop(worker, "ended while idle")
+            if self._closed:
+                return False
+            self._idle.append(worker)
+            self._cond.notify_all()
         return True
 
-    def _stop(self, worker: _Worker, what: str, level: int = logging.WARNING) -> None:
-        """End ``worker``'s process and forget it (the keeper starts its successor). Once per
-        worker: a second close of its pipe would close whatever file has taken the descriptor since."""
+    def _idle_now(self) -> list[Worker]:
         with self._cond:
-            known = worker in self._busy or worker in self._idle or worker in self._starting
+            return list(self._idle)
+
+    def _stop(self, worker: Worker, what: str) -> None:
+        """Take ``worker`` out of service, order its successor (a spare at once), then end its
+        process. Once per worker: the request it failed and the keeper may both see it end."""
+        with self._cond:
+            known = worker in self._busy or worker in self._idle
             self._busy.discard(worker)
+            self._long.discard(worker)
             if worker in self._idle:
                 self._idle.remove(worker)
-            if worker in self._starting:
-                self._starting.remove(worker)
             closed = self._closed
             if known and not closed:
                 self.restarts += 1
+            replace = known and not closed and not self._extra
+            if known and not closed and self._extra:
+                self._extra -= 1  # one more than needed was in service: it goes without a successor
         if not known:
             return
-        if worker.process.is_alive():
-            worker.process.kill()
-        worker.process.join(STOP_TIMEOUT_S)
-        worker.conn.close()
+        if replace:
+            self._keeper.order()
+        end(worker)
         if not closed:
-            log.log(level, "expert worker %s %s (%s); starting another", worker.process.pid, what,
-                    exit_reason(worker.process))
+            log.warning("expert worker %s %s (%s); its successor takes over", worker.process.pid, what,
+                        exit_reason(worker.process))
 
     def close(self) -> None:
-        """End the workers at once, running jobs included (their requests get a 503)."""
+        """End the workers at once, running jobs included (their requests get a 503), and the spares."""
         with self._cond:
             self._closed = True
-            workers = [*self._starting, *self._idle, *self._busy]
+            workers = [*self._idle, *self._busy]
             self._cond.notify_all()
+        self._keeper.close()
         for worker in workers:
             self._stop(worker, "stopped")
-        self._keeper.join(STOP_TIMEOUT_S)
 
 
 _LOST = ("lost",)
@@ -331,7 +302,10 @@ def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, config
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
     os.nice(EXPERT_NICENESS)  # only now: a replacement starting at low priority would wait out the load
-    conn.send(("ready",))
+    try:
+        conn.send(READY)
+    except OSError:
+        return  # its parent died while it started
     while True:
         try:
             job = conn.recv()

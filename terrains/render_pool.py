@@ -25,10 +25,11 @@ Failure and shutdown:
 
 - A renderer process that dies while rendering (a segfault in the driver, the OOM killer) fails
   that job with a :class:`RenderLost` that says so (the caller may send the job again: another
-  renderer can answer it), and is replaced in the background; the other renderers keep serving.
-  One that dies while idle is replaced without failing anybody, within :data:`WATCH_S` of its end
-  (a watcher thread follows the idle ones), so the pool is whole again without a job finding it.
-- :meth:`RenderPool.close` stops every process (terminating one that does not stop at once) and
+  renderer can answer it); the other renderers keep serving. One that dies while idle fails
+  nobody: the pool's keeper (:class:`terrains.processes.Keeper`) sees it within
+  :data:`~terrains.processes.WATCH_S`. Either way a spare renderer, started and ready beforehand,
+  takes its place at once, and the keeper starts the next spare in the background.
+- :meth:`RenderPool.close` stops every process (killing one that does not stop at once) and
   fails the jobs still waiting; processes are daemonic and also exit when their pipe closes, so a
   parent that dies leaves no renderer behind.
 
@@ -39,7 +40,6 @@ compares the pool against.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import multiprocessing
 import os
@@ -47,30 +47,21 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from .camera import CameraConfig
 from .elevation_map import ElevationMap
 from .errors import NoeError
-from .processes import exit_reason, has_ended
+from .processes import READY, STOP_TIMEOUT_S, Keeper, Worker, await_start, end, exit_reason, has_ended, spawn
 from .rendering import LOD_PIXELS, CameraImages, TerrainRenderer
 
 log = logging.getLogger(__name__)
 
-START_TIMEOUT_S = 180.0
-"""How long a renderer process may take to build its scene (seconds on a loaded 2-core machine)."""
-STOP_TIMEOUT_S = 5.0
-"""How long :meth:`RenderPool.close` waits for a process to stop before terminating it."""
 RENDER_TIMEOUT_S = 60.0
 """A renderer that has not answered one pose in this long is taken for hung: killed and replaced."""
-RESTART_BACKOFF_S = (1.0, 5.0, 30.0)
-"""Waits between attempts to replace a dead renderer process (the last one repeats)."""
-WATCH_S = 0.25
-"""How often the watcher looks for renderer processes that ended while idle."""
 
 
 class RenderError(NoeError):
@@ -115,26 +106,21 @@ def make_renderer(emap: ElevationMap, camera: CameraConfig, *, lod_pixels: float
     return RenderPool(emap, camera, lod_pixels=lod_pixels, workers=workers, render_threads=render_threads)
 
 
-@dataclass(eq=False)
-class _Worker:
-    """The parent's handle on one renderer process (hashed by identity)."""
-
-    process: Any
-    """The ``multiprocessing`` process."""
-    conn: Connection
-    """The parent's end of its pipe."""
-
-
 class RenderPool:
-    """``workers`` renderer processes over one terrain and camera; :meth:`render` from any thread."""
+    """``workers`` renderer processes over one terrain and camera, and ``spares`` ready to replace
+    one; :meth:`render` from any thread."""
 
     def __init__(self, emap: ElevationMap, camera: CameraConfig, *, lod_pixels: float = LOD_PIXELS,
-                 workers: int | None = None, render_threads: int | None = 0) -> None:
+                 workers: int | None = None, render_threads: int | None = 0, spares: int = 1) -> None:
         """``render_threads``: llvmpipe's threads per renderer process (0: it draws in the
-        renderer's own thread; ``None``: llvmpipe's default, one per core, or ``LP_NUM_THREADS``)."""
+        renderer's own thread; ``None``: llvmpipe's default, one per core, or ``LP_NUM_THREADS``).
+        ``spares``: processes kept started and ready beside them (memory, no CPU), so that one that
+        dies is replaced at once."""
         count = default_workers() if workers is None else int(workers)
         if count < 1:
             raise NoeError(f"a render pool needs at least one worker, got {count}")
+        if not (isinstance(spares, int) and spares >= 0):
+            raise NoeError(f"a render pool's spares must be 0 or more, got {spares!r}")
         if render_threads is not None and not (isinstance(render_threads, int) and render_threads >= 0):
             raise NoeError(f"render_threads must be None or a non-negative integer, got {render_threads!r}")
         self.render_threads = render_threads
@@ -146,33 +132,33 @@ class RenderPool:
         self.lod_pixels = float(lod_pixels)
         self.workers = count
         """Renderer processes the pool keeps running."""
+        self.spares = spares
+        """Processes kept started and ready beside them, to replace one at once."""
         self.restarts = 0
         """Renderer processes replaced after dying."""
         self._ctx = multiprocessing.get_context("spawn")
         self._elevations = np.ascontiguousarray(emap.elevations, dtype=np.float32)
-        self._idle: queue.Queue[_Worker] = queue.Queue()
-        self._all: list[_Worker] = []
-        self._busy: set[_Worker] = set()
+        self._idle: queue.Queue[Worker] = queue.Queue()
+        self._all: list[Worker] = []
+        """The workers in service, idle or lent to a job."""
+        self._busy: set[Worker] = set()
         """The workers lent to a job."""
-        self._starting: set[_Worker] = set()
-        """The workers not ready yet (their starter handles their end)."""
         self._lock = threading.Lock()
         self._closed = threading.Event()
-        pending = [self._spawn() for _ in range(count)]
-        try:
-            for worker in pending:
-                self._await_ready(worker)
-                self._idle.put(worker)
-        except BaseException:
-            self.close()
-            raise
-        threading.Thread(target=self._watch, name="noe-render-watch", daemon=True).start()
+        self._start_workers(count)
+        self._keeper = Keeper("renderer process", self._spawn, spares=spares, deliver=self._deliver,
+                              idle=self._idle_now, ended=self._replace)
 
     @property
     def pids(self) -> list[int]:
-        """Process ids of the renderer processes that can render now (idle or busy, not still starting)."""
+        """Process ids of the renderer processes that can render now (idle or busy, not the spares)."""
         with self._lock:
-            return [w.process.pid for w in self._all if w not in self._starting and not has_ended(w.process)]
+            return [w.process.pid for w in self._all if not has_ended(w.process)]
+
+    @property
+    def spare_pids(self) -> list[int]:
+        """Process ids of the ready spares."""
+        return self._keeper.spare_pids
 
     @property
     def busy(self) -> int:
@@ -210,7 +196,7 @@ class RenderPool:
             raise NoeError(payload[0])
         raise RuntimeError(f"renderer process {worker.process.pid}: {payload[0]}")  # a bug: not the caller's
 
-    def _checkout(self, timeout_s: float | None) -> _Worker:
+    def _checkout(self, timeout_s: float | None) -> Worker:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             if self._closed.is_set():
@@ -230,7 +216,7 @@ class RenderPool:
             if known:
                 self._replace(worker)  # died while idle: nobody's job was lost
 
-    def _receive(self, worker: _Worker) -> tuple:
+    def _receive(self, worker: Worker) -> tuple:
         """The worker's reply, :data:`_LOST` if its process ended first, :data:`_HUNG` if it took too long."""
         ready = wait([worker.conn, worker.process.sentinel], timeout=RENDER_TIMEOUT_S)
         if not ready:
@@ -244,125 +230,69 @@ class RenderPool:
 
     # -- processes --------------------------------------------------------------------------
 
-    def _watch(self) -> None:
-        """Replace the idle workers that end, as soon as they do."""
-        while not self._closed.is_set():
-            with self._lock:
-                idle = [w for w in self._all if w not in self._busy and w not in self._starting]
-            ended = set(wait([w.process.sentinel for w in idle], timeout=WATCH_S)) if idle else set()
-            if not idle:
-                self._closed.wait(WATCH_S)
-            for worker in idle:
-                if worker.process.sentinel in ended:
-                    with self._lock:
-                        idle_still = worker not in self._busy
-                    if idle_still:
-                        self._replace(worker)
+    def _spawn(self) -> Worker:
+        return spawn(self._ctx, "noe-render", _serve, (self._elevations, self.emap.resolution_m, self.camera,
+                                                       self.lod_pixels, self.render_threads))
 
-    def _spawn(self) -> _Worker:
-        parent, child = self._ctx.Pipe(duplex=True)
-        process = self._ctx.Process(target=_serve, name="noe-render", daemon=True,
-                                    args=(child, self._elevations, self.emap.resolution_m, self.camera,
-                                          self.lod_pixels, self.render_threads))
-        process.start()
-        child.close()
-        worker = _Worker(process, parent)
+    def _start_workers(self, count: int) -> None:
+        """Start ``count`` renderers at once and wait for them all; the first failure ends them all."""
+        workers = [self._spawn() for _ in range(count)]
+        for worker in workers:
+            failure = await_start(worker)
+            if failure is not None:
+                for each in workers:
+                    end(each)
+                raise RenderError(f"a renderer process {failure}")
+        for worker in workers:
+            self._deliver(worker)
+
+    def _deliver(self, worker: Worker) -> bool:
         with self._lock:
-            self._all.append(worker)
-            self._starting.add(worker)
-        return worker
-
-    def _await_ready(self, worker: _Worker) -> None:
-        try:
-            self._handshake(worker)
-        finally:
-            with self._lock:
-                self._starting.discard(worker)
-
-    def _handshake(self, worker: _Worker) -> None:
-        ready = wait([worker.conn, worker.process.sentinel], timeout=START_TIMEOUT_S)
-        message: Any = None
-        if worker.conn in ready:
-            try:
-                message = worker.conn.recv()
-            except (OSError, EOFError):
-                message = None
-        if message == "ready":
-            return
-        self._stop(worker, polite=False)
-        if isinstance(message, tuple) and message[0] == "failed":
-            raise RenderError(f"a renderer process could not start: {message[1]}")
-        why = "timed out" if not ready else exit_reason(worker.process)
-        raise RenderError(f"a renderer process could not start ({why})")
-
-    def _replace(self, dead: _Worker) -> None:
-        """Stop ``dead`` and start its successor in the background (it joins the idle ones when ready);
-        nothing if another thread has replaced it already."""
-        if not self._stop(dead, polite=False) or self._closed.is_set():
-            return
-        with self._lock:
-            self.restarts += 1
-        log.warning("renderer process %s ended (%s); starting another", dead.process.pid, exit_reason(dead.process))
-        threading.Thread(target=self._restart, name="noe-render-restart", daemon=True).start()
-
-    def _restart(self) -> None:
-        for attempt in itertools.count():
             if self._closed.is_set():
-                return
-            worker = self._spawn()
-            try:
-                self._await_ready(worker)
-            except RenderError as exc:
-                if self._closed.is_set():
-                    return
-                wait_s = RESTART_BACKOFF_S[min(attempt, len(RESTART_BACKOFF_S) - 1)]
-                log.error("%s; trying again in %g s", exc, wait_s)
-                if self._closed.wait(wait_s):
-                    return
-                continue
-            self._idle.put(worker)
-            if self._closed.is_set():  # close() may have drained the idle ones already
-                self._stop(worker, polite=False)
-            return
-
-    def _stop(self, worker: _Worker, *, polite: bool) -> bool:
-        """End a worker's process: ``polite`` (only for one nobody is using) asks it to return,
-        else, or if it does not, it is terminated. Once per worker: close() and the thread whose
-        render it cut short may both stop it, and a second close of its pipe would close whatever
-        file has taken the descriptor's number since. False if it was stopped already."""
-        with self._lock:
-            if worker not in self._all:
                 return False
-            self._all.remove(worker)
-            self._busy.discard(worker)
-        if polite and worker.process.is_alive():
-            try:
-                worker.conn.send(None)  # asks it to free its GL context and return
-            except (OSError, ValueError):
-                pass
-            worker.process.join(STOP_TIMEOUT_S)
-        if worker.process.is_alive():
-            worker.process.terminate()
-            worker.process.join(STOP_TIMEOUT_S)
-        if worker.process.is_alive():
-            worker.process.kill()
-            worker.process.join()
-        worker.conn.close()
+            self._all.append(worker)
+        self._idle.put(worker)
         return True
+
+    def _idle_now(self) -> list[Worker]:
+        with self._lock:
+            return [w for w in self._all if w not in self._busy]
+
+    def _replace(self, dead: Worker) -> None:
+        """Take ``dead`` out of service, order its successor (a spare at once) and end it; nothing
+        if another thread has done so already."""
+        with self._lock:
+            if dead not in self._all:
+                return
+            self._all.remove(dead)
+            self._busy.discard(dead)
+            closed = self._closed.is_set()
+            if not closed:
+                self.restarts += 1
+        if not closed:
+            self._keeper.order()
+        end(dead)
+        if not closed:
+            log.warning("renderer process %s ended (%s); its successor takes over", dead.process.pid,
+                        exit_reason(dead.process))
 
     def close(self) -> None:
         """Stop every renderer process; waiting and later jobs fail with :class:`RenderError`, and
-        so do jobs in flight (their renderers are terminated rather than waited for)."""
+        so do jobs in flight (their renderers are killed rather than waited for)."""
         self._closed.set()
-        while True:
-            try:
-                self._stop(self._idle.get_nowait(), polite=True)
-            except queue.Empty:
-                break
+        self._keeper.close()
         with self._lock:
-            busy = list(self._all)
-        for worker in busy:
-            self._stop(worker, polite=False)
+            workers, self._all = self._all, []
+            idle = [w for w in workers if w not in self._busy]
+        for worker in idle:
+            try:
+                worker.conn.send(None)  # asks it to free its GL context and return
+            except (OSError, ValueError):
+                continue
+        for worker in idle:
+            worker.process.join(STOP_TIMEOUT_S)
+        for worker in workers:
+            end(worker)
 
     def __enter__(self) -> RenderPool:
         return self
@@ -390,7 +320,10 @@ def _serve(conn: Connection, elevations: np.ndarray, resolution_m: float, camera
     except Exception as exc:  # noqa: BLE001 (reported to the parent, which raises it)
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send("ready")
+    try:
+        conn.send(READY)
+    except OSError:
+        return  # its parent died while it started
     with renderer:
         while True:
             try:

@@ -85,16 +85,17 @@ EXPERT_PLAN = """
         print(reply.feasible, len(reply.waypoints) > 2, len(workers), "torch" in sys.modules,
               any("libtorch" in m or "/torch/" in m for m in maps))
 """
-"""The planning service's spawned expert worker plans a path; reports whether torch got in anywhere."""
+"""The planning service's spawned expert worker plans a path; reports whether torch got in anywhere
+(the worker and its spare: 2 processes)."""
 
 
 def test_an_expert_worker_plans_without_torch(torchless_env: dict[str, str]):
-    assert run_python(EXPERT_PLAN, torchless_env).split() == ["True", "True", "1", "False", "False"]
+    assert run_python(EXPERT_PLAN, torchless_env).split() == ["True", "True", "2", "False", "False"]
 
 
 @pytest.mark.skipif(not LINUX, reason="reads /proc/<pid>/maps")
 def test_an_expert_worker_loads_no_torch_where_torch_is_installed():
-    assert run_python(EXPERT_PLAN).split() == ["True", "True", "1", "False", "False"]
+    assert run_python(EXPERT_PLAN).split() == ["True", "True", "2", "False", "False"]
 
 
 def test_a_collection_worker_writes_a_trajectory_without_torch(tmp_path: Path, torchless_env: dict[str, str]):

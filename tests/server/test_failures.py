@@ -37,7 +37,7 @@ from terrains import ElevationMap
 
 
 def expert_workers() -> set[int]:
-    """Pids of this process's spawned worker processes (the expert pool's)."""
+    """Pids of this process's spawned worker processes (the expert pool's, its spare included)."""
     pids = set()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -73,9 +73,14 @@ LONG_EXPERT = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 90.0
 def expert_service(small_terrain: ElevationMap):
     """A service with the expert only, of its own: these tests end its workers."""
     with PlanningService(small_terrain) as svc:
-        wait_for(lambda: len(expert_workers()) == 1 and svc.expert.pids == sorted(expert_workers()), 60.0,
-                 "the expert worker to be ready", interval_s=0.05)
+        wait_for(lambda: whole(svc), 60.0, "the expert worker and its spare to be ready", interval_s=0.05)
         yield svc
+
+
+def whole(svc: PlanningService) -> bool:
+    """Whether the expert pool has its one worker and its one spare ready, and no other process."""
+    pool = svc.expert
+    return len(pool.pids) == len(pool.spare_pids) == 1 and set(pool.pids + pool.spare_pids) == expert_workers()
 
 
 def short_expert(timeout_s: float = 1.0) -> PlanRequest:
@@ -85,10 +90,10 @@ def short_expert(timeout_s: float = 1.0) -> PlanRequest:
 
 def test_a_worker_killed_under_a_job_costs_the_request_nothing(expert_service) -> None:
     """SIGKILL (as the OOM killer sends it) of the worker running a request: the job is retried on
-    its replacement and answered; the pool is whole again."""
+    the spare, which takes the dead one's place at once, and answered; the pool is whole again."""
     http = HttpServer(expert_service, "127.0.0.1", 0)
     try:
-        (worker,) = expert_workers()
+        (worker,), (spare,) = expert_service.expert.pids, expert_service.expert.spare_pids
         os.kill(worker, signal.SIGSTOP)  # frozen: the job is surely in its hands when it dies
         thread, out = in_background(post_plan, http.url, short_expert(3.0))
         wait_for(lambda: expert_service.expert.busy == 1, 60.0, "the job to reach the worker", interval_s=0.05)
@@ -97,13 +102,14 @@ def test_a_worker_killed_under_a_job_costs_the_request_nothing(expert_service) -
         status, body = out["value"]
         assert status == 200 and PlanReply.from_json(body).feasible
         assert expert_service.expert.restarts == 1 and worker not in expert_workers()
-        assert len(expert_workers()) == 1 and expert_service.expert.pids == sorted(expert_workers())
+        assert expert_service.expert.pids == [spare]
+        wait_for(lambda: whole(expert_service), 60.0, "a new spare", interval_s=0.05)
     finally:
         http.close()
 
 
 def test_a_request_whose_retry_dies_too_is_a_500_and_the_pool_is_whole_again(expert_service) -> None:
-    (worker,) = expert_workers()
+    (worker,) = expert_service.expert.pids
     os.kill(worker, signal.SIGSTOP)
     thread, out = in_background(expert_service.plan, short_expert(5.0))
     wait_for(lambda: expert_service.expert.busy == 1, 60.0, "the job to reach the worker", interval_s=0.05)
@@ -121,13 +127,13 @@ def test_a_request_whose_retry_dies_too_is_a_500_and_the_pool_is_whole_again(exp
 
 
 def test_an_idle_worker_killed_is_replaced_before_any_request_finds_it(expert_service) -> None:
-    """The worker dies between requests: the pool replaces it on its own, and no request fails."""
-    (worker,) = expert_workers()
+    """The worker dies between requests: its spare takes its place on its own, a new spare starts,
+    and no request fails."""
+    (worker,), (spare,) = expert_service.expert.pids, expert_service.expert.spare_pids
     os.kill(worker, signal.SIGKILL)
-    wait_for(lambda: len(expert_workers()) == 1 and worker not in expert_workers(), 60.0, "a new worker",
-             interval_s=0.05)
-    wait_for(lambda: expert_service.expert.pids == sorted(expert_workers()), 60.0, "the new worker to be ready",
-             interval_s=0.05)
+    wait_for(lambda: expert_service.expert.pids == [spare], 60.0, "the spare to take over", interval_s=0.05)
+    assert worker not in expert_workers()
+    wait_for(lambda: whole(expert_service), 60.0, "a new spare", interval_s=0.05)
     assert all(expert_service.plan(short_expert()).feasible for _ in range(2))
 
 
@@ -136,7 +142,7 @@ def test_a_job_past_its_deadline_ends_its_worker(expert_service, monkeypatch: py
     and replaced, so that it holds nobody else up."""
     import server.expert_pool as expert_pool
 
-    (worker,) = expert_workers()
+    (worker,) = expert_service.expert.pids
     os.kill(worker, signal.SIGSTOP)  # a job that never ends
     monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 1.0)
     t0 = time.monotonic()
@@ -147,6 +153,27 @@ def test_a_job_past_its_deadline_ends_its_worker(expert_service, monkeypatch: py
     monkeypatch.undo()
     wait_for(lambda: len(expert_service.expert.pids) == 1, 60.0, "a new worker", interval_s=0.05)
     assert expert_service.plan(short_expert()).feasible
+
+
+def test_a_short_request_behind_a_long_job_gets_a_worker_of_its_own(expert_service,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A long job holds the one worker: a short request is planned at once on one more worker (the
+    spare), which is retired when the long job ends; long jobs never take it."""
+    import server.expert_pool as expert_pool
+
+    monkeypatch.setattr(expert_pool, "LONG_JOB_S", 3.0)
+    pool = expert_service.expert
+    (worker,), (spare,) = pool.pids, pool.spare_pids
+    long_job, long_out = in_background(expert_service.plan, short_expert(4.0))
+    wait_for(lambda: pool.busy == 1, 30.0, "the long job to start", interval_s=0.02)
+    second_long, second_out = in_background(expert_service.plan, short_expert(3.5))
+    assert expert_service.plan(short_expert(0.5)).feasible
+    assert long_job.is_alive() and sorted(pool.pids) == sorted([worker, spare])
+    long_job.join(60)
+    second_long.join(60)
+    assert long_out["value"].feasible and second_out["value"].feasible  # the second long one waited its turn
+    wait_for(lambda: len(pool.pids) == 1 and whole(expert_service), 60.0, "the extra worker retired, a new spare",
+             interval_s=0.05)
 
 
 def test_shutdown_answers_requests_in_flight_with_503_and_ends_the_expert_workers(
@@ -184,7 +211,7 @@ def test_one_client_may_hold_only_its_share_of_the_experts_line(expert_service, 
     too (a client there is its peer address), while another client's request still gets in line."""
     import server.expert_pool as expert_pool
 
-    (worker,) = expert_workers()
+    (worker,) = expert_service.expert.pids
     os.kill(worker, signal.SIGSTOP)  # every request below waits out its deadline
     monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 2.0)
     local, other = "http:127.0.0.1", "http:10.0.0.2"
@@ -223,7 +250,7 @@ def narrow_zenoh(expert_service, free_port, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 3.0)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = ZenohServer(expert_service, ZenohSettings(listen=(endpoint,), prefix="noebusy"))
-    (worker,) = expert_workers()
+    (worker,) = expert_service.expert.pids
     os.kill(worker, signal.SIGSTOP)
     try:
         with NoeClient(endpoint, prefix="noebusy") as client:
@@ -371,3 +398,61 @@ def test_a_policy_plan_past_its_timeout_is_a_504(http, client) -> None:
     assert status == 504 and "ours plan timed out after 0.0001 s" in json.loads(body)["error"]
     with pytest.raises(ServerError, match="ours plan timed out after 0.0001 s"):
         client.plan(request)
+
+
+def test_a_router_restarted_under_four_clients_answers_no_request_wrongly(small_terrain: ElevationMap,
+                                                                         checkpoints: dict[str, Path],
+                                                                         free_port) -> None:
+    """4 clients plan through a real zenoh router, the only way they reach the server. The router
+    goes: health says ``router_connected`` false; it comes back on its endpoint: every client plans
+    again on its old session, and no reply, ever, answers another request than the one sent."""
+    from msgspec.structs import replace
+
+    from server.session import ServiceOptions
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    options = ServiceOptions(render_workers=1, policy_workers=2)
+    request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), mode="single", guard="none")
+    answered = [0] * 4
+    wrong, failures, stop = [], [], threading.Event()
+
+    def plan_in_a_loop(client: NoeClient, i: int) -> None:
+        while not stop.is_set():
+            sent = replace(request, request_id=f"c{i}-{answered[i]}-{time.monotonic_ns()}")
+            try:
+                reply = client.plan(sent)
+            except ServerError as exc:
+                failures.append(str(exc))
+                stop.wait(0.1)
+                continue
+            if reply.request_id != sent.request_id or reply.planner != "ours":
+                wrong.append((sent.request_id, reply.request_id))
+            answered[i] += 1
+
+    with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]}, options=options) as svc:
+        server = ZenohServer(svc, ZenohSettings(mode="client", connect=(endpoint,), prefix="noerestart"))
+        clients = [NoeClient(endpoint, prefix="noerestart") for _ in range(4)]
+        threads = [threading.Thread(target=plan_in_a_loop, args=(c, i), daemon=True) for i, c in enumerate(clients)]
+        try:
+            wait_for(lambda: svc.health().router_connected is True, 30.0, "the server's router link", interval_s=0.1)
+            for thread in threads:
+                thread.start()
+            wait_for(lambda: min(answered) >= 2, 60.0, "every client to plan", interval_s=0.05)
+            router.close()
+            wait_for(lambda: svc.health().router_connected is False, 30.0, "health to say no router", interval_s=0.05)
+            before = list(answered)
+            router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+            wait_for(lambda: all(a > b for a, b in zip(answered, before, strict=True)), 60.0,
+                     "every client to plan again", interval_s=0.1)
+            assert svc.health().router_connected is True
+        finally:
+            stop.set()
+            for thread in threads:
+                thread.join(30)
+            for client in clients:
+                client.close()
+            server.close()
+            router.close()
+    assert not wrong, f"replies to other requests: {wrong[:3]}"
+    assert not [f for f in failures if "internal error" in f], failures[:3]

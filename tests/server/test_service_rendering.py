@@ -1,7 +1,7 @@
 """The service's renderers: the pool's plans are the single renderer's, pixel for pixel; a renderer
 lost mid-plan costs the plan nothing (its render goes to another), one lost twice is a clear 503
-for that request only; a renderer lost while idle is replaced at once; closing leaves no renderer
-process."""
+for that request only; a renderer lost while idle is replaced at once by the spare; closing leaves
+no renderer process."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ def test_a_render_lost_twice_is_a_clear_error_for_that_request(small_terrain: El
         assert isinstance(error, RequestError) and error.status == 503
         assert f"ours: renderer process {second} died while rendering (killed by SIGKILL)" in str(error)
         assert svc.plan(request).feasible  # the replacements answer the next one
-        pids = pool.pids
+        pids = pool.pids + pool.spare_pids
     assert not any(_running(p) for p in pids)
 
 
@@ -94,9 +94,13 @@ def test_an_idle_renderer_killed_is_replaced_before_any_plan_finds_it(small_terr
                          options=ServiceOptions(render_workers=1)) as svc:
         pool = _pool(svc)
         (pid,) = pool.pids
+        wait_for(lambda: len(pool.spare_pids) == 1, 60.0, "the spare renderer", interval_s=0.05)
+        (spare,) = pool.spare_pids
         os.kill(pid, signal.SIGKILL)
-        wait_for(lambda: len(pool.pids) == 1 and pid not in pool.pids, 60.0, "a new renderer", interval_s=0.05)
-        assert pool.restarts == 1
+        wait_for(lambda: pool.pids == [spare], 60.0, "the spare to take over", interval_s=0.05)
+        assert pool.restarts == 1 and not _running(pid)
+        wait_for(lambda: len(pool.spare_pids) == 1 and pool.spare_pids != [spare], 60.0, "a new spare",
+                 interval_s=0.05)
 
 
 def test_a_full_policy_line_is_busy_with_a_retry_after(small_terrain: ElevationMap, checkpoints: dict[str, Path],

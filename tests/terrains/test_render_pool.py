@@ -115,11 +115,13 @@ def test_serial_renderer_is_the_same_renderer(small_terrain: ElevationMap, refer
     assert same(renderer.render(p, q), reference[0])
 
 
-def test_a_renderer_that_dies_mid_render_fails_that_job_and_is_replaced(small_terrain: ElevationMap,
+def test_a_renderer_that_dies_mid_render_fails_that_job_and_the_spare_takes_its_place(small_terrain: ElevationMap,
                                                                         reference: list[CameraImages]) -> None:
     p, q = poses(small_terrain, 12)[0]
     with RenderPool(small_terrain, CAMERA, lod_pixels=LOD_PIXELS, workers=1) as pool:
         (pid,) = pool.pids
+        assert wait_until(lambda: len(pool.spare_pids) == 1)
+        (spare,) = pool.spare_pids
         os.kill(pid, signal.SIGSTOP)  # frozen: the job below is surely in its hands when it dies
         failure: list[BaseException] = []
         thread = threading.Thread(target=lambda: _catch(failure, pool.render, p, q))
@@ -129,11 +131,14 @@ def test_a_renderer_that_dies_mid_render_fails_that_job_and_is_replaced(small_te
         thread.join(30)
         assert len(failure) == 1 and isinstance(failure[0], RenderError)
         assert f"renderer process {pid} died while rendering (killed by SIGKILL)" in str(failure[0])
-        assert same(pool.render(p, q), reference[0])  # the replacement serves the next job
-        assert pool.restarts == 1 and len(pool.pids) == 1 and pool.pids != [pid]
-        new_pid = pool.pids[0]
-        os.kill(new_pid, signal.SIGKILL)  # dead while idle: replaced without failing anybody
-        assert wait_until(lambda: not alive(new_pid))
+        assert pool.pids == [spare]  # the spare took its place at once
+        assert same(pool.render(p, q), reference[0])  # and serves the next job
+        assert pool.restarts == 1
+        assert wait_until(lambda: len(pool.spare_pids) == 1 and pool.spare_pids != [spare]), "no new spare"
+        (second_spare,) = pool.spare_pids
+        os.kill(spare, signal.SIGKILL)  # dead while idle: replaced without failing anybody
+        assert wait_until(lambda: pool.pids == [second_spare])
+        assert not alive(spare)
         assert same(pool.render(p, q), reference[0])
         assert pool.restarts == 2
 
@@ -141,7 +146,8 @@ def test_a_renderer_that_dies_mid_render_fails_that_job_and_is_replaced(small_te
 def test_close_fails_waiting_jobs_and_leaves_no_process(small_terrain: ElevationMap) -> None:
     p, q = poses(small_terrain, 12)[0]
     pool = RenderPool(small_terrain, CAMERA, workers=2)
-    pids = pool.pids
+    assert wait_until(lambda: len(pool.spare_pids) == 1)
+    pids, spares = pool.pids, pool.spare_pids
     for pid in pids:
         os.kill(pid, signal.SIGSTOP)
     failures: list[BaseException] = []
@@ -155,28 +161,30 @@ def test_close_fails_waiting_jobs_and_leaves_no_process(small_terrain: Elevation
         t.join(30)
     assert time.monotonic() - started < 15
     assert len(failures) == 3 and all("shut down" in str(f) for f in failures), failures
-    assert not any(alive(pid) for pid in pids)
+    assert not any(alive(pid) for pid in pids + spares)
     with pytest.raises(RenderError, match="shut down"):
         pool.render(p, q)
 
 
-def test_renderers_exit_when_their_parent_dies(tmp_path: Path) -> None:
+def test_renderers_and_spares_exit_when_their_parent_dies(tmp_path: Path) -> None:
     script = tmp_path / "parent.py"
     script.write_text(
-        "import os, signal\n"
+        "import os, signal, time\n"
         "import numpy as np\n"
         "from terrains import ElevationMap\n"
         "from terrains.camera import CameraConfig\n"
         "from terrains.render_pool import RenderPool\n"
         "if __name__ == '__main__':\n"
         "    pool = RenderPool(ElevationMap(np.zeros((33, 33), np.float32), 1.0), CameraConfig(16, 16), workers=2)\n"
-        "    print(*pool.pids, flush=True)\n"
+        "    while not pool.spare_pids:\n"
+        "        time.sleep(0.05)\n"
+        "    print(*pool.pids, *pool.spare_pids, flush=True)\n"
         "    os.kill(os.getpid(), signal.SIGKILL)\n")
     result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
                             env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     assert result.returncode == -signal.SIGKILL, result.stderr
     pids = [int(pid) for pid in result.stdout.split()]
-    assert len(pids) == 2
+    assert len(pids) == 3
     assert wait_until(lambda: not any(alive(pid) for pid in pids)), "renderer processes outlived their parent"
 
 
