@@ -10,6 +10,8 @@ What counts as a client is the transport's to say, as a string it passes with ea
   own access control).
 
 Requests built in Python (a flight's own plan, tests, benchmarks) name no client and are not limited.
+Work a request hands to a :class:`server.lanes.Lane` waits in its client's line: the service runs a
+request :func:`acting_for` its client, and the lane reads :func:`current_client` where it is submitted.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any
 
 from .errors import RequestError
@@ -27,6 +30,23 @@ FLIGHTS_PER_CLIENT = 8
 """Vehicles one client may have flying at once (of ``server.flight.MAX_FLIGHTS``)."""
 ANONYMOUS_ZENOH = "zenoh:anonymous"
 """The client of every zenoh query that carries no source id."""
+
+_CLIENT: ContextVar[str | None] = ContextVar("noe_client", default=None)
+
+
+@contextmanager
+def acting_for(client: str | None) -> Iterator[None]:
+    """While the block runs in this thread, the work it submits is ``client``'s (``None``: nobody's)."""
+    token = _CLIENT.set(client)
+    try:
+        yield
+    finally:
+        _CLIENT.reset(token)
+
+
+def current_client() -> str | None:
+    """The client this thread acts for now (:func:`acting_for`), or ``None``."""
+    return _CLIENT.get()
 
 
 class ClientLimit:

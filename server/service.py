@@ -27,7 +27,7 @@ from terrains import ElevationLayers, ElevationMap, terrain_id
 from terrains.errors import NoeError
 from terrains.render_pool import default_workers
 
-from .clients import EXPERT_PER_CLIENT, ClientLimit
+from .clients import EXPERT_PER_CLIENT, ClientLimit, acting_for
 from .errors import SHUTTING_DOWN as SHUTTING_DOWN
 from .errors import RequestError as RequestError
 from .expert_pool import ExpertPool, expert_unavailable
@@ -205,7 +205,8 @@ class PlanningService:
                 with self.expert_limit.hold(client):
                     reply = self._expert_reply(job, reply_id)
             else:
-                reply = self._policy_reply(job, reply_id, on_progress if job.request_id else None)
+                with acting_for(client):  # its plans wait in its own line of the policy threads
+                    reply = self._policy_reply(job, reply_id, on_progress if job.request_id else None)
             ok = True
             return reply
         finally:

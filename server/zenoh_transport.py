@@ -33,7 +33,7 @@ from typing import Any
 
 from .access import query_refusal
 from .client import DEFAULT_PLAN_WAIT_S, QUERY_MARGIN_S
-from .clients import zenoh_client
+from .clients import acting_for, zenoh_client
 from .errors import RequestError
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
@@ -138,7 +138,8 @@ class ZenohServer:
 
     def _dispatcher(self, handler: Handler, lane: Lane) -> Callable[[Any], None]:
         def on_query(query: Any) -> None:
-            future = lane.submit(self._answer, handler, query, time.monotonic())
+            with acting_for(zenoh_client(query)):  # in the line of its sender (server.lanes)
+                future = lane.submit(self._answer, handler, query, time.monotonic())
             if future is None:
                 self._refuse(query, lane.busy())
                 return
