@@ -88,9 +88,10 @@ ENTRYPOINT ["noe-entrypoint"]
 # --- the planning server ------------------------------------------------------------------
 FROM noe AS server
 EXPOSE 8765
-# with NOE_TOKEN_FILE, the check sends the token as any client must
+# with NOE_TOKEN_FILE, the check sends the token as any client must; a server cut off from the
+# router it is configured to reach (router_connected false) is unhealthy: it serves nobody over zenoh
 HEALTHCHECK --interval=5s --timeout=5s --start-period=300s --retries=3 \
-    CMD ["python", "-c", "import os, urllib.request; t = os.environ.get('NOE_TOKEN_FILE'); h = {'Authorization': 'Bearer ' + open(t).read().strip()} if t else {}; urllib.request.urlopen(urllib.request.Request('http://127.0.0.1:%s/healthz' % os.environ['NOE_HTTP_PORT'], headers=h), timeout=4)"]
+    CMD ["python", "-c", "import json, os, sys, urllib.request; t = os.environ.get('NOE_TOKEN_FILE'); h = {'Authorization': 'Bearer ' + open(t).read().strip()} if t else {}; health = json.load(urllib.request.urlopen(urllib.request.Request('http://127.0.0.1:%s/healthz' % os.environ['NOE_HTTP_PORT'], headers=h), timeout=4)); sys.exit('unhealthy: the server does not reach its zenoh router' if health.get('router_connected') is False else 0)"]
 CMD ["serve"]
 
 # --- the viser console (a zenoh client of the servers) ------------------------------------

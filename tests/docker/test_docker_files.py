@@ -283,6 +283,7 @@ def test_healthchecks_are_python_gets_on_the_configured_port_that_know_the_token
     assert port_var in argv[2] and "NOE_TOKEN_FILE" in argv[2]
     if stage == "server":
         assert "/healthz" in argv[2] and "'Authorization': 'Bearer '" in argv[2]
+        assert "health.get('router_connected') is False" in argv[2]
 
 
 def test_entrypoint_is_posix_sh_and_the_scripts_are_executable() -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from models.config import PRESETS, preset
 from models.data.collect import collect
@@ -174,6 +175,41 @@ def test_with_a_token_file_the_roles_ask_for_it_and_their_health_checks_still_pa
             stop(console)
     finally:
         stop(server)
+
+
+def test_the_servers_health_check_fails_while_its_router_is_gone(small_terrain: ElevationMap, free_port) -> None:
+    """The server's HEALTHCHECK command against a real server: healthy with no router configured,
+    and with its router there; unhealthy, saying why, once the router it connects to is gone."""
+    from server.http_transport import HttpServer
+    from server.service import PlanningService
+    from server.session import ZenohSettings
+    from server.zenoh_transport import ZenohServer
+
+    def check(port: int) -> subprocess.CompletedProcess:
+        env = {**os.environ, "PATH": f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}", "NOE_HTTP_PORT": str(port)}
+        env.pop("NOE_TOKEN_FILE", None)
+        return subprocess.run(healthcheck_command("server"), env=env, capture_output=True, text=True, timeout=30)
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    with PlanningService(small_terrain) as service:
+        http = HttpServer(service, "127.0.0.1", 0)
+        try:
+            assert check(http.port).returncode == 0  # no zenoh at all: router_connected is null
+            zenoh = ZenohServer(service, ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",),
+                                                       connect=(endpoint,), prefix="noecheck"))
+            try:
+                wait_for(lambda: service.health().router_connected is True, 30.0, "the router link", interval_s=0.1)
+                assert check(http.port).returncode == 0
+                router.close()
+                wait_for(lambda: service.health().router_connected is False, 30.0, "the link to drop", interval_s=0.1)
+                failed = check(http.port)
+                assert failed.returncode == 1 and "the server does not reach its zenoh router" in failed.stderr
+            finally:
+                zenoh.close()
+        finally:
+            http.close()
+            router.close()
 
 
 def test_with_certificates_the_scheduler_and_worker_roles_speak_tls_only(tmp_path: Path, free_port,
