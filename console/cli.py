@@ -7,6 +7,7 @@
     noe demo                                      # serve (default terrain, shipped checkpoints) + console
     noe demo --terrain T.tif --port 8080 --http-port 8765
     noe demo --policy-backend torch               # the server runs the checkpoints on torch (default onnx)
+    noe demo --token-file token.txt               # the server asks every request for it, the page too
 
 Both run until Ctrl-C (or SIGTERM) and then close the page, the zenoh session and, for
 ``demo``, the server process.
@@ -51,6 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--terrain", type=Path, default=None, help="terrain file (default: the embedded terrain)")
     demo.add_argument("--policy-backend", choices=BACKENDS, default="onnx",
                       help="what runs the server's policies: onnx (default, onnxruntime, no torch) or torch")
+    demo.add_argument("--token-file", help="a bearer token (noe serve --token-file) the server asks every HTTP "
+                                           "request and zenoh query for, and the page asks for before it shows anything")
     _add_page_arguments(demo)
     demo.set_defaults(func=run_demo)
 
@@ -101,20 +104,24 @@ def run_console(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from server.access import read_token
+
     from .app import NoeConsole
 
     interrupt_on_signals()
     _check_port(args.port, "--port")
     _check_port(args.http_port, "--http-port")
-    server = start_server(args.endpoint, args.http_port, args.terrain, args.policy_backend)
+    token = read_token(args.token_file) if args.token_file else None
+    server = start_server(args.endpoint, args.http_port, args.terrain, args.policy_backend, args.token_file)
     console = None
     try:
-        wait_until_healthy(server, args.http_port)
+        wait_until_healthy(server, args.http_port, token)
         console = NoeConsole.connect(args.endpoint, host=args.host, port=args.port,
-                                     expert_time_s=args.expert_time_s)
+                                     expert_time_s=args.expert_time_s, token=token)
+        asks = "; server and page ask for the token" if token else ""
         _serve_until_stopped(console.url, f"noe demo: open {console.url}  (planners "
                                           f"{', '.join(console.health.planners)}; server HTTP on "
-                                          f"127.0.0.1:{args.http_port}; Ctrl-C to stop)")
+                                          f"127.0.0.1:{args.http_port}{asks}; Ctrl-C to stop)")
     finally:
         if console is not None:
             console.close()
@@ -123,8 +130,9 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def start_server(endpoint: str, http_port: int, terrain: Path | None, policy_backend: str = "onnx") -> subprocess.Popen:
-    """``noe serve`` as a child process, listening on ``endpoint``.
+def start_server(endpoint: str, http_port: int, terrain: Path | None, policy_backend: str = "onnx",
+                 token_file: str | None = None) -> subprocess.Popen:
+    """``noe serve`` as a child process, listening on ``endpoint`` (asking for the token in ``token_file``).
 
     Its stdout goes to our stderr (our stdout carries only the URL). On Linux the child also gets
     SIGTERM if the demo dies without cleaning up (SIGKILL), so no server is left orphaned.
@@ -133,6 +141,8 @@ def start_server(endpoint: str, http_port: int, terrain: Path | None, policy_bac
                "--policy-backend", policy_backend]
     if terrain is not None:
         command += ["--terrain", str(terrain)]
+    if token_file is not None:
+        command += ["--token-file", token_file]
     return subprocess.Popen(command, stdout=2, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
 
 
@@ -143,8 +153,8 @@ def _die_with_parent() -> None:
     ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
 
 
-def wait_until_healthy(server: subprocess.Popen, http_port: int) -> None:
-    """Poll the server's ``GET /healthz`` until it answers, with a spinner; fail if it exits."""
+def wait_until_healthy(server: subprocess.Popen, http_port: int, token: str | None = None) -> None:
+    """Poll the server's ``GET /healthz`` (with ``token``) until it answers, with a spinner; fail if it exits."""
     import urllib.error
     import urllib.request
 
@@ -152,13 +162,15 @@ def wait_until_healthy(server: subprocess.Popen, http_port: int) -> None:
 
     from terrains.errors import NoeError
 
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
     deadline = time.monotonic() + SERVER_START_TIMEOUT_S
     with Console(stderr=True).status("noe demo: waiting for the planning server…"):
         while time.monotonic() < deadline:
             if server.poll() is not None:
                 raise NoeError(f"the planning server exited with status {server.returncode} before it was healthy")
             try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{http_port}/healthz", timeout=2.0) as response:
+                with urllib.request.urlopen(urllib.request.Request(f"http://127.0.0.1:{http_port}/healthz",
+                                                                   headers=headers), timeout=2.0) as response:
                     if response.status == 200:
                         return
             except (urllib.error.URLError, OSError):

@@ -3,11 +3,13 @@ starts a real server and page, prints the URL, and shuts both down cleanly on Ct
 
 from __future__ import annotations
 
+import http.client
 import signal
 import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -37,6 +39,7 @@ def port_is_free(port: int) -> bool:
         (["console", "--connect", "127.0.0.1"], "zenoh endpoint must look like tcp/127.0.0.1:7447"),
         (["demo", "--http-port", "0"], "--http-port must be in 1..65535, got 0"),
         (["console", "--token-file", "/nonexistent/token"], "token file /nonexistent/token: cannot read it"),
+        (["demo", "--token-file", "/nonexistent/token"], "token file /nonexistent/token: cannot read it"),
         (["console", "--connect", "tcp/127.0.0.1:{free}", "--zenoh-config", "/nonexistent.json5"],
          "zenoh config /nonexistent.json5: No such file"),
     ],
@@ -48,13 +51,25 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, free_port):
     assert len(err) == 1 and err[0].startswith("noe: error: ") and message in err[0]
 
 
+TOKEN = "a-demo-token-of-some-length"
+
+
+def status_of(url: str) -> int:
+    try:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.status
+    except urllib.error.HTTPError as refused:
+        return refused.code
+
+
 def ignore_sigint() -> None:
     """In the child before exec: SIGINT ignored, as a non-interactive shell starts a background job."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def test_demo_serves_the_page_and_stops_cleanly_on_ctrl_c(tmp_path, free_port):
-    """Started as a background job would be (SIGINT ignored at start), Ctrl-C still stops it.
+def test_demo_serves_the_page_behind_its_token_and_stops_cleanly_on_ctrl_c(tmp_path, free_port):
+    """With ``--token-file`` the server and the page both ask for the token. Started as a background
+    job would be (SIGINT ignored at start), Ctrl-C still stops it.
 
     Ctrl-C comes the moment the URL is out, and the demo must act on it at once: a main thread that
     waits without a timeout may never run the handler (it once sat out a 60 s wait that way).
@@ -63,24 +78,31 @@ def test_demo_serves_the_page_and_stops_cleanly_on_ctrl_c(tmp_path, free_port):
     X, Y = np.meshgrid(x, x)
     emap = ElevationMap((10 + 8 * np.sin(X / 20) * np.cos(Y / 25)).astype(np.float32), 2.0)
     terrain = save_terrain(emap, tmp_path / "demo.npz")
+    (tmp_path / "token.txt").write_text(f"{TOKEN}\n")
     port, http_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     process = subprocess.Popen(
         [sys.executable, "-m", "noe", "demo", "--terrain", str(terrain), "--port", str(port),
-         "--http-port", str(http_port), "--endpoint", endpoint],
+         "--http-port", str(http_port), "--endpoint", endpoint, "--token-file", str(tmp_path / "token.txt")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=ignore_sigint,
     )
     try:
         url = process.stdout.readline().strip()  # blocks until the demo prints its URL (or exits)
         assert url == f"http://127.0.0.1:{port}", process.stderr.read()[-2000:] if not url else url
-        with urllib.request.urlopen(url, timeout=10) as response:
-            assert response.status == 200 and b"<html" in response.read().lower()
-        with urllib.request.urlopen(f"http://127.0.0.1:{http_port}/healthz", timeout=10) as response:
+        assert status_of(url) == 401 and status_of(f"http://127.0.0.1:{http_port}/healthz") == 401
+        opened = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        opened.request("GET", f"/?token={TOKEN}")
+        assert opened.getresponse().status == 303  # the page's cookie: the token was right
+        opened.close()
+        health = urllib.request.Request(f"http://127.0.0.1:{http_port}/healthz",
+                                        headers={"Authorization": f"Bearer {TOKEN}"})
+        with urllib.request.urlopen(health, timeout=10) as response:
             assert response.status == 200
         process.send_signal(signal.SIGINT)
         assert process.wait(SERVER_STOP_TIMEOUT_S + 30) == 0
         stderr = process.stderr.read()
         assert "noe demo: open " + url in stderr and "noe demo: stopped" in stderr
+        assert "server and page ask for the token" in stderr and "a token on every request" in stderr
         assert "Traceback" not in stderr
         deadline = time.monotonic() + 10
         while not (port_is_free(port) and port_is_free(http_port)) and time.monotonic() < deadline:
