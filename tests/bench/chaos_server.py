@@ -31,6 +31,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,15 +53,19 @@ class Tally:
     errors: collections.Counter = field(default_factory=collections.Counter)
     internal: int = 0
     lost: int = 0
+    wrong: int = 0
+    """Replies to another request than the one sent (their ``request_id`` or planner differs)."""
     policy_s: list[float] = field(default_factory=list)
+    expert_s: list[float] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def record(self, planner: str, outcome: str, seconds: float) -> None:
         with self.lock:
             if outcome == "ok":
                 self.ok += 1
-                if planner != "expert":
-                    self.policy_s.append(seconds)
+                (self.expert_s if planner == "expert" else self.policy_s).append(seconds)
+            elif outcome == "wrong":
+                self.wrong += 1
             elif outcome.startswith("no planning server answered") or "no reply within" in outcome:
                 self.lost += 1
             elif "internal error" in outcome:
@@ -69,16 +74,21 @@ class Tally:
                 self.errors[outcome[:90]] += 1
 
 
-def ask(client, request, tally: Tally) -> None:
+def ask(client, request, tally: Tally) -> str:
+    """Send ``request`` under a fresh id, record what came back, and return the outcome."""
+    import msgspec
+
     from server.client import ServerError
 
+    request = msgspec.structs.replace(request, request_id=uuid.uuid4().hex)
     t0 = time.perf_counter()
     try:
-        client.plan(request)
-        outcome = "ok"
+        reply = client.plan(request)
+        outcome = "ok" if (reply.request_id, reply.planner) == (request.request_id, request.planner) else "wrong"
     except ServerError as exc:
         outcome = str(exc)
     tally.record(request.planner, outcome, time.perf_counter() - t0)
+    return outcome
 
 
 def expert_request(rng: np.random.Generator, emap):
@@ -106,7 +116,8 @@ class Load:
             k = i
             while not self._stop.is_set():
                 request = expert_request(rng, emap) if i == 3 else policy[k % len(policy)]
-                ask(self._clients[i], request, tally)
+                if ask(self._clients[i], request, tally) != "ok":
+                    self._stop.wait(0.2)  # no server reached (a router restarting): no busy loop
                 k += 3
 
         self._threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(4)]
@@ -121,13 +132,17 @@ class Load:
             client.close()
 
 
-def whole_after(kill_at: float, is_whole, timeout_s: float = 120.0) -> float | None:
-    """Seconds from ``kill_at`` until ``is_whole()``; None if not within ``timeout_s``."""
-    while time.monotonic() - kill_at < timeout_s:
-        if is_whole():
-            return time.monotonic() - kill_at
+def whole_after(kill_at: float, is_whole, pool, timeout_s: float = 120.0) -> tuple[float | None, float | None]:
+    """Seconds from ``kill_at`` until ``is_whole()``, and until ``pool`` has its spares again; None
+    where not within ``timeout_s``."""
+    whole = spares = None
+    while time.monotonic() - kill_at < timeout_s and (whole is None or spares is None):
+        if whole is None and is_whole():
+            whole = time.monotonic() - kill_at
+        if whole is not None and spares is None and len(pool.spare_pids) == pool.spares:
+            spares = time.monotonic() - kill_at
         time.sleep(0.01)
-    return None
+    return whole, spares
 
 
 def wait_until(predicate, timeout_s: float = 60.0) -> None:
@@ -159,7 +174,8 @@ def main() -> None:
         service.warm_up()
         server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix=prefix))
         expert, (renderer,) = service.expert, service.runner.renderers.values()
-        wait_until(lambda: len(expert.pids) == expert.workers, 300.0)
+        wait_until(lambda: len(expert.pids) == expert.workers and len(expert.spare_pids) == expert.spares, 300.0)
+        wait_until(lambda: len(renderer.spare_pids) == renderer.spares, 300.0)
 
         def renderers_whole(killed: int) -> bool:
             return len(renderer.pids) == renderer.workers and killed not in renderer.pids
@@ -169,11 +185,13 @@ def main() -> None:
 
         try:
             with NoeClient(endpoint, prefix=prefix) as probe:
+                spare_ready: list[bool] = []
+
                 def under_load(name: str, kill) -> None:
                     tally = Tally()
                     load = Load(endpoint, prefix, emap, tally, args.seed)
                     time.sleep(args.seconds / 3)
-                    whole = kill() if kill else None
+                    whole = kill() if kill else (None, None)
                     time.sleep(2 * args.seconds / 3)
                     load.stop()
                     rows.append((name, tally, whole))
@@ -188,15 +206,17 @@ def main() -> None:
                     if busy:
                         wait_until(lambda: renderer.busy >= 1)
                     pid = renderer.pids[0]
+                    spare_ready.append(bool(renderer.spare_pids))
                     os.kill(pid, signal.SIGKILL)
-                    return whole_after(time.monotonic(), lambda: renderers_whole(pid))
+                    return whole_after(time.monotonic(), lambda: renderers_whole(pid), renderer)
 
                 def kill_expert(busy: bool):
                     if busy:
                         wait_until(lambda: expert.busy == 1)
                     (pid,) = expert.pids
+                    spare_ready.append(bool(expert.spare_pids))
                     os.kill(pid, signal.SIGKILL)
-                    return whole_after(time.monotonic(), lambda: expert_whole(pid))
+                    return whole_after(time.monotonic(), lambda: expert_whole(pid), expert)
 
                 rng = np.random.default_rng(args.seed)
                 under_load("baseline: no fault", None)
@@ -208,18 +228,21 @@ def main() -> None:
             server.close()
     load_end = os.getloadavg()
     report(rows, load_start, load_end, args.seconds)
+    print(f"\na spare was ready at each kill, in order: {', '.join('yes' if r else 'no' for r in spare_ready)}")
 
 
 def report(rows, load_start, load_end, seconds: float) -> None:
     print(f"## noe chaos ({os.cpu_count()} cores, load average {load_start[0]:.1f} at start, "
           f"{load_end[0]:.1f} at end; {seconds:g} s per loaded scenario)\n")
-    print("| scenario | answered | errors | internal errors | lost | policy p50 ms | pool whole after s |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for name, tally, whole in rows:
+    print("| scenario | answered | errors | internal errors | lost | wrong | policy p50 ms | pool whole after s "
+          "| spare ready again after s |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for name, tally, (whole, spare) in rows:
         p50 = f"{1e3 * float(np.median(tally.policy_s)):.0f}" if tally.policy_s else "-"
-        whole_s = "-" if whole is None and "killed" not in name else ("never" if whole is None else f"{whole:.2f}")
-        print(f"| {name} | {tally.ok} | {sum(tally.errors.values())} | {tally.internal} | {tally.lost} | {p50} | "
-              f"{whole_s} |")
+        whole_s, spare_s = ("-" if "killed" not in name else ("never" if t is None else f"{t:.2f}")
+                            for t in (whole, spare))
+        print(f"| {name} | {tally.ok} | {sum(tally.errors.values())} | {tally.internal} | {tally.lost} | "
+              f"{tally.wrong} | {p50} | {whole_s} | {spare_s} |")
     for name, tally, _ in rows:
         for message, count in tally.errors.most_common(5):
             print(f"- {name}: {count} x {message}")
