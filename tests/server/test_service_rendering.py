@@ -66,7 +66,8 @@ def test_a_renderer_lost_mid_plan_costs_the_plan_nothing(small_terrain: Elevatio
 
 def test_a_render_lost_twice_is_a_clear_error_for_that_request(small_terrain: ElevationMap,
                                                                checkpoints: dict[str, Path]) -> None:
-    request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
+    # a budget that outlasts the test's waits on a loaded machine: the 503 must not become a 504
+    request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), timeout_s=120.0)
     with PlanningService(small_terrain, policies={"ours": checkpoints["ours"]},
                          options=ServiceOptions(render_workers=2)) as svc:
         pool = _pool(svc)
