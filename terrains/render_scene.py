@@ -46,8 +46,12 @@ TIERS = ((1, 2), (4, 8), (16,))
 LOD_STEPS = tuple(step for tier in TIERS for step in tier)
 """Grid steps of all levels of detail."""
 BASE_TILE_CELLS = 32
-"""Cells along a finest-tier tile's side, doubled until a large map's materials fit (the last tile
+"""Cells along a finest-tier tile's side, grown until a large map's materials fit (the last tile
 of a row or column may be shorter)."""
+TILE_GROWTH_CELLS = 8
+"""Growth step of the finest tiles on a large map: small, since a pass draws the tiles near the
+camera whole at full resolution, and a multiple of 8 so that every tier's tiles are whole cells of
+its coarsest level (tier 1's 8-cell steps on 2 x 8 k cells, tier 2's 16 on 4 x 8 k)."""
 MAX_MATERIALS = 999
 """MuJoCo's limit with a skybox: one material per tile."""
 MAX_TEXTURE_PX = 1024
@@ -111,12 +115,12 @@ def build_scene(emap: ElevationMap, camera: CameraConfig):  # -> tuple[mujoco.Mj
 
 
 def tile_cells(shape: tuple[int, int]) -> int:
-    """Side of the finest tier's tiles: ``BASE_TILE_CELLS``, doubled until the tiles of all tiers
-    (one material each) fit MuJoCo's limit."""
+    """Side of the finest tier's tiles: ``BASE_TILE_CELLS``, grown by ``TILE_GROWTH_CELLS`` until the
+    tiles of all tiers (one material each) fit MuJoCo's limit."""
     cells = BASE_TILE_CELLS
     while sum(-(-(shape[0] - 1) // (cells << k)) * -(-(shape[1] - 1) // (cells << k))
               for k in range(len(TIERS))) > MAX_MATERIALS:
-        cells *= 2
+        cells += TILE_GROWTH_CELLS
     return cells
 
 

@@ -126,6 +126,7 @@ class TerrainRenderer:
         half_h = np.radians(camera.fov_deg) / 2
         self._tan = np.array([np.tan(half_h) * camera.width / camera.height, np.tan(half_h)])
         self._pixel_rad = 2 * half_h / camera.height
+        self._far_m = float(self.model.vis.map.zfar * self.model.stat.extent)
 
     def render(self, position: np.ndarray, quaternion_wxyz: np.ndarray) -> CameraImages:
         """The three images at a body pose (position (3,) world, body-to-world quaternion wxyz)."""
@@ -159,15 +160,18 @@ class TerrainRenderer:
     def _show_levels(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Walk the quadtree from its coarsest tier: a tile whose tier's finest level looks fine
         enough shows the coarsest level that does (if it is inside the frustum), else its children
-        decide; the finest tier always shows."""
+        decide; the finest tier always shows. A tile wholly beyond the far plane is left out (GL
+        would clip all of it): on a map kilometres across, most of the map."""
         tx, ty = self._tan
         planes = np.array([[1, 0, -tx], [-1, 0, -tx], [0, 1, -ty], [0, -1, -ty], [0, 0, -1]]) @ rotation.T
         self.model.geom_group[self._all_geoms] = HIDDEN_GROUP
         split = None  # per tile of the tier above: its children decide
         for tier in reversed(self._tiers):
             reached = np.ones(len(tier.parent), dtype=bool) if split is None else split[tier.parent]
-            inside = np.einsum("pk,nck->npc", planes, tier.corners - position) >= 0  # (n, planes, 8)
-            visible = inside.any(axis=2).all(axis=1)
+            offsets = tier.corners - position
+            inside = np.einsum("pk,nck->npc", planes, offsets) >= 0  # (n, planes, 8)
+            nearest_depth = (offsets @ -rotation[:, 2]).min(axis=1)  # along the optical axis
+            visible = inside.any(axis=2).all(axis=1) & (nearest_depth <= self._far_m)
             nearest = np.clip(position, tier.boxes[:, 0], tier.boxes[:, 1])
             distance = np.linalg.norm(nearest - position, axis=1)
             fine_enough = tier.cell_m <= self.lod_pixels * self._pixel_rad * distance[:, None]
