@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -232,3 +234,103 @@ def test_tiles_grow_until_a_large_map_fits_mujocos_materials():
     wide = generate_terrain(seed=4, size_m=1100.0, relief_m=30.0, resolution_m=1.0)
     model, tiles = build_scene(wide, CAMERA)  # 32-cell tiles would need 1,650 materials: MuJoCo refuses them
     assert model.nmat == len(tiles) <= MAX_MATERIALS
+
+
+def test_tiles_beyond_the_far_plane_are_left_out_and_the_images_stay_the_same():
+    """On a map larger than the far plane (here 400 m: 4 x max_depth_m), no tile wholly beyond it
+    is drawn, and the images are those with every tile of the frustum drawn: GL clips them anyway."""
+    from terrains.render_scene import HIDDEN_GROUP
+
+    x = np.arange(301) * 10.0
+    X, Y = np.meshgrid(x, x)
+    emap = ElevationMap((40 * np.sin(X / 170.0) * np.cos(Y / 230.0) + 0.01 * X).astype(np.float32), 10.0)
+    camera = CameraConfig(width=32, height=32, fov_deg=70.0, max_depth_m=100.0)
+    position = np.array([200.0, 300.0, float(emap.elevation(200.0, 300.0)) + 20.0])
+    quaternion = quaternion_from_euler(0.0, 0.05, 0.6)  # along the map's diagonal, slightly up: 3 km in view
+    with TerrainRenderer(emap, camera) as culled, TerrainRenderer(emap, camera) as uncut:
+        uncut._far_m = np.inf
+        images, reference = culled.render(position, quaternion), uncut.render(position, quaternion)
+        for a, b in ((images.rgb_forward, reference.rgb_forward), (images.rgb_tilted, reference.rgb_tilted),
+                     (images.depth_m, reference.depth_m)):
+            np.testing.assert_array_equal(a, b)
+        forward = camera_rotations(quaternion, camera.tilt_deg)[0]
+        culled._show_levels(position, forward)
+        uncut._show_levels(position, forward)
+        drawn = [t for t in culled._tiles if (culled.model.geom_group[t.geoms] != HIDDEN_GROUP).any()]
+        corners = np.stack([t.box for t in drawn])
+        axis = -forward[:, 2]
+        depth = np.array([min((np.array([b[i, 0], b[j, 1], b[k, 2]]) - position) @ axis
+                              for i in (0, 1) for j in (0, 1) for k in (0, 1)) for b in corners])
+        assert depth.max() <= culled._far_m
+        assert (uncut.model.geom_group == 0).sum() > 2 * (culled.model.geom_group == 0).sum()
+
+
+def big_hills(n: int, resolution_m: float) -> ElevationMap:
+    """``n`` x ``n`` nodes of smooth hills, a few hundred metres high, kilometres across."""
+    x = np.arange(n) * resolution_m
+    X, Y = np.meshgrid(x, x)
+    z = 300 * (1 + np.sin(X / 2300.0) * np.cos(Y / 3100.0)) + 120 * np.sin((X + 2 * Y) / 900.0) ** 2
+    return ElevationMap(z.astype(np.float32), resolution_m)
+
+
+@pytest.mark.parametrize(("n", "resolution_m"), [(1001, 30.0), pytest.param(2001, 5.0, marks=pytest.mark.slow)])
+def test_a_kilometre_scale_map_compiles_and_its_depth_agrees_with_ray_casting(n: int, resolution_m: float):
+    """30 km at 30 m and 10 km at 5 m: the scene fits MuJoCo's materials and renders what the map
+    says from a fixed-wing's height (85 m), at a small image size."""
+    from terrains.render_scene import MAX_MATERIALS
+
+    emap = big_hills(n, resolution_m)
+    camera = CameraConfig(width=16, height=12, fov_deg=70.0, max_depth_m=1000.0)
+    x, y = 0.4 * emap.size_m[0], 0.45 * emap.size_m[1]
+    position = np.array([x, y, float(emap.elevation(x, y)) + 85.0])
+    quaternion = quaternion_from_euler(0.0, -0.25, 2.2)
+    with TerrainRenderer(emap, camera) as renderer:
+        assert renderer.model.nmat <= MAX_MATERIALS
+        images = renderer.render(position, quaternion)
+    forward, _ = camera_rotations(quaternion, camera.tilt_deg)
+    expected = ray_cast_depth(emap, position, forward, camera)
+    hit = np.isfinite(expected)
+    assert hit.mean() > 0.5
+    relative = np.abs(images.depth_m[hit] - expected[hit]) / expected[hit]
+    assert np.median(relative) < 0.02 and np.mean(relative < 0.05) > 0.9
+    assert np.all(images.depth_m[~hit] == camera.max_depth_m)
+
+
+GOLDEN = Path(__file__).with_name("golden_renders.npz")
+"""Images of the default terrain made before the renderer learnt kilometre-scale maps."""
+GOLDEN_CAMERA = CameraConfig(width=64, height=64)
+"""The shipped (``lite``) policies' cameras."""
+GOLDEN_LOD_PIXELS = (1.0, 3.0)
+"""The training renderer's level of detail, and about what the server's sub-pixel rule picks here."""
+
+
+def golden_images() -> dict[str, np.ndarray]:
+    """The three images at four poses over the default terrain, low and high, level and banked."""
+    from terrains import default_terrain
+
+    emap = default_terrain()
+    out = {}
+    with TerrainRenderer(emap, GOLDEN_CAMERA) as renderer:
+        for lod in GOLDEN_LOD_PIXELS:
+            renderer.lod_pixels = lod
+            for k, (x, y, agl, roll, pitch, yaw) in enumerate(((410, 410, 10, 0, 0, 0.3), (60, 700, 5, 0, -0.3, -0.8),
+                                                               (780, 40, 40, 0, -0.1, 2.3), (300, 520, 15, 0.3, 0.1, 4.0))):
+                images = renderer.render(np.array([x, y, float(emap.elevation(x, y)) + agl]),
+                                         quaternion_from_euler(roll, pitch, yaw))
+                for name in ("rgb_forward", "rgb_tilted", "depth_m"):
+                    out[f"lod{lod:g}_pose{k}_{name}"] = getattr(images, name)
+    return out
+
+
+def test_the_default_terrain_renders_what_the_shipped_policies_were_trained_on():
+    """Pixel for pixel the stored images: the shipped checkpoints' figures depend on them."""
+    golden = np.load(GOLDEN)
+    images = golden_images()
+    assert set(images) == set(golden.files)
+    for name, image in images.items():
+        np.testing.assert_array_equal(image, golden[name], err_msg=name)
+
+
+if __name__ == "__main__":
+    np.savez_compressed(GOLDEN, **golden_images())
+    print(f"wrote {GOLDEN}")
