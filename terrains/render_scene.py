@@ -24,6 +24,10 @@ dark side walls.
 The texture (colour by elevation and slope, baked hill shade, value noise) is one image over
 the whole map, cut into the tiles' pieces; its noise has a fixed seed, so the same terrain
 always renders the same images.
+
+A map kilometres across needs nothing else: its tiles grow until their materials fit, and the
+renderer leaves out every tile wholly beyond the far plane (``SKY_DISTANCE_FACTOR`` x
+``max_depth_m``), so a pass costs what the camera sees, not the map's size.
 """
 
 from __future__ import annotations
@@ -50,8 +54,8 @@ BASE_TILE_CELLS = 32
 of a row or column may be shorter)."""
 TILE_GROWTH_CELLS = 8
 """Growth step of the finest tiles on a large map: small, since a pass draws the tiles near the
-camera whole at full resolution, and a multiple of 8 so that every tier's tiles are whole cells of
-its coarsest level (tier 1's 8-cell steps on 2 x 8 k cells, tier 2's 16 on 4 x 8 k)."""
+camera whole at full resolution (doubling drew 40 % more triangles on a 2001 x 2001 map), and 8
+so that every tier's tiles hold whole cells of its coarsest level (8 on 2 x 8k, 16 on 4 x 8k)."""
 MAX_MATERIALS = 999
 """MuJoCo's limit with a skybox: one material per tile."""
 MAX_TEXTURE_PX = 1024
