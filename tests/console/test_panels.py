@@ -229,3 +229,21 @@ def test_a_terrain_reply_is_inflated_no_further_than_its_declared_shape(small_te
         hostile = TerrainReply("t", 1.0, shape, data, [], [])
         with pytest.raises(NoeError, match=message):
             received_terrain(hostile)
+
+
+def test_the_browser_gets_a_decimated_mesh_of_a_ten_kilometre_map_in_true_metres():
+    """10 km at 5 m (4 million nodes, 8 million cells' triangles): the page gets at most
+    ``MAX_BROWSER_FACES`` triangles spanning the whole map in metres, exact at the nodes it keeps."""
+    from console.terrain_panel import MAX_BROWSER_FACES
+    from terrains import ElevationMap, terrain_mesh
+
+    x = np.arange(2001) * 5.0
+    X, Y = np.meshgrid(x, x)
+    emap = ElevationMap((300 * (1 + np.sin(X / 2300.0) * np.cos(Y / 3100.0))).astype(np.float32), 5.0)
+    mesh = terrain_mesh(emap, max_faces=MAX_BROWSER_FACES)
+    vertices = np.asarray(mesh.vertices)
+    assert 0.8 * MAX_BROWSER_FACES < len(mesh.faces) <= MAX_BROWSER_FACES
+    np.testing.assert_allclose([vertices[:, 0].min(), vertices[:, 1].min()], [0.0, 0.0])
+    np.testing.assert_allclose([vertices[:, 0].max(), vertices[:, 1].max()], [10_000.0, 10_000.0])
+    rows, cols = np.rint(vertices[:, 1] / 5.0).astype(int), np.rint(vertices[:, 0] / 5.0).astype(int)
+    np.testing.assert_allclose(vertices[:, 2], emap.elevations[rows, cols], atol=1e-3)
