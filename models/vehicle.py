@@ -1,7 +1,9 @@
 """Vehicle profiles: the aircraft a plan is for — its turn radius, climb and descent limits, speed,
 clearance band, planning horizon and camera mounting — and the expert configuration each implies.
 
-Two built-ins, more from TOML files (``load_vehicle``, ``--vehicle NAME|FILE.toml``; docs/vehicles.md):
+Two built-ins, more from TOML files (``load_vehicle``, ``--vehicle NAME|FILE.toml``; docs/vehicles.md),
+among them those shipped in ``models/vehicles/`` and loadable by name (``paper-x22``: the paper's
+vehicle at the fixed-wing's turn radius, every length times 22.2, for the policies' scaled worlds):
 
 - ``paper``: the seed paper's vehicle, scaled down with its terrain (3 m, 0.6 rad, 5 m/s, a 5-15 m
   band). Its expert configuration is exactly :class:`models.config.ExpertConfig`'s default, so every
@@ -168,14 +170,25 @@ BUILTIN: dict[str, VehicleProfile] = {p.name: p for p in (PAPER, FIXED_WING)}
 """The built-in profiles by name."""
 
 
+SHIPPED_DIR = Path(__file__).resolve().parent / "vehicles"
+"""Profile files shipped with noe, each loadable by its name (``paper-x22``: ``vehicles/paper-x22.toml``)."""
+
+
+def shipped_vehicles() -> list[str]:
+    """The names of the shipped profile files."""
+    return sorted(path.stem for path in SHIPPED_DIR.glob("*.toml"))
+
+
 def load_vehicle(name_or_path: str | Path) -> VehicleProfile:
-    """A built-in profile by name, or one from a TOML file (a path, or any name ending in ``.toml``)."""
+    """A built-in profile by name, a shipped profile file by its name (:data:`SHIPPED_DIR`), or one
+    from a TOML file (a path, or any name ending in ``.toml``)."""
     text = str(name_or_path)
     if text in BUILTIN:
         return BUILTIN[text]
-    path = Path(text)
+    path = SHIPPED_DIR / f"{text}.toml" if text in shipped_vehicles() else Path(text)
     if not (text.endswith(".toml") or path.is_file()):
-        raise VehicleError(f"unknown vehicle {text!r}: use one of {alternatives([*BUILTIN, 'a profile .toml file'])}")
+        known = [*BUILTIN, *shipped_vehicles(), "a profile .toml file"]
+        raise VehicleError(f"unknown vehicle {text!r}: use one of {alternatives(known)}")
     try:
         raw = tomllib.loads(path.read_text())
     except OSError as exc:

@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def add_vehicle_argument(parser: argparse.ArgumentParser, default: str = "the configuration's, paper") -> None:
     """``--vehicle NAME|FILE.toml``, for every command whose expert limits follow a vehicle profile."""
     parser.add_argument("--vehicle", default=None, metavar="NAME|FILE.toml",
-                        help="vehicle profile: paper, fixed-wing or a profile .toml file (docs/vehicles.md; "
+                        help="vehicle profile: paper, fixed-wing, paper-x22 or a profile .toml file (docs/vehicles.md; "
                              f"default: {default})")
 
 

@@ -18,6 +18,7 @@ from models.vehicle import (
     BUILTIN,
     FIXED_WING,
     PAPER,
+    SHIPPED_DIR,
     VehicleError,
     VehicleProfile,
     expert_config_for,
@@ -89,9 +90,18 @@ def test_the_independent_check_judges_climbs_and_descents_each_by_its_own_limit(
 def test_builtins_by_name_and_an_unknown_name_lists_them() -> None:
     assert load_vehicle("paper") is PAPER and load_vehicle("fixed-wing") is FIXED_WING
     assert set(BUILTIN) == {"paper", "fixed-wing"}
-    with pytest.raises(VehicleError, match=r"unknown vehicle 'cessna': use one of paper, fixed-wing or a profile "
-                                           r"\.toml file"):
+    with pytest.raises(VehicleError, match=r"unknown vehicle 'cessna': use one of paper, fixed-wing, paper-x22 or a "
+                                           r"profile \.toml file"):
         load_vehicle("cessna")
+
+
+def test_the_shipped_paper_x22_is_the_papers_world_at_the_fixed_wings_turn_radius() -> None:
+    """By name and by path: every length the paper's times 66.67 / 3, so the policies fly it scaled."""
+    profile = load_vehicle("paper-x22")
+    assert profile == load_vehicle(SHIPPED_DIR / "paper-x22.toml") and profile.name == "paper-x22"
+    assert world_scale(PAPER, profile) == pytest.approx(FIXED_WING.turn_radius_m / PAPER.turn_radius_m)
+    assert (profile.min_clearance_m, profile.max_clearance_m) == pytest.approx((111.1167, 333.35), abs=1e-3)
+    assert isinstance(world_scale(profile, FIXED_WING), Refusal)  # the real fixed-wing is no copy of it
 
 
 def test_a_toml_profile_loads_with_the_papers_cameras_by_default(tmp_path) -> None:
@@ -174,7 +184,7 @@ def test_noe_expert_takes_a_vehicle_and_refuses_an_unknown_one(tmp_path, true_si
     assert doc["feasible"] and doc["min_clearance_m"] >= 50.0 - 1e-6
     assert noe.main([*args, "--vehicle", "cessna"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err == "noe: error: unknown vehicle 'cessna': use one of paper, fixed-wing or a profile .toml file"
+    assert err == "noe: error: unknown vehicle 'cessna': use one of paper, fixed-wing, paper-x22 or a profile .toml file"
 
 
 def test_noe_evaluate_refuses_policies_trained_for_another_vehicle(tmp_path, true_size_terrain, capsys) -> None:
