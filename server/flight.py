@@ -7,6 +7,12 @@ in training), the request's guard checks and repairs the plan, and the vehicle f
 part (30 m), verified against the map before it is flown. With the expert it plans once, with the
 whole map, and flies that path.
 
+A policy flies a vehicle that is its training world scaled by k (``server.vehicles``) as a plan
+request does: each step (render, policy, guard, flyable curves, its 30 m committed) is made in that
+world's frame, from the pose divided by k, and multiplied back (``models.flight.scaled``). The flight
+itself stays at true size with the vehicle's own limits: the model, the wind, the independent check
+of every step, the tube and the backup loiters.
+
 A flight never flies under the terrain: a step the independent check finds unsafe is not flown,
 whatever the guard. The vehicle then climbs into the band on a circle at its turn radius and holds
 there (or, if even that circle is not safe, holds where it is), and the flight ends saying why.
@@ -42,14 +48,16 @@ from models.flight.closed_loop import (
     Candidate,
     ClosedLoop,
     FlightSettings,
+    Proposer,
+    expert_stretch_m,
     path_headings,
     path_proposer,
     planning_limits,
-    rollout_proposer,
     tube_layer,
 )
 from models.flight.fixed_wing import AircraftState, Wind
 from models.flight.gatekeeper import Loiter
+from models.flight.scaled import flight_proposer, frame_limits, unscaled
 from models.path import PlannedPath
 from terrains.camera import quaternion_from_euler
 from terrains.elevation_map import ElevationMap
@@ -68,9 +76,10 @@ from .messages import (
     VehiclePlan,
     VehiclePose,
 )
+from .policy_runner import PolicyRunner
 from .resolve import ResolvedPlan
 from .service import PlanningService
-from .vehicles import VehicleWorld, unscaled
+from .vehicles import VehicleWorld
 
 MODEL_STEP_S = 0.05
 """Longest step of the vehicle model; poses are published every so many steps."""
@@ -104,10 +113,7 @@ class FlightManager:
         :data:`~server.clients.FLIGHTS_PER_CLIENT` (``None``: no per-client limit)."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
         world = self.service.vehicles.world(job.vehicle)
-        if job.planner != "expert" and not unscaled(self.service.policy_scale(job.planner, world)):
-            trained = self.service.policy_worlds[job.planner].name
-            raise RequestError(f"a flight flies {job.planner} only for the vehicle it was trained for ({trained!r}); "
-                               f"a plan request flies it for {world.name!r} through the scaled world")
+        k = 1.0 if job.planner == "expert" else self.service.policy_scale(job.planner, world)  # not a copy: a 400
         speed = request.speed_mps or world.expert.cruise_speed_mps
         check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
         vehicle = replace(world.expert, cruise_speed_mps=speed)
@@ -116,13 +122,15 @@ class FlightManager:
             settings.wind.check_against(speed)
         except NoeError as exc:
             raise RequestError(str(exc)) from None
+        runner = self.service.runner if unscaled(k) else self.service.scaled.runner(
+            self.service.policy_worlds[job.planner].name, k)
         with self._lock:
-            self._threads = {k: t for k, t in self._threads.items() if t.is_alive()}
+            self._threads = {v: t for v, t in self._threads.items() if t.is_alive()}
             if len(self._threads) >= MAX_FLIGHTS:
                 raise RequestError(f"{MAX_FLIGHTS} vehicles are flying already; try again later", 503)
             self.per_client.acquire(client)
             vehicle_id = uuid.uuid4().hex[:8]
-            flight = _Flight(self, vehicle_id, job, world, vehicle, settings, request, client)
+            flight = _Flight(self, vehicle_id, job, world, vehicle, settings, request, client, (runner, k))
             thread = threading.Thread(target=flight.run, name=f"noe-flight-{vehicle_id}", daemon=True)
             self._threads[vehicle_id] = thread
             self.service.flights_active = len(self._threads)
@@ -170,7 +178,8 @@ class _Flight:
     """One vehicle: the fixed-wing model flying what the gatekeeper commits, publishing its poses."""
 
     def __init__(self, manager: FlightManager, vehicle_id: str, job: ResolvedPlan, world: VehicleWorld,
-                 vehicle: ExpertConfig, settings: FlightSettings, request: FlightRequest, client: str | None) -> None:
+                 vehicle: ExpertConfig, settings: FlightSettings, request: FlightRequest, client: str | None,
+                 frame: tuple[PolicyRunner, float]) -> None:
         self.manager = manager
         self.client = client
         self.vehicle_id = vehicle_id
@@ -192,6 +201,8 @@ class _Flight:
         self.cross_track_m = 0.0
         self.backup: Loiter | None = None
         self.interventions = 0
+        self.runner, self.k = frame
+        """The policies' runner of the world the policy plans in, and its scale (1: this terrain itself)."""
 
     @property
     def start_yaw(self) -> float:
@@ -226,15 +237,23 @@ class _Flight:
                 return f"no plan: {reply.reason}"
             path = np.asarray(reply.waypoints, dtype=np.float64)
             propose = path_proposer(path, service.emap, layers, self.vehicle, self.settings.wind,
-                                    service.runner.rollout_config.execute_m)
+                                    expert_stretch_m(self.vehicle, service.runner.rollout_config.execute_m))
             return loop.fly(path[0], float(path_headings(path)[0]), propose).reason
-        rollout = service.runner.rollout(self.job.planner, self.job.guard, plan_at=self._plan_at,
-                                  expert=planning_limits(self.vehicle, self.settings.wind))
-        return loop.fly(self.position, self.start_yaw, rollout_proposer(rollout, self.job.start, self.job.goal)).reason
+        return loop.fly(self.position, self.start_yaw, self._policy_proposer()).reason
+
+    def _policy_proposer(self) -> Proposer:
+        """The policy's steps for this vehicle: on this terrain, or for a vehicle that is the policy's
+        world scaled by k, made in that world's frame and flown at true size (``models.flight.scaled``)."""
+        job, k = self.job, self.k
+        limits = planning_limits(self.vehicle, self.settings.wind)
+        expert = limits if unscaled(k) else frame_limits(self.runner.expert_config, limits, k)
+        rollout = self.runner.rollout(job.planner, job.guard, plan_at=self._plan_at, expert=expert)
+        return flight_proposer(rollout, job.start, job.goal, k, self.manager.service.emap, self.world.layers,
+                               self.vehicle)
 
     def _plan_at(self, position: np.ndarray, goal: np.ndarray) -> tuple[Any, Any, Any, float]:
         """One policy plan on the policy pool (flights must not render on their own thread)."""
-        future = self.manager.service.runner.submit_policy_plan(self.job.planner, position, goal)
+        future = self.runner.submit_policy_plan(self.job.planner, position, goal)
         wait_s = self.timeout_s or 30.0
         try:
             return future.result(timeout=wait_s)
@@ -264,7 +283,7 @@ class _Flight:
         result = RolloutResult(PlannedPath(name, step.safe, step.positions, step.quaternions_wxyz, 0.0),
                                step.raw, [step], step.final, check=step.check)
         self._announce(service.replies.plan_reply(uuid.uuid4().hex[:12], result.path, check=result.check,
-                                                  world=self.world,
+                                                  world=self.world, policy_scale=None if unscaled(self.k) else self.k,
                                                   **service.replies.rollout_extras(result, "rollout", guard)))
 
     def _on_intervention(self, reason: str) -> None:

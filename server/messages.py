@@ -230,7 +230,8 @@ class FlightRequest(Request, frozen=True):
     pose_noise_m: Annotated[float, Meta(ge=0.0, le=MAX_POSE_NOISE_M)] = 0.0
     """Standard deviation, per axis, of the error in the position the planners see."""
     vehicle: VehicleName = "paper"
-    """The vehicle profile flown (as a plan request's); a policy flies only the vehicle it was trained for."""
+    """The vehicle profile flown (as a plan request's): a policy plans each step through its training
+    world scaled, when the vehicle is that world scaled, and is refused otherwise."""
 
 
 MISSION_FORMATS: tuple[MissionFormat, ...] = typing.get_args(MissionFormat)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from models.config import PRESETS, ExpertConfig
+from models.flight.scaled import scaled_result, scaled_step, unscaled
 from models.mission import MEDIA_TYPES, export_mission, mission_vehicle
 from models.path import Waypoint
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
@@ -50,15 +51,7 @@ from .replies import Progress, ReplyBuilder, progress_reporter
 from .resolve import ResolvedPlan
 from .scaleout import new_server_id
 from .session import ServiceOptions
-from .vehicles import (
-    ScaledPolicies,
-    Vehicles,
-    VehicleWorld,
-    policy_scale,
-    scaled_result,
-    scaled_step,
-    unscaled,
-)
+from .vehicles import ScaledPolicies, Vehicles, VehicleWorld, policy_scale
 
 
 class PlanningService:

@@ -10,19 +10,17 @@ scaled worlds in which the policies fly a vehicle larger (or smaller) than the o
   this terrain; otherwise the whole rollout (render, plan, guard, flyable curves, commits) runs in that
   world's own frame, on this terrain divided by k with renderers of its own
   (:class:`ScaledPolicies`), and the path comes back multiplied by k, to be checked at true scale
-  against the vehicle's own limits. Any other vehicle is refused with what differs; the expert
-  still plans for it.
+  against the vehicle's own limits (``models.flight.scaled``). A flight plans each step so and flies
+  it at true size. Any other vehicle is refused with what differs; the expert still plans for it.
 """
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from models.config import ExpertConfig
-from models.flight import Repairs, RolloutResult, RolloutStep
 from models.vehicle import BUILTIN, VehicleProfile, expert_config_for, scaled_terrain, world_scale
 from terrains import ElevationLayers, ElevationMap
 from terrains.errors import NoeError, Refusal, alternatives
@@ -109,11 +107,6 @@ def policy_scale(planner: str, trained: VehicleProfile, vehicle: VehicleProfile)
     return k
 
 
-def unscaled(k: float) -> bool:
-    """Whether a policy scale is 1: the policy flies on this terrain itself."""
-    return math.isclose(k, 1.0, rel_tol=1e-9)
-
-
 class ScaledPolicies:
     """Policy runners on this terrain divided by k, one per (training world, k) asked for, at most
     :data:`MAX_SCALED_WORLDS` at once."""
@@ -143,30 +136,3 @@ class ScaledPolicies:
             for runner in self._runners.values():
                 runner.close()
             self._runners.clear()
-
-
-def scaled_step(step: RolloutStep, k: float) -> RolloutStep:
-    """A rollout step of the policy's frame in true metres (its check stays the frame's own)."""
-    plan = step.plan
-    if plan is not None:
-        plan = replace(plan, waypoints=plan.waypoints * k, modes=plan.modes * k, elevations=plan.elevations * k,
-                       log_depth=plan.log_depth + math.log(k) / plan.log_depth_scale)
-    images = step.images if step.images is None else replace(step.images, depth_m=step.images.depth_m * k)
-    return replace(step, positions=step.positions * k, raw=step.raw * k, plan=plan, images=images,
-                   repairs=scaled_repairs(step.repairs, k))
-
-
-def scaled_repairs(repairs: Repairs, k: float) -> Repairs:
-    return replace(repairs, flown_m=repairs.flown_m * k, height_added_m2=repairs.height_added_m2 * k * k,
-                   max_height_added_m=repairs.max_height_added_m * k,
-                   max_height_removed_m=repairs.max_height_removed_m * k)
-
-
-def scaled_result(result: RolloutResult, k: float) -> RolloutResult:
-    """A rollout of the policy's frame in true metres, to be checked again at true scale (``check`` None).
-    A reason it gives keeps the frame's metres and says so."""
-    path = result.path
-    reason = f"{path.reason} (in the policy's frame: metres of 1/{k:.4g} scale)" if path.reason else ""
-    return RolloutResult(replace(path, positions=path.positions * k, reason=reason), result.raw * k,
-                         [scaled_step(s, k) for s in result.steps], result.reached_goal,
-                         scaled_repairs(result.repairs, k), None)

@@ -25,6 +25,7 @@ from ..flight.closed_loop import (
     ClosedLoop,
     FlightReport,
     FlightSettings,
+    expert_stretch_m,
     flight_summary,
     path_headings,
     path_proposer,
@@ -38,7 +39,8 @@ from ..path import json_safe
 from .metrics import EvaluationPair, PairResult
 
 EXECUTE_M = 30.0
-"""Arc length of each stretch of the expert's path offered to the gatekeeper (as a policy's step)."""
+"""Arc length of each stretch of the expert's path offered to the gatekeeper (as a policy's step),
+for the paper's vehicle (``expert_stretch_m`` for another)."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,8 @@ class Flights:
             loop = self._loop(settings)
             positions = result.path.positions
             if result.path.feasible and len(positions) > 1:
-                propose = path_proposer(positions, self.emap, self.layers, self.expert, settings.wind, EXECUTE_M)
+                propose = path_proposer(positions, self.emap, self.layers, self.expert, settings.wind,
+                                        expert_stretch_m(self.expert, EXECUTE_M))
                 reports.append(loop.fly(positions[0], float(path_headings(positions)[0]), propose))
             else:
                 reports.append(FlightReport(reason=f"no path to fly: {result.path.reason or 'infeasible'}"))

@@ -9,7 +9,9 @@
 - ``flyable`` — Owen (Dubins airplane) curves through guarded waypoints, sampled like the expert's;
 - ``fixed_wing`` — the vehicle a flight simulates: bank-limited turns, climb limits, an L1 autopilot, wind;
 - ``gatekeeper`` — the verified loiter a committed stretch must end in;
-- ``closed_loop`` — a flight: the model flying what the gatekeeper commits, plan after plan.
+- ``closed_loop`` — a flight: the model flying what the gatekeeper commits, plan after plan;
+- ``scaled`` — a policy for a vehicle that is its training world scaled by k: each step planned in
+  that world's frame, multiplied back, flown and checked at true size.
 
 Importing this package does not import torch.
 """

@@ -390,6 +390,13 @@ def path_headings(path: np.ndarray) -> np.ndarray:
     return np.arctan2(np.gradient(path[:, 1]), np.gradient(path[:, 0]))
 
 
+def expert_stretch_m(expert: ExpertConfig, execute_m: float) -> float:
+    """How far each stretch of the expert's path reaches for ``expert``'s vehicle: a policy step's
+    ``execute_m`` (30 m for the paper's vehicle) times its turn radius over the paper's, so that a
+    kilometre path is as many stretches as the paper's 100 m one."""
+    return execute_m * expert.turn_radius_m / ExpertConfig().turn_radius_m
+
+
 def path_proposer(path: np.ndarray, emap: ElevationMap, layers: ElevationLayers, expert: ExpertConfig, wind: Wind,
                   execute_m: float) -> Proposer:
     """Candidates along a planned path (the expert's): from the point nearest the believed pose to the

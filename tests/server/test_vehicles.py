@@ -3,6 +3,7 @@ policies when the vehicle is theirs scaled, a refusal naming what differs when i
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from models.expert.verification import verify_path
 from models.vehicle import PAPER, expert_config_for
 from server.errors import RequestError
 from server.flight import FlightManager
-from server.messages import FlightRequest, GoalPoint, PlanRequest, StartPose
+from server.messages import FlightRequest, GoalPoint, PlanRequest, StartPose, VehiclePlan, VehiclePose
 from server.session import ServiceOptions
 from terrains import ElevationMap
 
@@ -90,13 +91,31 @@ def test_a_vehicle_a_planner_cannot_fly_is_a_400_saying_why(big_service, planner
     assert err.value.status == 400
 
 
-def test_a_flight_flies_the_vehicle_named_and_a_policy_only_for_its_own(big_service) -> None:
-    flights = FlightManager(big_service, lambda suffix, message: None)
+def test_a_served_policy_flies_a_scaled_copy_at_true_size_to_its_goal_safe(big_service, true_size) -> None:
+    """Each plan step goes through the paper's world at 1/20 (the small hills); the flight — the vehicle
+    model, the checks, the tube, the backup loiters — stays at true size with the copy's own limits."""
+    poses: list[VehiclePose] = []
+    plans: list[VehiclePlan] = []
+    flights = FlightManager(big_service, lambda suffix, m: (poses if suffix.endswith("/pose") else plans).append(m))
     try:
-        fly = FlightRequest("ours", StartPose(400.0, 400.0), GoalPoint(1800.0, 1400.0), vehicle="paper-x20")
-        with pytest.raises(RequestError, match="a flight flies ours only for the vehicle it was trained for"):
-            flights.start(fly)
-        assert flights.start(msgspec.structs.replace(fly, planner="expert", time_scale=100.0, rate_hz=1.0))
+        fly = FlightRequest("ours", StartPose(400.0, 400.0), GoalPoint(1800.0, 1800.0), vehicle="paper-x20",
+                            time_scale=100.0, rate_hz=2.0)
+        flights.start(fly)
+        deadline = time.monotonic() + 120.0
+        while not (poses and poses[-1].done) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert poses and poses[-1].done and poses[-1].reason == "reached goal", poses[-1].reason if poses else None
+        track = np.asarray([p.position for p in poses])
+        assert np.hypot(*(track[-1, :2] - (1800.0, 1800.0))) < 2.0 * K  # the copy's goal tolerance
+        agl = track[:, 2] - np.asarray(true_size.elevation(track[:, 0], track[:, 1]))
+        assert agl.min() > 3.5 * K  # the band's floor of 100 m, less the tracking error
+        assert all(p.backup is not None and p.backup.radius_m >= 3 * K for p in poses[:-1])  # its own loiters
+        assert len(plans) >= 2 and all(p.plan.vehicle == "paper-x20" and p.plan.policy_scale == pytest.approx(K)
+                                       and p.plan.feasible for p in plans)
+        assert verify_path(track, true_size).min_clearance_m > 0
+        with pytest.raises(RequestError, match="ours cannot fly vehicle 'fixed-wing': vehicle 'fixed-wing' is not"):
+            flights.start(msgspec.structs.replace(fly, vehicle="fixed-wing"))
+        assert flights.start(msgspec.structs.replace(fly, planner="expert", vehicle="fixed-wing", rate_hz=1.0))
     finally:
         flights.close()
 
