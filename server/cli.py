@@ -55,6 +55,10 @@ def register(subparsers: Any) -> None:
                    help="llvmpipe threads per renderer process (default 0: each draws in its own thread, "
                         "the pool already runs one per core; auto: llvmpipe's own, for a machine shared with heavy jobs)")
     p.add_argument("--policy-workers", type=int, help="policy threads (default: two per renderer process)")
+    p.add_argument("--plans-per-client", type=int,
+                   help="policy plan requests of one client running at once, the rest wait their turn (default: "
+                        "a quarter of the policy threads, at least 1; over HTTP a client is a host: raise it "
+                        "behind a proxy)")
     p.add_argument("--render", choices=RENDER_MODES,
                    help="policy cameras' mesh detail: subpixel (default: within a pixel of the map), "
                         "training (the collection renderer's) or full (every cell)")
@@ -154,7 +158,8 @@ def run_serve(args: argparse.Namespace) -> int:
         args.config, mode=args.mode, prefix=args.prefix, http_host=args.http_host, http_port=args.http_port,
         listen=tuple(args.listen) if args.listen else None, connect=tuple(args.connect) if args.connect else None,
         terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
-        policy_workers=args.policy_workers, render_workers=args.render_workers,
+        policy_workers=args.policy_workers, plans_per_client=args.plans_per_client,
+        render_workers=args.render_workers,
         render_threads=args.render_threads, render=args.render,
         policy_backend=args.policy_backend, config_file=args.zenoh_config,
         vehicles=tuple(args.vehicle) if args.vehicle else None)

@@ -9,6 +9,13 @@ retry elsewhere or later. The jobs in line wait in one line per client (the one 
 :func:`server.clients.acting_for` where they were submitted), and a free thread takes the first
 job of the client whose turn it is, round robin: a client with 20 plans in line and one with 1
 each get every other thread, not the order they came in.
+
+Turns bound how long a job waits in line, not how much of the machine one client uses: a thread
+that comes free takes the flooding client's next job whenever nobody else has one in line, and a
+running job cannot be taken back, so a flood would keep every thread (and the CPU they share)
+busy. A lane with ``per_client`` therefore runs at most that many jobs of one client at once;
+its other jobs wait in line, skipped by the turns, until one of its running jobs ends.
+Work of no client (``None``) is never capped.
 """
 
 from __future__ import annotations
@@ -36,14 +43,19 @@ class Busy(RequestError):
 
 
 class Lane:
-    """``workers`` threads and a line of at most ``waiting`` jobs behind them, served in turns by client."""
+    """``workers`` threads and a line of at most ``waiting`` jobs behind them, served in turns by
+    client, at most ``per_client`` of one client's jobs running at once (``None``: no cap)."""
 
-    def __init__(self, name: str, workers: int, waiting: int) -> None:
+    def __init__(self, name: str, workers: int, waiting: int, per_client: int | None = None) -> None:
+        if per_client is not None and per_client < 1:
+            raise ValueError(f"per_client must be at least 1, got {per_client}")
         self.name = name
         """What its jobs are, in a refusal: ``plan queries``, ``policy plans``."""
         self.workers = workers
         self.capacity = workers + waiting
         """Jobs it takes in hand (running or waiting) at most."""
+        self.per_client = per_client
+        """Jobs of one client that may run at once (``None``: as many as there are threads)."""
         self._pool = cf.ThreadPoolExecutor(workers, thread_name_prefix=f"noe-{name.replace(' ', '-')}")
         self._room = threading.BoundedSemaphore(self.capacity)
         self._lock = threading.Lock()
@@ -51,6 +63,10 @@ class Lane:
         """Each client's jobs not started yet, in the order they came."""
         self._turns: deque[str | None] = deque()
         """The clients with jobs in line, the next to be served first."""
+        self._running: dict[str, int] = {}
+        """Each client's jobs running now."""
+        self._owed = 0
+        """Runs that found only capped clients' jobs in line: the next thread to end a job takes one."""
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> cf.Future | None:
         """``fn(*args)`` on the lane's threads, in the line of the current client, or ``None`` if the lane is full."""
@@ -67,6 +83,16 @@ class Lane:
     def submit_uncounted(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
         """``fn(*args)`` in line whatever its length, not counted in it: for work bounded elsewhere."""
         return self._enqueue(fn, args)
+
+    def running(self, client: str) -> int:
+        """How many of ``client``'s jobs run now."""
+        with self._lock:
+            return self._running.get(client, 0)
+
+    def waiting(self, client: str | None) -> int:
+        """How many of ``client``'s jobs wait in line, not started."""
+        with self._lock:
+            return len(self._lines.get(client, ()))
 
     def busy(self) -> Busy:
         """The refusal of a job that :meth:`submit` could not take."""
@@ -102,18 +128,58 @@ class Lane:
         return job.future
 
     def _run_next(self) -> None:
+        """One run per job submitted: the job whose turn it is, and then, for each run owed, the next
+        one that may start now (a capped client's job may once its running job has ended)."""
+        job = self._take(None)
+        while job is not None:
+            self._run(job[1])
+            job = self._take(job)
+
+    def _take(self, done: tuple[str | None, _Job] | None) -> tuple[str | None, _Job] | None:
+        """The next job that may start, counted running; ``done``: the job this thread has just run,
+        whose end may let another start, for a run owed. None may start now: ``None``, and a run of
+        its own (not ``done``) is owed to the line."""
         with self._lock:
-            if not self._turns:
-                return  # cancelled at shutdown
-            client = self._turns.popleft()
-            line = self._lines[client]
-            job = line.popleft()
-            if line:
-                self._turns.append(client)  # its next job waits for the others' turns
-            else:
-                del self._lines[client]
-        if not job.future.set_running_or_notify_cancel():
+            if done is not None:
+                self._finish(done[0])
+                if not self._owed:
+                    return None
+            for _ in range(len(self._turns)):
+                client = self._turns.popleft()
+                if self._capped(client):
+                    self._turns.append(client)  # at its cap: its turn passes to the next client
+                    continue
+                line = self._lines[client]
+                job = line.popleft()
+                if line:
+                    self._turns.append(client)  # its next job waits for the others' turns
+                else:
+                    del self._lines[client]
+                if done is not None:
+                    self._owed -= 1
+                if client is not None:
+                    self._running[client] = self._running.get(client, 0) + 1
+                return client, job
+            if self._turns and done is None:
+                self._owed += 1  # every job in line is a capped client's: the end of one of theirs takes it
+            return None
+
+    def _capped(self, client: str | None) -> bool:
+        return client is not None and self.per_client is not None and self._running.get(client, 0) >= self.per_client
+
+    def _finish(self, client: str | None) -> None:
+        if client is None:
             return
+        left = self._running[client] - 1
+        if left:
+            self._running[client] = left
+        else:
+            del self._running[client]
+
+    @staticmethod
+    def _run(job: _Job) -> None:
+        if not job.future.set_running_or_notify_cancel():
+            return  # cancelled in line
         try:
             result = job.fn(*job.args)
         except BaseException as exc:  # noqa: BLE001 (the caller gets it from the future)

@@ -48,6 +48,9 @@ POLICY_WAITING = 32
 """Policy plan requests that may wait for a policy thread; one more is answered busy at once: a plan
 takes tens of milliseconds, so a longer line only means answers nobody waits for. Flights' plans
 are not counted: each vehicle waits for one at a time, and vehicles are bounded (``server.flight``)."""
+PLANS_PER_CLIENT_SHARE = 4
+"""By default one client may run a quarter of the policy threads' plans at once (at least one): with
+two threads per renderer, half the renderers, so that the other clients always have the rest."""
 ROLLOUT_GRACE_S = 5.0
 """Beyond its budget, how long a policy answer may take: the rollout stops itself at the budget and
 returns what it has, so this only bounds a queue of other plans ahead of it."""
@@ -83,11 +86,13 @@ class PolicyRunner:
 
     def __init__(self, emap: ElevationMap, policies: dict[str, PolicyPlanner], expert_config: ExpertConfig,
                  layers: ElevationLayers, *, lod_pixels: float, render_workers: int, render_threads: int | None,
-                 policy_workers: int | None) -> None:
+                 policy_workers: int | None, plans_per_client: int | None = None) -> None:
         """``render_workers``: renderer processes per camera (0: render in this process, one at a
         time); ``render_threads``: llvmpipe's threads in each (``terrains.render_pool.RenderPool``);
         ``policy_workers``: policy threads (``None``: two per renderer process, at least 2, so that
-        every renderer has the next job waiting)."""
+        every renderer has the next job waiting); ``plans_per_client``: plan requests of one client
+        (:mod:`server.clients`) running at once, the rest waiting in line (``None``: a quarter of the
+        policy threads, at least 1)."""
         self.emap = emap
         self.policies = policies
         self.expert_config = expert_config
@@ -102,7 +107,9 @@ class PolicyRunner:
         self.renderers = self._start_renderers()
         """One renderer (pool) per camera configuration of the loaded policies."""
         self.policy_workers = policy_workers or max(2, 2 * render_workers)
-        self._lane = Lane("policy plans", self.policy_workers, POLICY_WAITING)
+        self.plans_per_client = plans_per_client or max(1, self.policy_workers // PLANS_PER_CLIENT_SHARE)
+        """Plan requests (a rollout is one) of one client that run at once; a flight's plans are not capped."""
+        self._lane = Lane("policy plans", self.policy_workers, POLICY_WAITING, per_client=self.plans_per_client)
         self._closed = False
 
     def _start_renderers(self) -> dict[Any, Renderer]:
@@ -146,6 +153,14 @@ class PolicyRunner:
         renderer = _TimedRenderer(self.renderers[policy.config.camera], timeout_s)
         path, plan, images = policy.plan_to_goal(renderer, start, goal)
         return path, plan, images, renderer.elapsed_ms
+
+    def running_plans(self, client: str) -> int:
+        """How many of ``client``'s plan requests run on the policy threads now (at most :attr:`plans_per_client`)."""
+        return self._lane.running(client)
+
+    def waiting_plans(self, client: str) -> int:
+        """How many of ``client``'s plan requests wait in line for their turn."""
+        return self._lane.waiting(client)
 
     def submit_policy_plan(self, name: str, start: np.ndarray, goal: np.ndarray) -> cf.Future:
         """:meth:`policy_plan` on the policy threads (for flights, which must not render on their own

@@ -109,7 +109,7 @@ class PlanningService:
             emap, policies, expert, layers, lod_pixels=lod_pixels_for(emap, options.render),
             render_workers=default_workers() if options.render_workers is None else options.render_workers,
             render_threads=None if options.render_threads == "auto" else options.render_threads,
-            policy_workers=options.policy_workers)
+            policy_workers=options.policy_workers, plans_per_client=options.plans_per_client)
 
     def _scaled_runner(self, terrain: ElevationMap, world: str) -> PolicyRunner:
         """The policies trained in ``world`` on ``terrain`` (this one divided by k), with that world's

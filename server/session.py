@@ -25,6 +25,7 @@ A ``noe.toml`` for ``noe serve --config``::
     render_workers = 2                   # renderer processes; default one per core; 0 renders in the server process
     render_threads = 0                   # llvmpipe threads per renderer process; 0 draws in its own thread; "auto": llvmpipe's
     policy_workers = 4                   # policy threads; default two per renderer process
+    plans_per_client = 1                 # one client's policy plans running at once; default a quarter of the policy threads
     render = "subpixel"                  # subpixel | training | full
     policy_backend = "onnx"              # onnx (onnxruntime, no torch) | torch
     terrain = ""                         # empty: the embedded default terrain
@@ -148,6 +149,9 @@ class ServiceOptions:
     machine shared with heavy jobs (``terrains.render_pool``)."""
     policy_workers: int | None = None
     """Threads that run the policies (rendering through the renderers); ``None``: two per renderer process."""
+    plans_per_client: int | None = None
+    """Policy plan requests of one client (:mod:`server.clients`: over HTTP a host) running at once;
+    the rest wait in line for their turn; ``None``: a quarter of the policy threads, at least 1."""
     render: RenderMode = "subpixel"
     """Policy cameras' mesh detail (:mod:`server.render_detail`): within a pixel of the map (fastest),
     the training renderer's, or every cell."""
@@ -163,7 +167,8 @@ class ServiceOptions:
             raise NoeError(f"policy_backend must be {alternatives(BACKENDS)}, got {self.policy_backend!r}")
         if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
             raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
-        for name, least in (("expert_workers", 1), ("policy_workers", 1), ("render_workers", 0)):
+        for name, least in (("expert_workers", 1), ("policy_workers", 1), ("plans_per_client", 1),
+                            ("render_workers", 0)):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value < least):
                 raise NoeError(f"{name} must be at least {least}, got {value!r}")

@@ -38,6 +38,7 @@ def test_toml_then_flags(tmp_path: Path) -> None:
     ("", {"render": "fast"}, "render must be subpixel, training or full"),
     ("", {"policy_backend": "tensorrt"}, "policy_backend must be onnx or torch"),
     ("", {"expert_workers": 0}, "expert_workers must be at least 1"),
+    ("[planners]\nplans_per_client = 0\n", {}, "plans_per_client must be at least 1"),
     ("", {"render_threads": -1}, "render_threads must be a non-negative integer or 'auto'"),
     ("[planners]\nrender_threads = 'all'\n", {}, "render_threads must be a non-negative integer or 'auto'"),
     ("[zenoh]\nlisten = [\n", {}, "config"),
