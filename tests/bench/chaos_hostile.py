@@ -11,12 +11,16 @@ must not reach the next pattern. On it, ``--seconds`` of the honest load alone (
 the same server) and then ``--seconds`` beside one hostile client. The honest load is
 ``chaos_server.Load``: 4 closed-loop zenoh clients, 3 sending ``ours`` plans, 1 expert plans with
 2 s budgets. A probe asks health every 0.2 s over zenoh and over HTTP throughout. The hostile
-client, one zenoh session (one client for the per-client limits) or one host over HTTP:
+client, one zenoh session (one client for the per-client limits) or one host over HTTP, runs in a
+process of its own, as a hostile program would (in the server's, its threads would take the
+server's interpreter lock from the honest plans: that measures the benchmark, not the server):
 
 - **slow flights**: flights at the floors (0.5 m/s, 1 pose a second, a tenth of real time), as
   many as it is let fly, asking again whenever refused;
 - **600 s expert jobs**: 6 threads asking expert plans with the largest budget, 600 s;
 - **query flood**: 16 threads asking back to back: ``ours`` plans, health, and malformed plans;
+- **plan flood**: 16 threads asking ``ours`` plans back to back, 16 in hand at once (what the
+  policy threads' per-client cap, ``plans_per_client``, is for);
 - **slowloris**: 200 HTTP connections that each send a request head a byte every 0.2 s
   (``bench_http_slowloris.slowloris``); the honest clients are then ``bench_http_slowloris``'s
   4 HTTP clients (health then an ``ours`` plan, a connection each), alone and beside it.
@@ -34,6 +38,7 @@ within 1 s throughout; after the router's restart planning within 10 s, and 0 wr
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import signal
 import subprocess
@@ -53,7 +58,7 @@ import bench_http_slowloris as slowloris_bench  # noqa: E402
 from bench_server import pairs  # noqa: E402
 from chaos_server import Load, Tally  # noqa: E402
 
-PATTERNS = ("slow flights", "600 s expert jobs", "query flood", "slowloris", "router")
+PATTERNS = ("slow flights", "600 s expert jobs", "query flood", "plan flood", "slowloris", "router")
 ROUTER_DOWN_S = 3.0
 
 
@@ -143,7 +148,7 @@ def long_expert_jobs(endpoint: str, prefix: str, emap, stop: threading.Event, go
     stop.wait()  # the jobs it holds end with the server
 
 
-def query_flood(endpoint: str, prefix: str, emap, stop: threading.Event, got: dict) -> None:
+def query_flood(endpoint: str, prefix: str, emap, stop: threading.Event, got: dict, plans_only: bool = False) -> None:
     from server.client import NoeClient, ServerError
     from server.session import ZenohSettings
 
@@ -160,7 +165,7 @@ def query_flood(endpoint: str, prefix: str, emap, stop: threading.Event, got: di
         k = i
         while not stop.is_set():
             try:
-                if i % 3 == 0:
+                if plans_only or i % 3 == 0:
                     client.plan(plans[k % len(plans)])
                     outcome = "plans answered"
                 elif i % 3 == 1:
@@ -184,7 +189,48 @@ def query_flood(endpoint: str, prefix: str, emap, stop: threading.Event, got: di
     raw.close()
 
 
-HOSTILE = {"slow flights": slow_flights, "600 s expert jobs": long_expert_jobs, "query flood": query_flood}
+def plan_flood(endpoint: str, prefix: str, emap, stop: threading.Event, got: dict) -> None:
+    query_flood(endpoint, prefix, emap, stop, got, plans_only=True)
+
+
+HOSTILE = {"slow flights": slow_flights, "600 s expert jobs": long_expert_jobs, "query flood": query_flood,
+           "plan flood": plan_flood}
+
+
+def hostile_process(name: str, endpoint: str, prefix: str, ready, stop, results) -> None:
+    """The hostile client ``name`` in a process of its own (spawned): what it got and the CPU seconds
+    it used meanwhile (on one machine, taken from the server's cores), on ``results``."""
+    from terrains import default_terrain
+
+    emap = default_terrain()
+    got: dict = {}
+    ready.set()
+    cpu0 = time.process_time()
+    HOSTILE[name](endpoint, prefix, emap, stop, got)
+    results.put((got, time.process_time() - cpu0))
+
+
+class Hostile:
+    """:func:`hostile_process` started, and its tally and CPU seconds once :meth:`stop` ends it."""
+
+    def __init__(self, name: str, endpoint: str, prefix: str) -> None:
+        context = mp.get_context("spawn")
+        ready, self._stop, self._results = context.Event(), context.Event(), context.Queue()
+        self._process = context.Process(target=hostile_process, daemon=True,
+                                        args=(name, endpoint, prefix, ready, self._stop, self._results))
+        self._process.start()
+        if not ready.wait(120):
+            raise SystemExit(f"the hostile client {name!r} did not start")
+
+    def stop(self) -> tuple[dict, float]:
+        self._stop.set()
+        try:
+            got = self._results.get(timeout=60)
+        finally:
+            self._process.join(10)
+            if self._process.is_alive():
+                self._process.kill()
+        return got
 
 
 # -- the patterns ---------------------------------------------------------------------------------
@@ -212,11 +258,10 @@ def zenoh_pattern(name: str, emap, policies, seconds: float, seed: int) -> dict:
     service, zenoh, http, endpoint, prefix = serving(emap, policies)
     try:
         phases = {}
-        got: dict = {}
+        hostile = None
         for phase in ("alone", "beside"):
-            stop = threading.Event()
             if phase == "beside":
-                threading.Thread(target=HOSTILE[name], args=(endpoint, prefix, emap, stop, got), daemon=True).start()
+                hostile = Hostile(name, endpoint, prefix)
                 time.sleep(2.0)  # let it take what it can first
             probe = HealthProbe(endpoint, prefix, http.url)
             tally = Tally()
@@ -224,9 +269,11 @@ def zenoh_pattern(name: str, emap, policies, seconds: float, seed: int) -> dict:
             time.sleep(seconds)
             load.stop()
             probe.stop()
-            stop.set()
             phases[phase] = tally
-        return {"alone": phases["alone"], "beside": phases["beside"], "health": probe, "hostile": got}
+        assert hostile is not None
+        got, cpu_s = hostile.stop()
+        return {"alone": phases["alone"], "beside": phases["beside"], "health": probe, "hostile": got,
+                "hostile_cpu_s": cpu_s}
     finally:
         http.close()
         zenoh.close()
@@ -337,6 +384,8 @@ def report(rows: dict, load_start, load_end, seconds: float) -> None:
         health = (f"{1e3 * probe.slowest['zenoh']:.0f} / {1e3 * probe.slowest['http']:.0f} "
                   f"({probe.failed['zenoh'] + probe.failed['http']})")
         hostile = ", ".join(f"{count} x {what}" for what, count in sorted(row["hostile"].items(), key=lambda x: -x[1]))
+        if "hostile_cpu_s" in row:
+            hostile += f"; its process used {row['hostile_cpu_s']:.1f} CPU s"
         if name == "slowloris":
             a, b = row["alone"], row["beside"]
             print(f"| slowloris (4 HTTP clients) | {a['requests']} / {b['requests']} | {b['lost']} | - | - | "
