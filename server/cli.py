@@ -59,6 +59,10 @@ def register(subparsers: Any) -> None:
                    help="policy plan requests of one client running at once, the rest wait their turn (default: "
                         "a quarter of the policy threads, at least 1; over HTTP a client is a host: raise it "
                         "behind a proxy)")
+    p.add_argument("--queries-per-client-s", type=float,
+                   help="queries (zenoh and HTTP) one client may send a second, with a burst of twice as many; "
+                        "over it a zenoh query is answered busy after 1 s, an HTTP one 503 at once (default 50; over HTTP a "
+                        "client is a host: raise it behind a proxy)")
     p.add_argument("--render", choices=RENDER_MODES,
                    help="policy cameras' mesh detail: subpixel (default: within a pixel of the map), "
                         "training (the collection renderer's) or full (every cell)")
@@ -159,6 +163,7 @@ def run_serve(args: argparse.Namespace) -> int:
         listen=tuple(args.listen) if args.listen else None, connect=tuple(args.connect) if args.connect else None,
         terrain=args.terrain, bc=args.bc, ours=args.ours, expert_workers=args.expert_workers,
         policy_workers=args.policy_workers, plans_per_client=args.plans_per_client,
+        queries_per_client_s=args.queries_per_client_s,
         render_workers=args.render_workers,
         render_threads=args.render_threads, render=args.render,
         policy_backend=args.policy_backend, config_file=args.zenoh_config,

@@ -21,7 +21,8 @@ The edges, all answered with JSON and none with a traceback in the log:
   reply not read within ``reply_deadline_s``: the connection is closed without a reply; a client
   that disconnects mid-request costs only its own thread. Past
   :attr:`~server.http_limits.HttpLimits.max_connections`, the longest-receiving connection makes
-  room, or the new one gets a 503 with ``Retry-After`` (:mod:`server.http_limits`).
+  room, or the new one gets a 503 with ``Retry-After`` (:mod:`server.http_limits`); so does a
+  request whose host sends more than its rate of requests (:class:`server.clients.QueryRate`).
 - a request whose ``Host`` is a name not allowed (DNS rebinding), whose ``Origin`` is not allowed
   (a web page), or without the bearer token the server was given: 403 / 401, before its body is
   read (:mod:`server.access`).
@@ -40,8 +41,10 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from .access import HttpAccess
+from .clients import QueryRate
 from .failures import failure_reply, new_request_id
 from .http_limits import ConnectionGuard, HttpLimits, Phase, refuse_busy
+from .lanes import Busy
 from .messages import MAX_MISSION_BYTES, MAX_REQUEST_BYTES, ErrorReply, Message, schema_json
 from .service import PlanningService
 
@@ -58,6 +61,7 @@ class HttpServer:
                  limits: HttpLimits | None = None, access: HttpAccess | None = None) -> None:
         limits = limits or HttpLimits()
         handler = type("NoeHandler", (_Handler,), {"service": service, "access": access or HttpAccess(),
+                                                   "rate": QueryRate(service.options.queries_per_client_s),
                                                    "timeout": limits.request_deadline_s,
                                                    "terrain_body": _Once(service.terrain)})
         self._server = _Server((host, port), handler, guard=ConnectionGuard(limits))
@@ -155,6 +159,7 @@ class _Server(ThreadingHTTPServer):
 class _Handler(BaseHTTPRequestHandler):
     service: PlanningService
     access: HttpAccess
+    rate: QueryRate
     terrain_body: _Once
     server: _Server
     protocol_version = "HTTP/1.1"
@@ -166,8 +171,9 @@ class _Handler(BaseHTTPRequestHandler):
         super().handle_one_request()
 
     def parse_request(self) -> bool:
-        """The request line and headers; then refused if the connection was cut, or by
-        :class:`~server.access.HttpAccess` (before any body is read, so the connection closes)."""
+        """The request line and headers; then refused if the connection was cut, by
+        :class:`~server.access.HttpAccess`, or as busy if its host is over its rate
+        (:class:`~server.clients.QueryRate`), before any body is read, so the connection closes."""
         if not super().parse_request():
             return False
         if self.server.guard.was_cut(self.connection):
@@ -179,6 +185,12 @@ class _Handler(BaseHTTPRequestHandler):
             status, message = refusal
             self._send(status, ErrorReply(message).to_json(),
                        headers={"WWW-Authenticate": 'Bearer realm="noe"'} if status == 401 else None)
+            return False
+        client = f"http:{self.client_address[0]}"  # server.clients: a peer address
+        if not self.rate.allow(client):
+            self.close_connection = True
+            busy = Busy(self.rate.refusal(client))
+            self._send(busy.status, ErrorReply(str(busy)).to_json(), headers={"Retry-After": str(busy.retry_after_s)})
             return False
         return True
 

@@ -26,6 +26,7 @@ A ``noe.toml`` for ``noe serve --config``::
     render_threads = 0                   # llvmpipe threads per renderer process; 0 draws in its own thread; "auto": llvmpipe's
     policy_workers = 4                   # policy threads; default two per renderer process
     plans_per_client = 1                 # one client's policy plans running at once; default a quarter of the policy threads
+    queries_per_client_s = 50            # one client's queries a second (a burst of twice that); over it: busy
     render = "subpixel"                  # subpixel | training | full
     policy_backend = "onnx"              # onnx (onnxruntime, no torch) | torch
     terrain = ""                         # empty: the embedded default terrain
@@ -51,6 +52,7 @@ import tomllib
 
 from terrains.errors import NoeError, alternatives
 
+from .clients import QUERIES_PER_CLIENT_S
 from .render_detail import RENDER_MODES, RenderMode
 
 if TYPE_CHECKING:
@@ -152,6 +154,10 @@ class ServiceOptions:
     plans_per_client: int | None = None
     """Policy plan requests of one client (:mod:`server.clients`: over HTTP a host) running at once;
     the rest wait in line for their turn; ``None``: a quarter of the policy threads, at least 1."""
+    queries_per_client_s: float = QUERIES_PER_CLIENT_S
+    """Queries (zenoh and HTTP) one client may send a second, with a burst of twice as many
+    (:class:`server.clients.QueryRate`); over it a query is answered busy without being read
+    (over zenoh after :data:`server.zenoh_transport.REFUSAL_DELAY_S`)."""
     render: RenderMode = "subpixel"
     """Policy cameras' mesh detail (:mod:`server.render_detail`): within a pixel of the map (fastest),
     the training renderer's, or every cell."""
@@ -167,6 +173,9 @@ class ServiceOptions:
             raise NoeError(f"policy_backend must be {alternatives(BACKENDS)}, got {self.policy_backend!r}")
         if self.render_threads != "auto" and (not isinstance(self.render_threads, int) or self.render_threads < 0):
             raise NoeError(f"render_threads must be a non-negative integer or 'auto', got {self.render_threads!r}")
+        if isinstance(self.queries_per_client_s, bool) or not isinstance(self.queries_per_client_s, int | float) \
+                or not self.queries_per_client_s >= 1:
+            raise NoeError(f"queries_per_client_s must be at least 1, got {self.queries_per_client_s!r}")
         for name, least in (("expert_workers", 1), ("policy_workers", 1), ("plans_per_client", 1),
                             ("render_workers", 0)):
             value = getattr(self, name)

@@ -18,7 +18,10 @@ at a time (docs/CONVENTIONS.md, "Traps"), so each callback only hands its query 
 (:mod:`server.lanes`), whose threads parse, plan and reply: plans on one, health, terrain and fly
 on a small one of their own, so that those answer however busy planning is. A lane's line is
 bounded: a query beyond it is answered ``busy`` at once, and one that waited longer than its
-client waits is answered ``busy`` without being worked on.
+client waits is answered ``busy`` without being worked on. Before any of that, a query from a client
+over its rate (:class:`server.clients.QueryRate`) is held unread for :data:`REFUSAL_DELAY_S`, then
+answered ``busy``: answered at once (or dropped), a client flooding back to back would only send
+faster, as fast as the server refuses (measured in docs/server.md, "Hostile clients").
 """
 
 from __future__ import annotations
@@ -27,13 +30,14 @@ import concurrent.futures as cf
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from .access import query_refusal
 from .client import DEFAULT_PLAN_WAIT_S, QUERY_MARGIN_S
-from .clients import acting_for, zenoh_client
+from .clients import QueryRate, acting_for, zenoh_client
 from .errors import RequestError
 from .failures import failure_reply, new_request_id
 from .flight import FlightManager
@@ -70,6 +74,11 @@ MAX_MESSAGE_BYTES = MAX_MISSION_BYTES + MAX_REQUEST_BYTES
 """The largest message the session assembles (zenoh's ``transport/link/rx/max_message_size``): the
 largest request, a mission's path, with room for its framing; the transport should not gather a
 gigabyte to refuse it."""
+REFUSAL_DELAY_S = 1.0
+"""How long a query over its client's rate is held before its busy reply, so that a client asking
+back to back from N threads sends about N queries a second, not as many as can be refused."""
+MAX_HELD = 1024
+"""Queries over the rate held at once; one more is dropped unanswered (its sender's get ends empty)."""
 REPLY_GRACE_S = 5.0
 """On close, how long queries in hand get to send their replies (503s, once the service is closed)."""
 
@@ -106,6 +115,9 @@ class ZenohServer:
         self.session = settings.open(max_message_bytes=MAX_MESSAGE_BYTES)
         self._plans = Lane("plan queries", PLAN_WORKERS, PLAN_WAITING)
         self._control = Lane("health, terrain and fly queries", CONTROL_WORKERS, CONTROL_WAITING)
+        self._rate = QueryRate(service.options.queries_per_client_s)
+        self._held = HeldQueries(REFUSAL_DELAY_S, MAX_HELD,
+                                 lambda query, reason: self._refuse(query, Busy(reason)))
         self._in_hand: set[cf.Future] = set()
         self._in_hand_lock = threading.Lock()
         self.flights = FlightManager(service, self.publish)
@@ -138,7 +150,12 @@ class ZenohServer:
 
     def _dispatcher(self, handler: Handler, lane: Lane) -> Callable[[Any], None]:
         def on_query(query: Any) -> None:
-            with acting_for(zenoh_client(query)):  # in the line of its sender (server.lanes)
+            client = zenoh_client(query)
+            if not self._rate.allow(client):
+                if not self._held.hold(query, self._rate.refusal(client)):
+                    query.drop()
+                return
+            with acting_for(client):  # in the line of its sender (server.lanes)
                 future = lane.submit(self._answer, handler, query, time.monotonic())
             if future is None:
                 self._refuse(query, lane.busy())
@@ -233,7 +250,54 @@ class ZenohServer:
             queryable.undeclare()
         with self._in_hand_lock:
             in_hand = list(self._in_hand)
+        self._held.close()
         cf.wait(in_hand, timeout=max(0.0, deadline - time.monotonic()))
         for lane in (self._plans, self._control):
             lane.shutdown(wait=False, cancel_futures=True)
         self.session.close()
+
+
+class HeldQueries:
+    """Queries waiting ``delay_s`` for their refusal, at most ``most`` at once, answered in order by
+    a thread of their own with ``answer(query, reason)``."""
+
+    def __init__(self, delay_s: float, most: int, answer: Callable[[Any, str], None]) -> None:
+        self.delay_s = delay_s
+        self.most = most
+        self._answer = answer
+        self._held: deque[tuple[float, Any, str]] = deque()
+        self._changed = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="noe-held-queries", daemon=True)
+        self._thread.start()
+
+    def hold(self, query: Any, reason: str) -> bool:
+        """Hold ``query`` for its refusal; False where ``most`` are held already or it is closed."""
+        with self._changed:
+            if self._closed or len(self._held) >= self.most:
+                return False
+            self._held.append((time.monotonic() + self.delay_s, query, reason))
+            self._changed.notify()
+        return True
+
+    def _run(self) -> None:
+        while True:
+            with self._changed:
+                if not self._held:
+                    if self._closed:
+                        return
+                    self._changed.wait()
+                    continue
+                due, query, reason = self._held[0]
+                if not self._closed and (wait_s := due - time.monotonic()) > 0:
+                    self._changed.wait(wait_s)
+                    continue
+                self._held.popleft()
+            self._answer(query, reason)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Answer every query still held now, and end the thread."""
+        with self._changed:
+            self._closed = True
+            self._changed.notify()
+        self._thread.join(timeout_s)

@@ -5,7 +5,7 @@
 
 A real server (``PlanningService`` on the embedded terrain with the shipped checkpoints, and the
 HTTP adapter with its default limits) in this process. Each honest client loops ``GET /healthz``
-then ``POST /plan`` (``ours``, one plan, random pairs) on a new connection each; the hostile one
+then ``POST /plan`` (``ours``, one plan, random pairs 50-100 m apart) on a new connection each; the hostile one
 holds ``--slow`` connections that each send a request head one byte at a time (every 0.2 s) and
 never finish it, opening a new one whenever the server closes one. The same run measures the
 honest clients alone first (the baseline) and then beside the slowloris.
@@ -35,6 +35,16 @@ from terrains import default_terrain  # noqa: E402
 HEAD = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n"
 
 
+def pair(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A start in the map's inner square and a goal 50-100 m from it there, as the other benches draw."""
+    while True:
+        start = rng.uniform(100, 700, 2)
+        angle, dist = rng.uniform(-np.pi, np.pi), rng.uniform(50, 100)
+        goal = start + dist * np.array([np.cos(angle), np.sin(angle)])
+        if np.all((100 <= goal) & (goal <= 700)):
+            return start, goal
+
+
 def honest(url: str, seconds: float, seed: int, out: dict[str, list[float]]) -> None:
     rng = np.random.default_rng(seed)
     deadline = time.monotonic() + seconds
@@ -42,7 +52,7 @@ def honest(url: str, seconds: float, seed: int, out: dict[str, list[float]]) -> 
         for route in ("healthz", "plan"):
             body = None
             if route == "plan":
-                (x0, y0), (x1, y1) = rng.uniform(100, 700, (2, 2))
+                (x0, y0), (x1, y1) = pair(rng)
                 body = (f'{{"planner": "ours", "mode": "single", "start": {{"x": {x0:.1f}, "y": {y0:.1f}}}, '
                         f'"goal": {{"x": {x1:.1f}, "y": {y1:.1f}}}}}').encode()
             t0 = time.perf_counter()
