@@ -150,3 +150,13 @@ def test_a_held_query_is_answered_once_its_delay_is_over() -> None:
         assert done.wait(5)
     finally:
         held.close()
+
+
+def test_the_rate_from_toml_then_the_flag(tmp_path) -> None:
+    from server.session import load_settings
+
+    config = tmp_path / "noe.toml"
+    config.write_text("[planners]\nqueries_per_client_s = 400\n")
+    assert load_settings(config).queries_per_client_s == 400
+    assert load_settings(config, queries_per_client_s=5.0).queries_per_client_s == 5.0
+    assert load_settings(None).queries_per_client_s == 50.0
