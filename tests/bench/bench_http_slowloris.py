@@ -28,11 +28,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+from server.clients import QUERIES_PER_CLIENT_S  # noqa: E402
 from server.http_transport import HttpServer  # noqa: E402
 from server.service import SHIPPED_CHECKPOINTS, PlanningService  # noqa: E402
+from server.session import ServiceOptions  # noqa: E402
 from terrains import default_terrain  # noqa: E402
 
 HEAD = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+
+
+def four_hosts() -> ServiceOptions:
+    """The defaults, with the query rate of 4 hosts: the 4 honest clients stand for 4 hosts, and from
+    one they send about 52 requests a second together (health then a plan, back to back), over one
+    host's rate (``server.clients.QUERIES_PER_CLIENT_S``); the slow connections never reach it."""
+    return ServiceOptions(queries_per_client_s=4 * QUERIES_PER_CLIENT_S)
 
 
 def pair(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -110,7 +119,7 @@ def main() -> int:
     parser.add_argument("--slow", type=int, default=200, help="slowloris connections (default 200)")
     args = parser.parse_args()
     policies = {name: SHIPPED_CHECKPOINTS / f"{name}.pt" for name in ("bc", "ours")}
-    with PlanningService(default_terrain(), policies=policies) as service:
+    with PlanningService(default_terrain(), policies=policies, options=four_hosts()) as service:
         service.warm_up()
         http = HttpServer(service, "127.0.0.1", 0)
         try:

@@ -236,14 +236,14 @@ class Hostile:
 # -- the patterns ---------------------------------------------------------------------------------
 
 
-def serving(emap, policies):
+def serving(emap, policies, options=None):
     """A warmed-up service with its zenoh and HTTP transports: (service, zenoh server, http, endpoint, prefix)."""
     from server.http_transport import HttpServer
     from server.service import PlanningService
     from server.session import ZenohSettings, free_loopback_port
     from server.zenoh_transport import ZenohServer
 
-    service = PlanningService(emap, policies=policies, prefix="noehostile")
+    service = PlanningService(emap, policies=policies, prefix="noehostile", options=options)
     service.warm_up()
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     zenoh = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noehostile"))
@@ -282,7 +282,7 @@ def zenoh_pattern(name: str, emap, policies, seconds: float, seed: int) -> dict:
 
 def slowloris_pattern(emap, policies, seconds: float) -> dict:
     """``bench_http_slowloris``'s phases (4 HTTP clients alone, then beside 200 slow connections)."""
-    service, zenoh, http, endpoint, prefix = serving(emap, policies)
+    service, zenoh, http, endpoint, prefix = serving(emap, policies, slowloris_bench.four_hosts())
     try:
         alone = slowloris_bench.phase(http.url, http.port, seconds, 0)
         probe = HealthProbe(endpoint, prefix, http.url)
