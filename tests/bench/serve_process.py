@@ -29,6 +29,12 @@ def noe_command(root: Path = ROOT) -> list[str]:
     return [str(noe)] if noe.exists() else [sys.executable, str(root / "noe.py")]
 
 
+BENCH_QUERIES_PER_CLIENT_S = 1e6
+"""The per-client query rate of a benchmark's server: its clients are many threads of one host (one
+HTTP client) measuring throughput, not a flood to shed; a baseline checkout, which may predate the
+option, keeps its own defaults."""
+
+
 class ServeProcess:
     """One ``noe serve`` with ``args`` under ``prefix`` on free ports, running the checkout at ``root``
     (this one by default; another, such as a worktree of ``main``, for a baseline in the same run)."""
@@ -40,6 +46,8 @@ class ServeProcess:
         self._dir = tempfile.TemporaryDirectory(prefix="noe-serve-")
         self.log_path = Path(self._dir.name) / "serve.log"
         self.exit_code: int | None = None
+        if root == ROOT and not any(a.startswith("--queries-per-client-s") for a in args):
+            args = [*args, f"--queries-per-client-s={BENCH_QUERIES_PER_CLIENT_S:g}"]
         command = [*noe_command(root), "serve", "--listen", self.endpoint, "--http-port", str(self.http_port),
                    "--prefix", prefix, *args]
         with open(self.log_path, "w") as log:

@@ -27,7 +27,10 @@ def service(small_terrain: ElevationMap, checkpoints: dict[str, Path]):
     from server.service import PlanningService
     from server.session import ServiceOptions
 
-    with PlanningService(small_terrain, policies=checkpoints, options=ServiceOptions(policy_workers=2)) as svc:
+    # the per-client query rate has its own tests (test_query_rate.py); here one client sends the fuzz's
+    # hundreds of cases, and the features under test are not the rate
+    options = ServiceOptions(policy_workers=2, queries_per_client_s=1e6)
+    with PlanningService(small_terrain, policies=checkpoints, options=options) as svc:
         yield svc
 
 
