@@ -63,9 +63,18 @@ def has_ended(process: Any) -> bool:
     return bool(wait([process.sentinel], timeout=0))
 
 
+EXIT_WAIT_S = 1.0
+"""How long :func:`exit_reason` waits for a process whose pipe broke to be reaped: the kernel closes
+a killed process's pipe before its exit status can be read."""
+
+
 def exit_reason(process: Any) -> str:
-    """``killed by SIGKILL``, ``exit code 1`` or ``still running``."""
+    """``killed by SIGKILL``, ``exit code 1`` or ``still running`` (for a process believed dead: its
+    status is waited for up to :data:`EXIT_WAIT_S`)."""
     code = process.exitcode
+    if code is None:
+        process.join(EXIT_WAIT_S)
+        code = process.exitcode
     if code is None:
         return "still running"
     if code < 0:
