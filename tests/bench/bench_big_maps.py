@@ -33,7 +33,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -47,6 +46,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(REPO), str(REPO / "tests")]
+from waiting import healthy, wait_for  # noqa: E402
+
+from server.session import free_loopback_port  # noqa: E402
+
 BIG_MAPS = {
     "30 km at 30 m": {"seed": 7, "size_m": 30000.0, "relief_m": 840.0, "resolution_m": 30.0, "feature_m": 6000.0},
     "10 km at 5 m": {"seed": 8, "size_m": 10000.0, "relief_m": 600.0, "resolution_m": 5.0, "feature_m": 3000.0},
@@ -159,30 +163,6 @@ def bench_renderer(maps: dict, n_poses: int) -> list[dict]:
     return rows
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def healthy(port: int) -> bool:
-    import urllib.request
-
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1.0) as r:
-            return r.status == 200
-    except OSError:
-        return False
-
-
-def wait_until(predicate, timeout_s: float, what: str) -> None:  # noqa: ANN001
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise SystemExit(f"gave up waiting for {what}")
-        time.sleep(0.1)
-
-
 DISTINCT_COLOURS_JS = """() => {
   const canvas = [...document.querySelectorAll("canvas")].find((c) => c.width > 0 && c.height > 0);
   if (!canvas) return 0;
@@ -214,29 +194,30 @@ def bench_console(emap, name: str, browser, root: Path, shots: Path) -> dict:  #
     terrain = save_terrain(emap, root / f"{name.replace(' ', '_')}.npz")
     policies = [arg for m in ("bc", "ours") for arg in
                 (f"--{m}", str(save_untrained_checkpoint(root / f"{m}.pt", PRESETS["lite"], m, terrain_id(emap))))]
-    endpoint, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    endpoint, http_port = f"tcp/127.0.0.1:{free_loopback_port()}", free_loopback_port()
     log = open(root / "serve.log", "w")  # noqa: SIM115 (closed below)
     t0 = time.perf_counter()
     process = subprocess.Popen([sys.executable, "-m", "noe", "serve", "--terrain", str(terrain), "--listen", endpoint,
                                 "--http-port", str(http_port), "--render-workers", "0", *policies],
                                cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
     try:
-        wait_until(lambda: healthy(http_port) or process.poll() is not None, 600.0, "noe serve")
+        wait_for(lambda: healthy(http_port) or process.poll() is not None, 600.0, "noe serve", interval_s=0.1)
         if process.poll() is not None:
             raise SystemExit((root / "serve.log").read_text()[-2000:])
         serve_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        console = NoeConsole.connect(endpoint, port=free_port())
+        console = NoeConsole.connect(endpoint, port=free_loopback_port())
         connect_s = time.perf_counter() - t0
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             t0 = time.perf_counter()
             page.goto(console.url)
             page.wait_for_selector("canvas", timeout=PAGE_TIMEOUT_S * 1000)
-            wait_until(lambda: page.get_by_text("Reset start and goal").count() > 0, PAGE_TIMEOUT_S, "the GUI")
+            wait_for(lambda: page.get_by_text("Reset start and goal").count() > 0, PAGE_TIMEOUT_S, "the GUI",
+                     interval_s=0.1)
             gui_s = time.perf_counter() - t0
             blank = page.evaluate(DISTINCT_COLOURS_JS)
-            wait_until(lambda: terrain_drawn(page), PAGE_TIMEOUT_S, "the terrain in the page")
+            wait_for(lambda: terrain_drawn(page), PAGE_TIMEOUT_S, "the terrain in the page", interval_s=0.1)
             load_s = time.perf_counter() - t0
             print(f"  {name}: {blank} colours with the GUI, {page.evaluate(DISTINCT_COLOURS_JS)} with the terrain",
                   file=sys.stderr, flush=True)
