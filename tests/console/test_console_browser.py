@@ -330,9 +330,15 @@ def test_observers_their_viewshed_and_what_they_see_of_the_paths(page, console):
     wait_for_replies(console.planning, console.health.planners, 120.0)
     for name, reply in console.planning.replies.items():
         assert reply.exposure is not None and 0.0 <= reply.exposure.share <= 1.0, name
-    outlined = [name for name in console.planning.replies if f"{name} exposed" in console.planning.lines]
-    assert outlined == [n for n, r in console.planning.replies.items()
-                        if len(panel.exposed_segments(r.waypoints))], "exposed stretches are outlined"
+    exposed = [n for n, r in console.planning.replies.items() if len(panel.exposed_segments(r.waypoints))]
+
+    def outlined() -> list[str]:
+        return [name for name in console.planning.replies if f"{name} exposed" in console.planning.lines]
+
+    # the outline of the last reply is drawn just after it arrives
+    wait_for(lambda: outlined() == exposed, 20.0, "exposed stretches outlined")
+    outlined = outlined()
+    assert outlined == exposed, "exposed stretches are outlined"
     assert outlined, "the observer in the middle of the pair sees some path"
     wait_for(lambda: " %" in console.planning.table.content and "seen" in page.locator("body").inner_text(), 20.0,
              "the exposure column in the page")
