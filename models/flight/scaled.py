@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,9 +25,15 @@ from terrains.layers import ElevationLayers
 
 from ..config import ExpertConfig
 from ..expert.verification import verify_path
+from ..path import PlannedPath
 from .closed_loop import Candidate, GiveUp, Proposer, rollout_proposer
 from .guard import Repairs
 from .rollout import Rollout, RolloutResult, RolloutStep
+
+if TYPE_CHECKING:
+    from terrains.rendering import CameraImages
+
+    from ..policy.inference import PolicyPlan
 
 
 def in_frame(reason: str, k: float) -> str:
@@ -42,13 +49,26 @@ def frame_limits(world: ExpertConfig, flown: ExpertConfig, k: float) -> ExpertCo
 
 def scaled_step(step: RolloutStep, k: float) -> RolloutStep:
     """A rollout step of the policy's frame in true metres (its check stays the frame's own)."""
-    plan = step.plan
-    if plan is not None:
-        plan = replace(plan, waypoints=plan.waypoints * k, modes=plan.modes * k, elevations=plan.elevations * k,
-                       log_depth=plan.log_depth + math.log(k) / plan.log_depth_scale)
-    images = step.images if step.images is None else replace(step.images, depth_m=step.images.depth_m * k)
+    plan = step.plan if step.plan is None else scaled_plan(step.plan, k)
+    images = step.images if step.images is None else scaled_images(step.images, k)
     return replace(step, positions=step.positions * k, raw=step.raw * k, plan=plan, images=images,
                    repairs=scaled_repairs(step.repairs, k))
+
+
+def scaled_plan(plan: PolicyPlan, k: float) -> PolicyPlan:
+    """A policy's forward pass of the frame in true metres: its waypoints, modes, elevations and depth."""
+    return replace(plan, waypoints=plan.waypoints * k, modes=plan.modes * k, elevations=plan.elevations * k,
+                   log_depth=plan.log_depth + math.log(k) / plan.log_depth_scale)
+
+
+def scaled_images(images: CameraImages, k: float) -> CameraImages:
+    """Renders of the frame with their depth in true metres (the colours are what the policy saw)."""
+    return replace(images, depth_m=images.depth_m * k)
+
+
+def scaled_path(path: PlannedPath, k: float) -> PlannedPath:
+    """A path of the frame in true metres; a reason it gives keeps the frame's metres and says so."""
+    return replace(path, positions=path.positions * k, reason=in_frame(path.reason, k))
 
 
 def scaled_repairs(repairs: Repairs, k: float) -> Repairs:
@@ -60,10 +80,8 @@ def scaled_repairs(repairs: Repairs, k: float) -> Repairs:
 def scaled_result(result: RolloutResult, k: float) -> RolloutResult:
     """A rollout of the policy's frame in true metres, to be checked again at true scale (``check`` None).
     A reason it gives keeps the frame's metres and says so."""
-    path = result.path
-    return RolloutResult(replace(path, positions=path.positions * k, reason=in_frame(path.reason, k)),
-                         result.raw * k, [scaled_step(s, k) for s in result.steps], result.reached_goal,
-                         scaled_repairs(result.repairs, k), None)
+    return RolloutResult(scaled_path(result.path, k), result.raw * k, [scaled_step(s, k) for s in result.steps],
+                         result.reached_goal, scaled_repairs(result.repairs, k), None)
 
 
 def flight_proposer(rollout: Rollout, start: np.ndarray, goal: np.ndarray, k: float, emap: ElevationMap,
