@@ -13,6 +13,8 @@
     noe evaluate ... --cluster tcp://HEAD:8786   # or on a running Dask cluster (docs/scaling.md)
     noe evaluate ... --expert-cache runs/expert.json   # plan the expert once for many evaluations
     noe evaluate --terrain big.tif --vehicle fixed-wing --min-distance-m 2000 --max-distance-m 6000 --out runs/fw
+    noe evaluate --terrain jacksboro.tif --vehicle paper-x22 --policy bc=... --policy ours=... \\
+        --min-distance-m 2000 --max-distance-m 6000 --receding-horizon   # the policies in their world x22.22
     noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
     noe reproduce --out runs/small --set data.trajectories=300 --config recipe.toml
 
@@ -171,7 +173,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
                           expert_time_s=args.expert_time_s, workers=workers, cluster=args.cluster,
                           guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
                           policy_backend=args.policy_backend, expert_cache=args.expert_cache, expert_config=expert,
-                          fly=fly)
+                          fly=fly, vehicle=vehicle)
     print_summary(doc, args.out)
     return 0
 
@@ -196,9 +198,9 @@ def flight_conditions(args: argparse.Namespace, expert: ExpertConfig) -> Conditi
 def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: str,
                       vehicle: VehicleProfile | None = None) -> ExpertConfig | None:
     """The expert over the first checkpoint's (the defaults without one): for ``--vehicle``'s profile
-    (``models.vehicle.expert_config_for``; refused when the policies were trained for another), then
-    with ``--set``/``--config``'s ``expert`` table put in; None with neither: ``evaluate_to_dir`` takes
-    the first checkpoint's."""
+    (``models.vehicle.expert_config_for``; the policies fly it when it is their world scaled, else
+    ``evaluate_to_dir`` refuses them), then with ``--set``/``--config``'s ``expert`` table put in;
+    None with neither: ``evaluate_to_dir`` takes the first checkpoint's."""
     from ..config_overrides import updated
     from ..vehicle import expert_config_for
 
@@ -212,22 +214,20 @@ def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: st
         first = PolicyPlanner.load(next(iter(policies.values())), backend=backend)  # type: ignore[arg-type]  # a --policy-backend choice
         base = first.config.expert
     if vehicle is not None:
-        if policies and vehicle.name != base.vehicle:
-            raise NoeError(f"the policies were trained for vehicle {base.vehicle!r}, not {vehicle.name!r}: "
-                           "evaluate the expert alone (no --policy) or give checkpoints trained for it")
         base = expert_config_for(vehicle, base)
     return updated(base, table, "expert") if table else base
 
 
 def print_summary(doc: dict, out: Path) -> None:
     """A few lines per planner on stderr."""
-    print(f"noe evaluate: {doc['pairs']} pairs -> {out}/results.json, results.md, figures", file=sys.stderr)
+    print(f"noe evaluate: {doc['pairs']} pairs, vehicle {doc['vehicle']} -> {out}/results.json, results.md, figures",
+          file=sys.stderr)
     for name, row in doc["planners"].items():
         length, z, agl = (row.get(k) for k in ("avg_path_length_m", "avg_path_elevation_m",
                                                 "avg_height_above_terrain_m"))
         print(f"  {name:>8}: length {_m(length)} m, mean z {_m(z)} m, above terrain {_m(agl)} m, "
               f"collision-free {row['collision_free']}/{doc['pairs']}, seen {_share(row.get('avg_exposure_share'))}, "
-              f"{row['inference_ms_mean']:.1f} ms", file=sys.stderr)
+              f"{row['inference_ms_mean']:.1f} ms{_frame(row)}", file=sys.stderr)
     for name, by_guard in doc.get("closed_loop", {}).get("planners", {}).items():
         for guard, row in by_guard.items():
             print(f"  {name:>8} closed loop, guard {guard}: collision-free {row['collision_free']}/{doc['pairs']}, "
@@ -238,6 +238,12 @@ def print_summary(doc: dict, out: Path) -> None:
             print(f"  {name:>8} flown, guard {guard}: at goal {row['at_goal']}/{row['flights']}, strikes "
                   f"{row['strikes']}, interventions {row['interventions']}, above terrain {_m(row['mean_agl_m'])} m",
                   file=sys.stderr)
+
+
+def _frame(row: dict) -> str:
+    """Where a policy planned, when not on the terrain itself."""
+    k = row.get("policy_scale", 1.0)
+    return "" if k == 1.0 else f", planned in its world {row['policy_world']!r} scaled by 1/{k:.4g}"
 
 
 def _m(value: float | None) -> str:

@@ -5,7 +5,8 @@ The closed-loop table judges the path a rollout plans; this one flies it, as ``n
 wind with gusts seeded per pair, seeing its pose with noise, and each row counts what happened on the
 way — flights at the goal, terrain strikes, near misses, time without a verified backup, backups flown
 (interventions), cross-track error and the true height above the terrain. The expert flies the path it
-planned for Table 1; each policy flies once per guard.
+planned for Table 1; each policy flies once per guard. A policy flying a scaled copy of its world
+plans each step in that world's frame and is flown at true size (``models.flight.scaled``).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,13 +31,19 @@ from ..flight.closed_loop import (
     path_headings,
     path_proposer,
     planning_limits,
-    rollout_proposer,
     tube_layer,
 )
 from ..flight.fixed_wing import Wind
 from ..flight.guard import GuardName
+from ..flight.scaled import flight_proposer, unscaled
 from ..path import json_safe
 from .metrics import EvaluationPair, PairResult
+from .runs import policy_frame, policy_plan_at
+
+if TYPE_CHECKING:
+    from terrains.rendering import TerrainRenderer
+
+    from ..policy.inference import PolicyPlanner
 
 EXECUTE_M = 30.0
 """Arc length of each stretch of the expert's path offered to the gatekeeper (as a policy's step),
@@ -85,18 +92,26 @@ class Flights:
                 progress()
         return reports
 
-    def fly_policy(self, name: str, plan_at: Any, pairs: list[EvaluationPair], guard: GuardName, fov_deg: float,
+    def fly_policy(self, name: str, policy: PolicyPlanner, renderer: TerrainRenderer, pairs: list[EvaluationPair],
+                   guard: GuardName, *, k: float = 1.0,
                    progress: Callable[[], object] | None = None) -> list[FlightReport]:
-        """A policy with ``guard`` on every pair, re-planning at the vehicle's (noisy) pose."""
+        """A policy with ``guard`` on every pair, re-planning at the vehicle's (noisy) pose; with ``k``
+        each plan step is made in the policy's frame over the renderer's terrain (``runs.run_policy``)
+        and flown at true size (``models.flight.scaled.flight_proposer``)."""
         from ..flight import Rollout
 
+        frame, world = policy_frame(policy, renderer, self.emap, self.expert, k)
+        layers = self.layers if unscaled(k) else ElevationLayers.build(
+            frame, world.min_clearance_m, world.max_clearance_m, world.clearance_mode)
         reports = []
         for pair in pairs:
             settings = self.conditions.settings(pair)
-            rollout = Rollout(plan_at, self.emap, planning_limits(self.expert, settings.wind), guard=guard,
-                              layers=self.layers, fov_deg=fov_deg, name=name)
+            _, limits = policy_frame(policy, renderer, self.emap, planning_limits(self.expert, settings.wind), k)
+            rollout = Rollout(policy_plan_at(policy, renderer), frame, limits, guard=guard, layers=layers,
+                              fov_deg=policy.config.camera.fov_deg, name=name)
             yaw = math.atan2(pair.goal[1] - pair.start[1], pair.goal[0] - pair.start[0])
-            reports.append(self._loop(settings).fly(pair.start, yaw, rollout_proposer(rollout, pair.start, pair.goal)))
+            propose = flight_proposer(rollout, pair.start, pair.goal, k, self.emap, self.layers, self.expert)
+            reports.append(self._loop(settings).fly(pair.start, yaw, propose))
             if progress is not None:
                 progress()
         return reports

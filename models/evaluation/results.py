@@ -14,6 +14,10 @@ With ``--receding-horizon`` a second table, *closed loop*, flies each policy wit
 mean z and height above the terrain, dynamically infeasible share, plans per pair, and how often and
 by how much the guard changed a plan. A raw (``none``) rollout stops where it first hits the
 terrain, so its averages run over shorter paths.
+
+Each planner's row names the vehicle judged (``vehicle``); a policy's also its training world and
+the scale k it planned at (``policy_world``, ``policy_scale``: 1 on the terrain itself, k for a
+vehicle that is its world with every length times k).
 """
 
 from __future__ import annotations
@@ -32,15 +36,17 @@ from terrains.elevation_map import ElevationMap
 
 from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
 from ..flight import RolloutConfig
+from ..flight.scaled import unscaled
 from ..path import json_safe
 from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
 from .flown import Conditions, Flights, flown_document, flown_markdown
 from .metrics import EvaluationPair, PairResult
-from .runs import policy_plan_at, run_closed_loop, run_expert, run_policy, sample_pairs
+from .runs import policy_scale, run_closed_loop, run_expert, run_policy, sample_pairs
 from .statistics import paired_bootstrap
 
 if TYPE_CHECKING:
     from ..policy.inference import PolicyBackend
+    from ..vehicle import VehicleProfile
 
 PAPER_TABLE: dict[str, dict[str, float]] = {
     "bc": {"avg_path_length_m": 51.701, "avg_path_elevation_m": 11.410},
@@ -123,12 +129,14 @@ def ours_vs_bc(by_planner: dict[str, list[PairResult]]) -> dict[str, Any] | None
 
 
 def results_document(by_planner: dict[str, list[PairResult]], pairs: list[EvaluationPair],
-                     meta: dict[str, Any]) -> dict[str, Any]:
-    """The whole ``results.json``, strict-JSON safe (NaN as null)."""
+                     meta: dict[str, Any], planner_meta: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The whole ``results.json``, strict-JSON safe (NaN as null); ``planner_meta`` goes into each
+    planner's row (the vehicle, a policy's world and scale)."""
     comparison = ours_vs_bc(by_planner)
+    planner_meta = planner_meta or {}
     return json_safe({
         "pairs": len(pairs),
-        "planners": {name: summarise(rs) for name, rs in by_planner.items()},
+        "planners": {name: summarise(rs) | planner_meta.get(name, {}) for name, rs in by_planner.items()},
         **meta,
         **({"ours_vs_bc": comparison} if comparison else {}),
         "pair_list": [{"start": p.start.tolist(), "goal": p.goal.tolist(), "distance_m": p.distance_m,
@@ -231,11 +239,27 @@ def results_markdown(doc: dict[str, Any]) -> str:
             else:
                 cells.append(_fmt(value, digits))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    lines += ["", _comparison(doc), "", _exposure_sentence(doc), "",
+    lines += ["", _comparison(doc), "", _exposure_sentence(doc), "", _vehicle_sentence(doc), "",
               f"{doc['pairs']} pairs, seed {doc.get('seed')}; terrain mean z {_fmt(doc.get('terrain_mean_z_m'), 2)} m "
               f"(paper: {PAPER_TERRAIN_MEAN_Z_M} m), mean slope {_fmt(doc.get('terrain_mean_slope_deg'), 1)} deg. Paper's times are on an RTX 4090, ours on this machine's CPU; "
               "the expert's time is its planning budget spent."]
     return "\n".join(lines) + "\n"
+
+
+def _vehicle_sentence(doc: dict[str, Any]) -> str:
+    """Which vehicle was evaluated, and which policies planned in a scaled copy of their world."""
+    vehicle = doc.get("vehicle", "paper")
+    frames: dict[tuple[str, float], list[str]] = {}
+    for name, row in doc["planners"].items():
+        if not unscaled(row.get("policy_scale", 1.0)):
+            frames.setdefault((row["policy_world"], row["policy_scale"]), []).append(name)
+    if not frames:
+        return f"Vehicle {vehicle}: every planner plans on this terrain with its limits."
+    worlds = "; ".join(f"{' and '.join(names)} in {'its' if len(names) == 1 else 'their'} world {world!r} scaled by "
+                       f"1/{k:.4g} (the terrain divided by {k:.4g} and rendered there, the paths multiplied back)"
+                       for (world, k), names in frames.items())
+    return (f"Vehicle {vehicle}: the expert plans at true size; {worlds}. Every figure is measured at true size "
+            f"against {vehicle}'s limits and band.")
 
 
 def _paper_cell(planner: str, key: str, digits: int) -> str:
@@ -283,10 +307,11 @@ def _exposure_sentence(doc: dict[str, Any]) -> str:
         return "–" if rel.get(key) is None else f"{rel[key]:.2f}"
 
     bins = ", ".join(f"{b['agl_m'][0]:g}-{b['agl_m'][1]:g} m: {b['seen_share']:.2f}" for b in rel["seen_share_by_height"])
+    shares = f" Share seen by height: {bins}." if bins else ""
     return (f"Does flying lower hide the vehicle? Over {rel['samples']} samples of {rel['paths']} paths, height "
             f"above terrain against being seen: r = {r('sample_pearson_r')} (point-biserial); across paths, mean "
             f"height against exposure: Pearson {r('path_pearson_r')}, Spearman {r('path_spearman_r')} "
-            f"(– where every sample or path is seen alike). Share seen by height: {bins}.")
+            f"(– where every sample or path is seen alike).{shares}")
 
 
 def write_results(out_dir: Path, doc: dict[str, Any]) -> tuple[Path, Path]:
@@ -309,7 +334,7 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
                     cluster: str | None = None, expert_cache: Path | None = None,
-                    fly: Conditions | None = None) -> dict[str, Any]:
+                    fly: Conditions | None = None, vehicle: VehicleProfile | None = None) -> dict[str, Any]:
     """``noe evaluate``: the expert and every policy on the same pairs; results and figures into ``out_dir``.
 
     The expert's configuration (layers, Dubins limits) comes from the first checkpoint, so the pairs
@@ -322,6 +347,9 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     pairs with this configuration, budget and seed, and written to it otherwise. ``fly`` adds the
     flown table (:mod:`.flown`): the expert and each policy, per guard (map and onboard when no
     ``guards`` are given), flown by the fixed-wing model with gatekeeper commits in those conditions.
+    ``vehicle`` (``expert_config`` is then its expert's) may be a policy's training world with every
+    length times k: the policy plans in that world's frame, over the terrain divided by k, and is
+    judged at true size (:mod:`.runs`); a vehicle that is no scaled copy of it is refused.
     """
     from tqdm import tqdm
 
@@ -329,9 +357,11 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     from terrains.rendering import TerrainRenderer
 
     from ..policy.inference import PolicyPlanner
+    from ..vehicle import scaled_terrain
     from .figures import write_closed_loop_figures, write_figures
 
     loaded = {name: PolicyPlanner.load(ckpt, backend=policy_backend) for name, ckpt in policies.items()}
+    scales = {name: policy_scale(name, policy.config, vehicle) for name, policy in loaded.items()}
     first = next(iter(loaded.values()), None)
     expert = expert_config or (first.config.expert if first is not None else ExpertConfig())
     pair_list = sample_pairs(emap, pairs, seed, expert=expert, min_distance_m=distance_m[0],
@@ -348,20 +378,20 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                                          iterations=expert_iterations, workers=workers, cluster=cluster)
         for name, policy in loaded.items():
             bar.set_postfix_str(name)
-            renderer = TerrainRenderer(emap, policy.config.camera)
+            k = scales[name]
+            renderer = TerrainRenderer(emap if unscaled(k) else scaled_terrain(emap, k), policy.config.camera)
             try:
-                runs[name] = run_policy(name, policy, renderer, emap, pair_list, expert, progress=bar.update)
+                runs[name] = run_policy(name, policy, renderer, emap, pair_list, expert, k=k, progress=bar.update)
                 for guard in guards:
                     bar.set_postfix_str(f"{name}, closed loop, guard {guard}")
                     closed.setdefault(name, {})[guard] = run_closed_loop(
                         name, policy, renderer, emap, pair_list, expert, guard,  # type: ignore[arg-type]
-                        config=rollout, progress=bar.update)
+                        config=rollout, k=k, progress=bar.update)
                 if flights is not None:
-                    plan_at = policy_plan_at(policy, renderer)
                     for guard in fly_guards:
                         bar.set_postfix_str(f"{name}, flown, guard {guard}")
                         flown.setdefault(name, {})[guard] = flights.fly_policy(
-                            name, plan_at, pair_list, guard, policy.config.camera.fov_deg,  # type: ignore[arg-type]
+                            name, policy, renderer, pair_list, guard, k=k,  # type: ignore[arg-type]
                             progress=bar.update)
             finally:
                 renderer.close()
@@ -373,8 +403,10 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             "expert_time_s": expert_time_s,
             "expert_iterations": expert_iterations, "distance_m": list(distance_m),
             "checkpoints": {name: str(p) for name, p in policies.items()},
-            "exposure_vs_height": exposure_vs_height(emap, runs)}
-    doc = results_document(runs, pair_list, meta)
+            "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs)}
+    doc = results_document(runs, pair_list, meta, {"expert": {"vehicle": expert.vehicle}} | {
+        name: {"vehicle": expert.vehicle, "policy_world": loaded[name].config.expert.vehicle, "policy_scale": k}
+        for name, k in scales.items()})
     if closed:
         doc["closed_loop"] = closed_loop_document(closed, rollout or RolloutConfig())
     if fly is not None:

@@ -11,6 +11,9 @@ Protocol, as the paper describes it (docs/evaluation.md):
 - *Closed loop* (``--receding-horizon``, not the paper's): the rollout of ``models.flight`` that the
   server flies — plan, guard, fly 30 m, re-plan, until the goal — once per guard (``none``,
   ``onboard``, ``map``), so the table shows what each guard buys and costs.
+- A vehicle that is a policy's training world with every length times k (``--vehicle paper-x22``)
+  gets the policy flown in that world's frame, on the terrain divided by k, and its paths back
+  times k: every answer is judged at true size against the vehicle's own limits.
 """
 
 from __future__ import annotations
@@ -24,17 +27,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from terrains.elevation_map import ElevationMap
-from terrains.errors import NoeError
+from terrains.errors import NoeError, Refusal
 
 from ..config import ExpertConfig
+from ..flight.scaled import frame_limits, scaled_images, scaled_path, scaled_plan, scaled_result, unscaled
 from ..path import PlannedPath, Waypoint
 from .metrics import EvaluationPair, PairResult, depth_metrics, result_for
 
 if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
 
+    from ..config import NoeConfig
     from ..flight import GuardName, RolloutConfig
     from ..policy.inference import PolicyPlan, PolicyPlanner
+    from ..vehicle import VehicleProfile
 
 
 def sample_pairs(emap: ElevationMap, n: int, seed: int, *, min_distance_m: float = 50.0,
@@ -147,16 +153,23 @@ def _expert_task(run: str, index: int) -> tuple[int, PlannedPath]:
 
 
 def run_policy(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
-               pairs: list[EvaluationPair], expert: ExpertConfig, *,
+               pairs: list[EvaluationPair], expert: ExpertConfig, *, k: float = 1.0,
                progress: Callable[[], object] | None = None) -> list[PairResult]:
-    """A policy on every pair: one plan from the start, the paper's protocol (Table 1)."""
+    """A policy on every pair: one plan from the start, the paper's protocol (Table 1).
+
+    ``renderer`` renders the terrain the policy plans on: ``emap``, or for a vehicle that is the
+    policy's world with every length times ``k``, ``emap`` divided by k (``models.vehicle.scaled_terrain``),
+    where it plans from the pair divided by k and its plan, depth included, comes back times k. Each
+    answer is judged on ``emap`` against ``expert``, the vehicle's limits."""
     cfg = policy.config
-    policy.plan_to_goal(renderer, pairs[0].start, pairs[0].goal)  # warm-up, not timed
+    policy.plan_to_goal(renderer, pairs[0].start / k, pairs[0].goal / k)  # warm-up, not timed
     results = []
     for pair in pairs:
-        path, plan, images = policy.plan_to_goal(renderer, pair.start, pair.goal)
+        path, plan, images = policy.plan_to_goal(renderer, pair.start / k, pair.goal / k)
+        if not unscaled(k):
+            path, plan, images = scaled_path(path, k), scaled_plan(plan, k), scaled_images(images, k)
         depth = depth_metrics(plan.log_depth, images.depth_m, log_depth_scale=cfg.data.log_depth_scale,
-                              max_depth_m=cfg.camera.max_depth_m)
+                              max_depth_m=cfg.camera.max_depth_m * k)
         images_pair = (np.asarray(images.depth_m), np.asarray(plan.log_depth))
         results.append(result_for(name, pair, path, emap, expert, plan.inference_ms, depth, images_pair,
                                   chosen_mode=int(plan.chosen)))
@@ -171,19 +184,49 @@ def policy_plan_at(policy: PolicyPlanner, renderer: TerrainRenderer
     return lambda position, goal: (*policy.plan_to_goal(renderer, position, goal), 0.0)
 
 
+def policy_scale(name: str, config: NoeConfig, vehicle: VehicleProfile | None) -> float:
+    """k at which policy ``name`` (its checkpoint's ``config``) flies ``vehicle``: 1 without one, else
+    ``models.vehicle.world_scale`` of its training world; a vehicle that is not that world scaled is
+    a one-line error saying what differs."""
+    from ..vehicle import VehicleError, training_world, world_scale
+
+    if vehicle is None:
+        return 1.0
+    k = world_scale(training_world(config), vehicle)
+    if isinstance(k, Refusal):
+        raise VehicleError(f"policy {name!r} cannot fly vehicle {vehicle.name!r}: {k.reason}; evaluate the expert "
+                           "alone (no --policy) or give checkpoints trained for it")
+    return k
+
+
+def policy_frame(policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap, limits: ExpertConfig,
+                 k: float) -> tuple[ElevationMap, ExpertConfig]:
+    """The terrain and limits a policy's rollout plans with: ``emap`` and the vehicle's ``limits`` at
+    k = 1; else the renderer's terrain (``emap`` divided by k) and the policy's training world with
+    the vehicle's turn radius divided by k (``models.flight.scaled.frame_limits``)."""
+    if unscaled(k):
+        return emap, limits
+    return renderer.emap, frame_limits(policy.config.expert, limits, k)
+
+
 def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
                     pairs: list[EvaluationPair], expert: ExpertConfig, guard: GuardName, *,
-                    config: RolloutConfig | None = None,
+                    config: RolloutConfig | None = None, k: float = 1.0,
                     progress: Callable[[], object] | None = None) -> list[PairResult]:
     """A policy flown closed loop on every pair: the receding-horizon rollout of ``models.flight``
-    (the server's), with ``guard``."""
+    (the server's), with ``guard``; with ``k`` (:func:`run_policy`) the whole rollout runs in the
+    policy's frame (:func:`policy_frame`; ``config``'s lengths are the frame's) and comes back times k
+    (``models.flight.scaled.scaled_result``), judged on ``emap`` against ``expert``."""
     from ..flight import Rollout
 
-    rollout = Rollout(policy_plan_at(policy, renderer), emap, expert, guard=guard, config=config, fov_deg=policy.config.camera.fov_deg,
-                      name=name)
+    frame, limits = policy_frame(policy, renderer, emap, expert, k)
+    rollout = Rollout(policy_plan_at(policy, renderer), frame, limits, guard=guard, config=config,
+                      fov_deg=policy.config.camera.fov_deg, name=name)
     results = []
     for pair in pairs:
-        done = rollout.run(pair.start, pair.goal)
+        done = rollout.run(pair.start / k, pair.goal / k)
+        if not unscaled(k):
+            done = scaled_result(done, k)
         times = [s.plan.inference_ms for s in done.steps if s.plan is not None] or [float("nan")]
         repairs = done.repairs
         results.append(result_for(

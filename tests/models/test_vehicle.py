@@ -187,13 +187,18 @@ def test_noe_expert_takes_a_vehicle_and_refuses_an_unknown_one(tmp_path, true_si
     assert err == "noe: error: unknown vehicle 'cessna': use one of paper, fixed-wing, paper-x22 or a profile .toml file"
 
 
-def test_noe_evaluate_refuses_policies_trained_for_another_vehicle(tmp_path, true_size_terrain, capsys) -> None:
+def test_noe_evaluate_refuses_policies_for_a_vehicle_that_is_not_their_world_scaled(tmp_path, true_size_terrain,
+                                                                                    capsys) -> None:
     terrain = tmp_path / "true.npz"
     save_terrain(true_size_terrain, terrain)
     rc = noe.main(["evaluate", "--terrain", str(terrain), "--policy", "ours=models/checkpoints/ours.pt",
                    "--vehicle", "fixed-wing", "--out", str(tmp_path / "eval")])
-    assert rc == 2 and not (tmp_path / "eval" / "results.json").exists()
-    assert "the policies were trained for vehicle 'paper', not 'fixed-wing'" in capsys.readouterr().err
+    assert rc == 2 and not (tmp_path / "eval").exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        "noe: error: policy 'ours' cannot fly vehicle 'fixed-wing': vehicle 'fixed-wing' is not the policy's world "
+        "'paper' scaled: turn radius x22.2 but min_clearance_m 50 against 5 x22.2"), err
+    assert err[0].endswith("; evaluate the expert alone (no --policy) or give checkpoints trained for it")
 
 
 def test_a_checkpoints_world_is_read_from_its_configuration() -> None:

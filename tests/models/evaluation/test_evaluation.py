@@ -479,6 +479,89 @@ def test_reproduce_redoes_an_evaluation_made_with_other_pairs_seed_or_budget(eva
     assert not evaluated(evaluated_run.parent / "nowhere", same)
 
 
+def test_evaluate_for_the_policies_own_vehicle_is_the_evaluation_without_one(tiny_run, evaluated_run) -> None:
+    """``--vehicle paper`` is the checkpoints' world at k = 1: the policies plan on the terrain itself,
+    the same rows to the last digit as without ``--vehicle``."""
+    import json
+
+    import noe
+
+    out = tiny_run / "eval-paper"
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"bc={tiny_run / 'bc.pt'}",
+                   "--policy", f"ours={tiny_run / 'ours.pt'}", "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5",
+                   "--workers", "1", "--vehicle", "paper", "--out", str(out)])
+    assert rc == 0
+    with_vehicle, without = (json.loads((d / "results.json").read_text()) for d in (out, evaluated_run))
+    assert with_vehicle["pair_list"] == without["pair_list"]
+    for name in ("bc", "ours"):
+        for got, want in zip(with_vehicle["per_pair"][name], without["per_pair"][name], strict=True):
+            assert {**got, "inference_ms": None} == {**want, "inference_ms": None}, name
+        assert with_vehicle["planners"][name]["policy_scale"] == without["planners"][name]["policy_scale"] == 1.0
+    assert with_vehicle["vehicle"] == without["vehicle"] == "paper"
+    assert "Vehicle paper: every planner plans on this terrain with its limits." in (out / "results.md").read_text()
+
+
+def test_a_scaled_copy_of_the_policies_world_is_evaluated_in_their_frame_and_judged_at_true_size(tmp_path) -> None:
+    """``paper-x22`` is the shipped policies' world with every length times k: on (a corner of) the
+    embedded terrain times k the policies plan on the terrain divided by k, and their paths and every figure are the
+    k = 1 evaluation's on the same pairs divided by k, times k (renders of a map rounded twice differ
+    in a few pixels: a tolerance)."""
+    import json
+
+    import noe
+    from models.evaluation.runs import run_closed_loop, run_policy
+    from models.policy.inference import PolicyPlanner
+    from models.policy.onnx_cache import SHIPPED_CHECKPOINTS
+    from models.vehicle import PAPER, expert_config_for, load_vehicle, scaled_terrain
+    from terrains import default_terrain, save_terrain
+    from terrains.rendering import TerrainRenderer
+
+    vehicle = load_vehicle("paper-x22")
+    k = vehicle.turn_radius_m / PAPER.turn_radius_m
+    full = default_terrain()
+    emap = ElevationMap(full.elevations[:401, :401], full.resolution_m)  # a 400 m corner: quicker renders
+    true_size = ElevationMap(emap.elevations * np.float32(k), emap.resolution_m * k)
+    save_terrain(true_size, tmp_path / "x22.npz")
+    out = tmp_path / "eval"
+    rc = noe.main(["evaluate", "--terrain", str(tmp_path / "x22.npz"), "--vehicle", "paper-x22",
+                   "--policy", f"bc={SHIPPED_CHECKPOINTS / 'bc.pt'}", "--policy", f"ours={SHIPPED_CHECKPOINTS / 'ours.pt'}",
+                   "--pairs", "2", "--min-distance-m", f"{50 * k}", "--max-distance-m", f"{100 * k}", "--guard", "map",
+                   "--expert-time-s", "0.5", "--workers", "1", "--out", str(out)])
+    assert rc == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["vehicle"] == "paper-x22" and doc["planners"]["expert"]["vehicle"] == "paper-x22"
+    for name in ("bc", "ours"):
+        row = doc["planners"][name]
+        assert (row["vehicle"], row["policy_world"]) == ("paper-x22", "paper")
+        assert row["policy_scale"] == pytest.approx(k)
+    assert ("Vehicle paper-x22: the expert plans at true size; bc and ours in their world 'paper' scaled by 1/22.22"
+            in (out / "results.md").read_text())
+
+    pairs = [EvaluationPair(i, np.array(p["start"]) / k, np.array(p["goal"]) / k) for i, p in enumerate(doc["pair_list"])]
+    for name in ("bc", "ours"):
+        policy = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{name}.onnx")
+        with TerrainRenderer(emap, policy.config.camera) as renderer:
+            once = run_policy(name, policy, renderer, emap, pairs, ExpertConfig())
+            loops = run_closed_loop(name, policy, renderer, emap, pairs, ExpertConfig(), "map")
+        for small, row in zip(once, doc["per_pair"][name], strict=True):
+            assert row["chosen_mode"] == small.extras["chosen_mode"] and row["collision_free"] == small.collision_free
+            assert row["dynamic_infeasible_share"] == small.dynamic_infeasible_share, name
+            for key, value in (("length_m", small.metrics.length_m), ("mean_z_m", small.metrics.mean_z_m),
+                               ("mean_agl_m", small.metrics.mean_agl_m), ("depth_error_m", small.depth.error_m)):
+                assert row[key] == pytest.approx(k * value, rel=1e-2), (name, key)
+            assert row["depth_abs_rel"] == pytest.approx(small.depth.abs_rel, abs=2e-3)
+        for small, row in zip(loops, doc["closed_loop"]["per_pair"][f"{name}/map"], strict=True):
+            assert (row["reached_goal"], row["collision_free"]) == (small.extras["reached_goal"], small.collision_free)
+            assert row["plans"] == small.extras["plans"]
+            assert row["length_m"] == pytest.approx(k * small.metrics.length_m, rel=1e-2), name
+    # the paths themselves: the policy's at k = 1, times k
+    with TerrainRenderer(scaled_terrain(true_size, k), policy.config.camera) as renderer:
+        scaled = run_policy("ours", policy, renderer, true_size, [replace(p, start=p.start * k, goal=p.goal * k)
+                                                                   for p in pairs], expert_config_for(vehicle), k=k)
+    for small, big in zip(once, scaled, strict=True):
+        np.testing.assert_allclose(big.path.positions, k * small.path.positions, atol=0.2 * k)  # 20 cm of the frame's 10 m waypoint spacing
+
+
 def test_results_json_comes_last_so_a_failed_evaluation_leaves_none(tiny_run, tmp_path) -> None:
     """The figures cannot be written (a directory is in the way): the evaluation fails, and leaves no
     results.json that ``noe reproduce`` would take for a finished stage; nor any half-written file."""
