@@ -41,7 +41,7 @@ from ..path import json_safe
 from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
 from .flown import Conditions, Flights, flown_document, flown_markdown
 from .metrics import EvaluationPair, PairResult
-from .runs import policy_scale, run_closed_loop, run_expert, run_policy, sample_pairs
+from .runs import pair_margin_m, policy_scale, run_closed_loop, run_expert, run_policy, sample_pairs
 from .statistics import paired_bootstrap
 
 if TYPE_CHECKING:
@@ -365,7 +365,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     first = next(iter(loaded.values()), None)
     expert = expert_config or (first.config.expert if first is not None else ExpertConfig())
     pair_list = sample_pairs(emap, pairs, seed, expert=expert, min_distance_m=distance_m[0],
-                             max_distance_m=distance_m[1], observers=OBSERVERS_PER_PAIR)
+                             max_distance_m=distance_m[1], margin_m=pair_margin_m(vehicle),
+                             observers=OBSERVERS_PER_PAIR)
     runs: dict[str, list[PairResult]] = {}
     closed: dict[str, dict[str, list[PairResult]]] = {}
     flown: dict[str, dict[str, list[Any]]] = {}

@@ -43,8 +43,21 @@ if TYPE_CHECKING:
     from ..vehicle import VehicleProfile
 
 
+PAIR_MARGIN_M = 10.0
+"""How far the pairs keep from the map's edge and the training quarter, for the paper's vehicle."""
+
+
+def pair_margin_m(vehicle: VehicleProfile | None) -> float:
+    """:data:`PAIR_MARGIN_M` in the vehicle's lengths (times its turn radius over the paper's), so that
+    a larger vehicle's pairs, and the loiters it backs up to, stay as far inside the map; the paper's
+    without one."""
+    from ..vehicle import PAPER
+
+    return PAIR_MARGIN_M if vehicle is None else PAIR_MARGIN_M * (vehicle.turn_radius_m / PAPER.turn_radius_m)
+
+
 def sample_pairs(emap: ElevationMap, n: int, seed: int, *, min_distance_m: float = 50.0,
-                 max_distance_m: float = 100.0, margin_m: float = 10.0,
+                 max_distance_m: float = 100.0, margin_m: float = PAIR_MARGIN_M,
                  expert: ExpertConfig | None = None, observers: int = 0) -> list[EvaluationPair]:
     """``n`` seeded start/goal pairs inside the unseen part of the terrain.
 

@@ -502,10 +502,10 @@ def test_evaluate_for_the_policies_own_vehicle_is_the_evaluation_without_one(tin
 
 
 def test_a_scaled_copy_of_the_policies_world_is_evaluated_in_their_frame_and_judged_at_true_size(tmp_path) -> None:
-    """``paper-x22`` is the shipped policies' world with every length times k: on (a corner of) the
-    embedded terrain times k the policies plan on the terrain divided by k, and their paths and every figure are the
-    k = 1 evaluation's on the same pairs divided by k, times k (renders of a map rounded twice differ
-    in a few pixels: a tolerance)."""
+    """``paper-x22`` is the shipped policies' world with every length times k. On (a corner of) the
+    embedded terrain times k the pairs are the k = 1 evaluation's times k, the policies plan over the
+    terrain divided by k, and their paths and every figure of the tables are the k = 1 evaluation's
+    on that terrain (the embedded one, to float32 rounding) times k."""
     import json
 
     import noe
@@ -526,7 +526,7 @@ def test_a_scaled_copy_of_the_policies_world_is_evaluated_in_their_frame_and_jud
     rc = noe.main(["evaluate", "--terrain", str(tmp_path / "x22.npz"), "--vehicle", "paper-x22",
                    "--policy", f"bc={SHIPPED_CHECKPOINTS / 'bc.pt'}", "--policy", f"ours={SHIPPED_CHECKPOINTS / 'ours.pt'}",
                    "--pairs", "2", "--min-distance-m", f"{50 * k}", "--max-distance-m", f"{100 * k}", "--guard", "map",
-                   "--expert-time-s", "0.5", "--workers", "1", "--out", str(out)])
+                   "--fly", "--expert-time-s", "0.5", "--workers", "1", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["vehicle"] == "paper-x22" and doc["planners"]["expert"]["vehicle"] == "paper-x22"
@@ -534,32 +534,37 @@ def test_a_scaled_copy_of_the_policies_world_is_evaluated_in_their_frame_and_jud
         row = doc["planners"][name]
         assert (row["vehicle"], row["policy_world"]) == ("paper-x22", "paper")
         assert row["policy_scale"] == pytest.approx(k)
+        flown = doc["flown"]["planners"][name]["map"]  # at true size by the vehicle model, planned in the frame
+        assert flown["flights"] == 2 and flown["strikes"] == 0 and flown["at_goal"] == 2, (name, flown)
     assert ("Vehicle paper-x22: the expert plans at true size; bc and ours in their world 'paper' scaled by 1/22.22"
             in (out / "results.md").read_text())
+    pairs = [EvaluationPair(i, np.array(p["start"]), np.array(p["goal"])) for i, p in enumerate(doc["pair_list"])]
+    for pair, small in zip(pairs, sample_pairs(emap, 2, 0), strict=True):  # the edge margin scales too
+        np.testing.assert_allclose(np.stack([pair.start, pair.goal]), k * np.stack([small.start, small.goal]), rtol=1e-6)
 
-    pairs = [EvaluationPair(i, np.array(p["start"]) / k, np.array(p["goal"]) / k) for i, p in enumerate(doc["pair_list"])]
+    frame = scaled_terrain(true_size, k)
+    in_frame = [replace(p, start=p.start / k, goal=p.goal / k) for p in pairs]
     for name in ("bc", "ours"):
         policy = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{name}.onnx")
-        with TerrainRenderer(emap, policy.config.camera) as renderer:
-            once = run_policy(name, policy, renderer, emap, pairs, ExpertConfig())
-            loops = run_closed_loop(name, policy, renderer, emap, pairs, ExpertConfig(), "map")
+        world = policy.config.expert
+        with TerrainRenderer(frame, policy.config.camera) as renderer:
+            once = run_policy(name, policy, renderer, frame, in_frame, world)
+            loops = run_closed_loop(name, policy, renderer, frame, in_frame, world, "map")
+            scaled = run_policy(name, policy, renderer, true_size, pairs, expert_config_for(vehicle, world), k=k)
+        for small, big in zip(once, scaled, strict=True):  # the paths themselves
+            np.testing.assert_allclose(big.path.positions, k * small.path.positions, rtol=1e-9, atol=1e-6)
         for small, row in zip(once, doc["per_pair"][name], strict=True):
             assert row["chosen_mode"] == small.extras["chosen_mode"] and row["collision_free"] == small.collision_free
             assert row["dynamic_infeasible_share"] == small.dynamic_infeasible_share, name
             for key, value in (("length_m", small.metrics.length_m), ("mean_z_m", small.metrics.mean_z_m),
                                ("mean_agl_m", small.metrics.mean_agl_m), ("depth_error_m", small.depth.error_m)):
-                assert row[key] == pytest.approx(k * value, rel=1e-2), (name, key)
-            assert row["depth_abs_rel"] == pytest.approx(small.depth.abs_rel, abs=2e-3)
+                assert row[key] == pytest.approx(k * value, rel=1e-3), (name, key)  # resampled every 0.1 m: finer at k
+            assert row["depth_abs_rel"] == pytest.approx(small.depth.abs_rel, rel=1e-5)
         for small, row in zip(loops, doc["closed_loop"]["per_pair"][f"{name}/map"], strict=True):
             assert (row["reached_goal"], row["collision_free"]) == (small.extras["reached_goal"], small.collision_free)
-            assert row["plans"] == small.extras["plans"]
-            assert row["length_m"] == pytest.approx(k * small.metrics.length_m, rel=1e-2), name
-    # the paths themselves: the policy's at k = 1, times k
-    with TerrainRenderer(scaled_terrain(true_size, k), policy.config.camera) as renderer:
-        scaled = run_policy("ours", policy, renderer, true_size, [replace(p, start=p.start * k, goal=p.goal * k)
-                                                                   for p in pairs], expert_config_for(vehicle), k=k)
-    for small, big in zip(once, scaled, strict=True):
-        np.testing.assert_allclose(big.path.positions, k * small.path.positions, atol=0.2 * k)  # 20 cm of the frame's 10 m waypoint spacing
+            assert row["plans"] == small.extras["plans"] and row["dynamic_infeasible_share"] == 0.0
+            for key, value in (("length_m", small.metrics.length_m), ("mean_agl_m", small.metrics.mean_agl_m)):
+                assert row[key] == pytest.approx(k * value, rel=1e-3), (name, key)
 
 
 def test_results_json_comes_last_so_a_failed_evaluation_leaves_none(tiny_run, tmp_path) -> None:
