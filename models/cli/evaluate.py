@@ -220,8 +220,8 @@ def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: st
 
 def print_summary(doc: dict, out: Path) -> None:
     """A few lines per planner on stderr."""
-    print(f"noe evaluate: {doc['pairs']} pairs, vehicle {doc['vehicle']} -> {out}/results.json, results.md, figures",
-          file=sys.stderr)
+    vehicle = f", vehicle {doc['vehicle']}" if "vehicle" in doc else ""  # an earlier run's has none
+    print(f"noe evaluate: {doc['pairs']} pairs{vehicle} -> {out}/results.json, results.md, figures", file=sys.stderr)
     for name, row in doc["planners"].items():
         length, z, agl = (row.get(k) for k in ("avg_path_length_m", "avg_path_elevation_m",
                                                 "avg_height_above_terrain_m"))
