@@ -55,6 +55,10 @@ class ExpertConfig:
 
     vehicle: str = "paper"
     """Name of the vehicle profile (``models.vehicle``) the limits below are those of."""
+    vehicle_scale: float = 1.0
+    """How many times smaller than that vehicle this world is: 1 for the vehicle itself; a policy
+    trained for a real aircraft learns in its world scaled down to the paper's turn radius, where
+    every length below is the profile's divided by this (``models.vehicle.training_config_for``)."""
     turn_radius_m: float = 3.0
     """Minimum turn radius of the Dubins airplane."""
     max_climb_rad: float = 0.6
@@ -96,7 +100,7 @@ class ExpertConfig:
     """OMPL planner: RRT* (the paper's, anytime) or RRT-Connect (first solution only; the baseline)."""
 
     def __post_init__(self) -> None:
-        _positive(self, "turn_radius_m", "max_climb_rad", "cruise_speed_mps", "range_m",
+        _positive(self, "vehicle_scale", "turn_radius_m", "max_climb_rad", "cruise_speed_mps", "range_m",
                   "validity_resolution", "time_step_s", "time_budget_s", "goal_tolerance_m",
                   "max_check_step_m")
         if self.max_descent_rad is not None:

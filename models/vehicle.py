@@ -37,6 +37,7 @@ its checkpoint stores). A vehicle whose every length is that world's times k, an
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,7 @@ def expert_config_for(profile: VehicleProfile, base: ExpertConfig | None = None)
     limits = replace(
         base,
         vehicle=profile.name,
+        vehicle_scale=1.0,
         turn_radius_m=profile.turn_radius_m,
         max_climb_rad=profile.max_climb_rad,
         max_descent_rad=None if profile.max_descent_rad == profile.max_climb_rad else profile.max_descent_rad,
@@ -241,12 +243,50 @@ ANGLES = ("max_climb_rad", "max_descent_rad", "camera_tilt_deg", "camera_fov_deg
 with time scaled, and a policy plans positions, not times."""
 
 
+def world_of(profile: VehicleProfile, base: ExpertConfig) -> tuple[VehicleProfile, float]:
+    """``profile`` scaled down to ``base``'s turn radius, and k, how many times smaller it is: every
+    length divided by k, the angles and the speed kept, named ``NAME/k``."""
+    k = length_scale(profile, base)
+    lengths = {name: getattr(profile, name) / k for name in LENGTHS}
+    return replace(profile, name=profile.name if k == 1 else f"{profile.name}/{k:.4g}", **lengths), k
+
+
+def training_config_for(profile: VehicleProfile, config: NoeConfig) -> NoeConfig:
+    """``config`` (a preset tuned for the paper's vehicle) for policies that fly ``profile``.
+
+    They learn in the profile's world scaled down to the preset's turn radius (:func:`world_of`), as
+    the paper scales its own vehicle down with its terrain: there every length the preset tunes for
+    that radius (the data's pair distances and sample steps, the losses' aimed height, clearance
+    radius and barrier, the cameras' depth range) keeps its meaning, while the band, the climb limits
+    and the horizon are the profile's. A checkpoint of it records the profile and k
+    (``ExpertConfig.vehicle_scale``) and flies the profile through that world (:func:`world_scale`).
+    For ``paper`` itself it is ``config`` unchanged."""
+    world, k = world_of(profile, config.expert)
+    expert = replace(expert_config_for(world, config.expert), vehicle=profile.name, vehicle_scale=k)
+    data = replace(config.data, spacing_m=world.horizon_m / config.data.n_waypoints)
+    camera = replace(config.camera, tilt_deg=profile.camera_tilt_deg, fov_deg=profile.camera_fov_deg)
+    return replace(config, expert=expert, data=data, camera=camera)
+
+
+def true_size_expert(expert: ExpertConfig, profiles: Iterable[VehicleProfile] = ()) -> ExpertConfig:
+    """The expert configuration of the vehicle that ``expert`` (a policy's training world) names, at
+    true size: ``expert`` itself for a vehicle's own world, else :func:`expert_config_for` the named
+    profile (among ``profiles``, the built-ins and the shipped ones) over it."""
+    if expert.vehicle_scale == 1:
+        return expert
+    named = {p.name: p for p in profiles}
+    profile = named[expert.vehicle] if expert.vehicle in named else load_vehicle(expert.vehicle)
+    return expert_config_for(profile, expert)
+
+
 def training_world(config: NoeConfig) -> VehicleProfile:
     """The vehicle a policy was trained for, from the configuration its checkpoint stores: the expert's
-    limits and band, the reach of its N_T waypoints d apart, its cameras (the shipped ones: ``paper``)."""
+    limits and band, the reach of its N_T waypoints d apart, its cameras (the shipped ones: ``paper``);
+    a world scaled down from a profile (``ExpertConfig.vehicle_scale``) is named ``NAME/k``."""
     expert = config.expert
+    name = expert.vehicle if expert.vehicle_scale == 1 else f"{expert.vehicle}/{expert.vehicle_scale:.4g}"
     return VehicleProfile(
-        name=expert.vehicle, turn_radius_m=expert.turn_radius_m, max_climb_rad=expert.max_climb_rad,
+        name=name, turn_radius_m=expert.turn_radius_m, max_climb_rad=expert.max_climb_rad,
         max_descent_rad=expert.descent_limit_rad, cruise_speed_mps=expert.cruise_speed_mps,
         min_clearance_m=expert.min_clearance_m, max_clearance_m=expert.max_clearance_m,
         horizon_m=config.data.n_waypoints * config.data.spacing_m,

@@ -23,7 +23,7 @@ from models.flight.scaled import scaled_result, scaled_step, unscaled
 from models.mission import MEDIA_TYPES, export_mission, mission_vehicle
 from models.path import Waypoint
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
-from models.vehicle import VehicleProfile, training_world
+from models.vehicle import VehicleProfile, training_world, true_size_expert
 from terrains import ElevationLayers, ElevationMap, terrain_id
 from terrains.errors import NoeError
 from terrains.render_pool import default_workers
@@ -61,8 +61,8 @@ class PlanningService:
                  expert: ExpertConfig | None = None, options: ServiceOptions | None = None,
                  prefix: str = "noe", vehicles: Iterable[VehicleProfile] = ()) -> None:
         """``policies``: checkpoint (or ONNX file) per method; ``expert``: the expert's settings
-        (default: those the first policy was trained with, else the ``lite`` preset's), the world of
-        the vehicle it names; ``prefix``: the zenoh key prefix, reported in health; ``vehicles``:
+        (default: those the first policy was trained with, at true size where that was a vehicle's
+        world scaled down, else the ``lite`` preset's), the world of the vehicle it names; ``prefix``: the zenoh key prefix, reported in health; ``vehicles``:
         profiles requests may name beyond the built-ins."""
         self.options = options or ServiceOptions()
         self.prefix = prefix
@@ -82,7 +82,9 @@ class PlanningService:
         loaded, self._missing = load_policies(policies or {}, self.options.policy_backend)
         first = next(iter(loaded.values()), None)
         self.preset = first.config.preset if first is not None else None
-        self.expert_config = expert or (first.config.expert if first is not None else PRESETS["lite"].expert)
+        vehicles = tuple(vehicles)
+        self.expert_config = expert or (true_size_expert(first.config.expert, vehicles) if first is not None
+                                        else PRESETS["lite"].expert)
         self.layers = ElevationLayers.build(emap, self.expert_config.min_clearance_m,
                                             self.expert_config.max_clearance_m, self.expert_config.clearance_mode)
         self.vehicles = Vehicles(emap, self.expert_config, self.layers, vehicles)

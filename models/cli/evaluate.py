@@ -17,6 +17,7 @@
         --min-distance-m 2000 --max-distance-m 6000 --receding-horizon   # the policies in their world x22.22
     noe reproduce --preset lite --out runs/lite  # terrain -> collect -> train bc, ours -> evaluate
     noe reproduce --out runs/small --set data.trajectories=300 --config recipe.toml
+    noe reproduce --preset lite --vehicle fixed-wing --out runs/fw   # a real aircraft's own policies
 
 ``--set`` and ``--config`` (``models.config_overrides``) change the expert of ``noe evaluate``
 (whose policies keep their checkpoints' configuration; its expert is the first checkpoint's) and any
@@ -96,6 +97,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "independent reproduction")
     rp.add_argument("--expert-cache", type=Path, default=None, metavar="FILE",
                     help="reuse the evaluation expert's answers from FILE (see noe evaluate)")
+    add_vehicle_argument(rp, "the paper's; a larger vehicle's policies train in its world scaled down to the "
+                             "paper's turn radius, on true-size generated country")
     _add_common(rp)
     rp.set_defaults(func=run_reproduce)
 
@@ -259,13 +262,15 @@ def run_reproduce(args: argparse.Namespace) -> int:
     from ..config_overrides import overrides, updated
     from ..evaluation.reproduce import ReproduceSettings, reproduce
     from ..evaluation.runs import machine_cores
+    from ..vehicle import load_vehicle
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
     config = updated(preset(args.preset), overrides(args, REPRODUCE_SECTIONS, "reproduce"))
     settings = ReproduceSettings(config=config, out=args.out, workers=args.workers or machine_cores(),
                                  cluster=args.cluster, terrain_seed=args.terrain_seed, pairs=args.pairs,
                                  seed=args.seed, expert_time_s=args.expert_time_s, run_seed=args.run_seed,
-                                 expert_cache=args.expert_cache)
+                                 expert_cache=args.expert_cache,
+                                 vehicle=None if args.vehicle is None else load_vehicle(args.vehicle))
     doc = reproduce(settings)
     print_summary(doc, args.out / "eval")
     return 0

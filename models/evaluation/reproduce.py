@@ -3,6 +3,7 @@
     noe reproduce --preset lite --out runs/lite
     noe reproduce --preset lite --out runs/small --set data.trajectories=80 --set train.epochs=12 --pairs 20
     noe reproduce --preset lite --out runs/lite-seed1 --run-seed 1    # an independent reproduction
+    noe reproduce --preset lite --vehicle fixed-wing --out runs/fw    # policies of a real aircraft's own
 
 The run directory holds one output per stage — ``terrain.tif``, ``dataset/``, with the preset's
 ``steep_trajectories`` also ``steep_terrain.tif`` and ``steep_dataset/``, ``bc.pt``, ``ours.pt``,
@@ -20,6 +21,12 @@ The terrain is the embedded default one (``terrains.default_terrain``) unless a 
 the shipped checkpoints and ``noe evaluate`` on the default terrain agree. The steep terrain is
 generated with seed ``STEEP_TERRAIN_SEED`` + the run seed, and collected on with that seed too:
 run seed 0 makes the training study's ``steep4`` data. The evaluation stays on the first terrain.
+
+For a vehicle larger than the paper's (``--vehicle``), the run trains in that vehicle's world scaled
+down to the paper's turn radius (``models.vehicle.training_config_for``), on true-size generated
+country (:data:`COUNTRY`): ``terrain.tif`` and (for ``steep_trajectories``) ``second_terrain.tif`` are
+seeds ``COUNTRY_SEED`` + the run seed and that + ``SECOND_COUNTRY_SEED_OFFSET``, at true size; their
+datasets (``dataset/``, ``second_dataset/``) hold them divided by k, as the policies see them. The evaluation is the world's own, on the first terrain divided by k.
 """
 
 from __future__ import annotations
@@ -40,10 +47,19 @@ from terrains.elevation_map import ElevationMap
 from terrains.errors import NoeError
 
 from ..config import NoeConfig, check_policy_camera, preset
+from ..vehicle import VehicleProfile, scaled_terrain, training_config_for
 from .runs import machine_cores
 
 STEEP_TERRAIN_SEED = 4
 """The steep training terrain's seed at run seed 0 (the study's ``steep4``: 30.6 degrees mean slope)."""
+COUNTRY = {"size_m": 30000.0, "relief_m": 840.0, "resolution_m": 30.0, "feature_m": 6000.0}
+"""The true-size country a reproduction for a vehicle larger than the paper's generates its terrains
+from (``terrains.generate_terrain``'s arguments): the extent, relief and grid of the Jacksboro DEM,
+the real terrain its policies are evaluated on, with hills 6 km across."""
+COUNTRY_SEED = 100
+"""The first true-size training terrain's seed at run seed 0 (the benchmarks' unseen stand-in is seed 7)."""
+SECOND_COUNTRY_SEED_OFFSET = 1000
+"""The second true-size training terrain (in place of the steep one) is the first's seed plus this."""
 
 
 @dataclass(frozen=True)
@@ -72,10 +88,18 @@ class ReproduceSettings:
     split, initialisation and shuffling. Different seeds are independent reproductions."""
     expert_cache: Path | None = None
     """Reuse the evaluation expert's answers from this file (``noe evaluate --expert-cache``)."""
+    vehicle: VehicleProfile | None = None
+    """The vehicle the policies are for; ``None``: the preset's, the paper's."""
 
     def run_config(self) -> NoeConfig:
-        """The configuration every stage uses: :attr:`config` trained with the run seed."""
-        return replace(self.config, train=replace(self.config.train, seed=self.run_seed))
+        """The configuration every stage uses: :attr:`config` (for :attr:`vehicle`) trained with the run seed."""
+        config = self.config if self.vehicle is None else training_config_for(self.vehicle, self.config)
+        return replace(config, train=replace(config.train, seed=self.run_seed))
+
+    @property
+    def scale(self) -> float:
+        """k: how many times larger than the preset's vehicle the run's is (1: the paper's)."""
+        return self.run_config().expert.vehicle_scale
 
     def log(self) -> dict[str, Any]:
         """The settings as ``reproduce.json`` records them, the whole run configuration included."""
@@ -83,6 +107,7 @@ class ReproduceSettings:
                 "terrain_seed": self.terrain_seed, "pairs": self.pairs, "seed": self.seed,
                 "expert_time_s": self.expert_time_s, "run_seed": self.run_seed,
                 "expert_cache": None if self.expert_cache is None else str(self.expert_cache),
+                "vehicle": None if self.vehicle is None else self.vehicle.name,
                 "config": self.run_config().to_dict()}
 
 
@@ -113,6 +138,9 @@ def _stage(name: str, done: bool, run: Callable[[], Any], timings: dict[str, flo
 def stage_terrain(settings: ReproduceSettings, path: Path) -> ElevationMap:
     from terrains import default_terrain, generate_terrain, save_terrain
 
+    if settings.scale != 1:
+        seed = COUNTRY_SEED + settings.run_seed if settings.terrain_seed is None else settings.terrain_seed
+        return stage_country(seed, path)
     emap = default_terrain() if settings.terrain_seed is None else generate_terrain(settings.terrain_seed)
     save_terrain(emap, path)
     return emap
@@ -124,6 +152,33 @@ def stage_steep_terrain(config: NoeConfig, seed: int, path: Path) -> ElevationMa
     emap = generate_terrain(seed, relief_m=config.data.steep_relief_m)
     save_terrain(emap, path)
     return emap
+
+
+def stage_country(seed: int, path: Path) -> ElevationMap:
+    from terrains import generate_terrain, save_terrain
+
+    emap = generate_terrain(seed, **COUNTRY)
+    save_terrain(emap, path)
+    return emap
+
+
+def second_terrain(settings: ReproduceSettings, config: NoeConfig
+                   ) -> tuple[str, int, Callable[[Path], ElevationMap]]:
+    """The second training terrain's name, seed and maker: the steep one for the paper's vehicle,
+    another seed of the true-size country for a larger one."""
+    if settings.scale != 1:
+        seed = COUNTRY_SEED + settings.run_seed + SECOND_COUNTRY_SEED_OFFSET
+        return "second", seed, functools.partial(stage_country, seed)
+    seed = STEEP_TERRAIN_SEED + settings.run_seed
+    return "steep", seed, functools.partial(stage_steep_terrain, config, seed)
+
+
+def world_terrain(path: Path, k: float) -> ElevationMap:
+    """The terrain file at ``path`` as the run's policies see it: divided by k (itself at k = 1)."""
+    from terrains import load_terrain
+
+    emap = load_terrain(path)
+    return emap if k == 1 else scaled_terrain(emap, k)
 
 
 def stage_collect(emap: ElevationMap, config: NoeConfig, root: Path, workers: int, cluster: str | None,
@@ -218,8 +273,6 @@ def evaluated(eval_dir: Path, settings: ReproduceSettings) -> bool:
 
 def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     """Run every stage not yet done; returns the evaluation's ``results.json`` document."""
-    from terrains import load_terrain
-
     from ..policy import network  # noqa: F401  torchvision before any GL context: importing it after one segfaults
     from .results import evaluate_to_dir
 
@@ -231,22 +284,22 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     cpu: dict[str, float] = {}
     t0, load0 = time.perf_counter(), os.getloadavg()
     terrain_path, data_root = out / "terrain.tif", out / "dataset"
+    k = settings.scale
     _stage("terrain", terrain_path.is_file(), lambda: stage_terrain(settings, terrain_path), timings, cpu)
-    emap = load_terrain(terrain_path)
+    emap = world_terrain(terrain_path, k)
     _stage("collect", collected(data_root, config.data.trajectories),
            lambda: stage_collect(emap, config, data_root, settings.workers, settings.cluster,
                                  settings.run_seed), timings, cpu)
     data = [data_root]
-    steep = config.data.steep_trajectories
-    if steep:
-        steep_path, steep_root = out / "steep_terrain.tif", out / "steep_dataset"
-        steep_seed = STEEP_TERRAIN_SEED + settings.run_seed
-        _stage("steep terrain", steep_path.is_file(),
-               lambda: stage_steep_terrain(config, steep_seed, steep_path), timings, cpu)
-        _stage("collect steep", collected(steep_root, steep),
-               lambda: stage_collect(load_terrain(steep_path), config, steep_root, settings.workers,
-                                     settings.cluster, steep_seed, steep), timings, cpu)
-        data.append(steep_root)
+    second = config.data.steep_trajectories
+    if second:
+        name, seed, make = second_terrain(settings, config)
+        path, root = out / f"{name}_terrain.tif", out / f"{name}_dataset"
+        _stage(f"{name} terrain", path.is_file(), lambda: make(path), timings, cpu)
+        _stage(f"collect {name}", collected(root, second),
+               lambda: stage_collect(world_terrain(path, k), config, root, settings.workers, settings.cluster,
+                                     seed, second), timings, cpu)
+        data.append(root)
     checkpoints = {m: out / f"{m}.pt" for m in ("bc", "ours")}
     if config.train.depth_epochs:
         _stage("train bc and ours", all(trained_epochs(c) >= config.train.total_epochs for c in checkpoints.values()),

@@ -32,8 +32,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-STAND_IN = {"seed": 7, "size_m": 30000.0, "relief_m": 840.0, "resolution_m": 30.0, "feature_m": 6000.0}
-"""The generated stand-in for the true-size Jacksboro DEM."""
+from models.evaluation.reproduce import COUNTRY  # noqa: E402
+
+STAND_IN = {"seed": 7, **COUNTRY}
+"""The generated stand-in for the true-size Jacksboro DEM: the country the fixed-wing's policies train
+on (``noe reproduce --vehicle``), at a seed none trains on."""
 BASELINE_ITERATIONS = 3000
 
 

@@ -25,7 +25,10 @@ from models.vehicle import (
     length_scale,
     load_vehicle,
     scaled_terrain,
+    training_config_for,
     training_world,
+    true_size_expert,
+    world_of,
     world_scale,
 )
 from terrains import Refusal, generate_terrain, save_terrain
@@ -225,3 +228,32 @@ def test_a_scaled_terrain_divides_every_length() -> None:
     small = scaled_terrain(emap, 20.0)
     assert small.resolution_m == 0.1 and small.size_m == (10.0, 10.0) and small.shape == emap.shape
     assert np.allclose(small.elevations * 20.0, emap.elevations, atol=1e-4)
+
+
+def test_a_profiles_policies_train_in_its_world_scaled_down_to_the_papers_turn_radius() -> None:
+    """The fixed-wing's world: its band, climb and horizon divided by k = 22.2, the preset's every other
+    length kept; its checkpoint names the profile and k and flies the fixed-wing at k."""
+    lite = PRESETS["lite"]
+    assert training_config_for(PAPER, lite) == lite  # the paper's own vehicle: nothing changes
+    world, k = world_of(FIXED_WING, lite.expert)
+    assert k == pytest.approx(66.67 / 3) and world.name == "fixed-wing/22.22" and world.turn_radius_m == pytest.approx(3)
+    config = training_config_for(FIXED_WING, lite)
+    expert = config.expert
+    assert (expert.vehicle, expert.vehicle_scale) == ("fixed-wing", pytest.approx(k))
+    assert (expert.min_clearance_m * k, expert.max_clearance_m * k) == (pytest.approx(50), pytest.approx(120))
+    assert expert.max_climb_rad == 0.15 and expert.turn_radius_m == pytest.approx(3)
+    assert config.data.spacing_m * config.data.n_waypoints * k == pytest.approx(2000)
+    assert (config.data.min_pair_distance_m, config.train, config.policy) == (lite.data.min_pair_distance_m,
+                                                                             lite.train, lite.policy)
+    trained = training_world(config)
+    assert trained.name == "fixed-wing/22.22" and world_scale(trained, FIXED_WING) == pytest.approx(k)
+    assert isinstance(world_scale(trained, PAPER), Refusal)  # the paper's vehicle is not its world scaled
+    # the expert at true size is the fixed-wing's, the same whether built from the paper's or the world's
+    at_true_size, direct = true_size_expert(expert), expert_config_for(FIXED_WING, lite.expert)
+    assert at_true_size.time_step_s == pytest.approx(direct.time_step_s)  # the last bit of k's rounding
+    assert replace(at_true_size, time_step_s=direct.time_step_s) == direct
+    assert true_size_expert(lite.expert) is lite.expert
+    with pytest.raises(VehicleError, match="unknown vehicle 'glider'"):
+        true_size_expert(replace(expert, vehicle="glider"))  # a profile file's world needs its profile
+    glider = VehicleProfile(**FIELDS)
+    assert true_size_expert(training_config_for(glider, lite).expert, [glider]).turn_radius_m == 40.0

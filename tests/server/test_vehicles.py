@@ -141,3 +141,32 @@ def test_serve_settings_name_profile_files(tmp_path) -> None:
     config.write_text('[planners]\nvehicles = ["glider.toml"]\n')
     assert load_settings(config).vehicles == ("glider.toml",)
     assert load_settings(config, vehicles=("a.toml", "b.toml")).vehicles == ("a.toml", "b.toml")
+
+
+def test_policies_trained_in_a_profiles_world_serve_that_profile_at_true_size(small_terrain, tmp_path) -> None:
+    """Checkpoints of ``noe reproduce --vehicle fixed-wing`` (its world scaled down 22.2 times): the server's
+    expert is the fixed-wing's at true size and a request for the fixed-wing is flown through that world."""
+    import torch
+
+    from models.config import PRESETS
+    from models.policy.checkpoint import save_untrained_checkpoint
+    from models.vehicle import FIXED_WING, scaled_terrain, training_config_for
+    from server.service import PlanningService
+    from terrains import terrain_id
+
+    config = training_config_for(FIXED_WING, PRESETS["lite"])
+    k = config.expert.vehicle_scale
+    true_size = ElevationMap(small_terrain.elevations * np.float32(k), small_terrain.resolution_m * k)
+    torch.manual_seed(0)
+    ours = save_untrained_checkpoint(tmp_path / "ours.pt", config, "ours", terrain_id(scaled_terrain(true_size, k)))
+    with PlanningService(true_size, policies={"ours": ours},
+                         options=ServiceOptions(policy_workers=1, render_workers=1)) as svc:
+        assert svc.expert_config == expert_config_for(FIXED_WING, config.expert)
+        assert svc.expert_config.turn_radius_m == 66.67 and svc.health().vehicles == ["paper", "fixed-wing"]
+        reply = svc.plan(request("ours", (450.0, 450.0), (2000.0, 1550.0), mode="single", guard="none",
+                                 vehicle="fixed-wing"))
+        assert reply.vehicle == "fixed-wing" and reply.policy_scale == pytest.approx(k)
+        assert len(reply.waypoints) == config.data.n_waypoints + 1  # the start, then the policy's waypoints
+        with pytest.raises(RequestError, match="ours cannot fly vehicle 'paper': vehicle 'paper' is not the "
+                                               "policy's world 'fixed-wing/22.22' scaled"):
+            svc.plan(request("ours", (450.0, 450.0), (2000.0, 1550.0)))  # a request's vehicle is the paper's by default

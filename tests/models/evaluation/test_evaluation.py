@@ -623,6 +623,40 @@ def test_reproduce_runs_every_stage_then_resumes(tmp_path, wide_terrain: Elevati
     assert json.loads((tmp_path / "reproduce.json").read_text())["stage_seconds"]["evaluate"] == 0.0
 
 
+@pytest.mark.slow
+def test_reproduce_for_a_vehicle_trains_in_its_world_on_true_size_country(tmp_path, wide_terrain) -> None:
+    """``--vehicle fixed-wing`` at toy size: the terrains at true size (the first placed, the second the
+    generated country), the data and the training in the world 22.2 times smaller, the checkpoints
+    flying the fixed-wing at that k."""
+    import json
+
+    from models.data.dataset import training_dataset
+    from models.evaluation.reproduce import COUNTRY, ReproduceSettings, reproduce
+    from models.policy.checkpoint import load_checkpoint
+    from models.vehicle import FIXED_WING, training_world, world_scale
+    from terrains import save_terrain
+
+    small = updated(preset("lite"), {"data": {"trajectories": 2, "steep_trajectories": 1},
+                                     "train": {"epochs": 1, "depth_epochs": 1}})
+    settings = ReproduceSettings(config=small, out=tmp_path, workers=1, pairs=2, expert_time_s=1.0,
+                                 vehicle=FIXED_WING)
+    k = settings.scale
+    assert k == pytest.approx(66.67 / 3)
+    true_size = ElevationMap(wide_terrain.elevations * np.float32(k), wide_terrain.resolution_m * k)
+    save_terrain(true_size, tmp_path / "terrain.tif")
+    reproduce(settings)
+    second = load_terrain(tmp_path / "second_terrain.tif")
+    assert second.size_m == (COUNTRY["size_m"], COUNTRY["size_m"])  # generated at true size
+    data = training_dataset([tmp_path / "dataset", tmp_path / "second_dataset"])
+    assert [t.resolution_m for t in data.terrains] == pytest.approx([wide_terrain.resolution_m,
+                                                                      COUNTRY["resolution_m"] / k])
+    for name in ("bc", "ours"):
+        config = load_checkpoint(tmp_path / f"{name}.pt")["config"]
+        assert (config.expert.vehicle, config.expert.vehicle_scale) == ("fixed-wing", pytest.approx(k))
+        assert world_scale(training_world(config), FIXED_WING) == pytest.approx(k)
+    assert json.loads((tmp_path / "reproduce.json").read_text())["settings"]["vehicle"] == "fixed-wing"
+
+
 def test_the_lite_preset_collects_on_a_steep_second_terrain_unless_told_not_to() -> None:
     from models.config import DataConfig
     from models.evaluation.reproduce import ReproduceSettings
