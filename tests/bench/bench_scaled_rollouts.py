@@ -4,9 +4,11 @@ of the shipped BC and ours for ``paper-x22`` (the paper's vehicle at the fixed-w
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --terrain jacksboro.tif --json runs/x22-dem.json
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --json runs/x22-standin.json   # the generated stand-in
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --pairs 3 --budget-s 5 --timed 2   # a quick look
+    .venv/bin/python tests/bench/bench_scaled_rollouts.py --vehicle fixed-wing --checkpoints runs/fw   # its own pair
 
 The vehicle is every length of the policies' training world (``paper``) times k, the angles the
-same (``models.vehicle.world_scale``); without ``--terrain`` the map is bench_fixed_wing.py's
+same (``models.vehicle.world_scale``); ``--checkpoints`` takes another pair, such as the fixed-wing's
+own from ``noe reproduce --vehicle fixed-wing`` (its world: the fixed-wing divided by 22.2); without ``--terrain`` the map is bench_fixed_wing.py's
 generated stand-in for the Jacksboro DEM at true size (seed 7, which no policy was trained on).
 On ``--pairs`` seeded pairs 2-6 km apart (bench_fixed_wing.py's, both mid-band), at true size:
 
@@ -144,7 +146,7 @@ def timed(frame: Frame, emap, layers, n: int, seed: int) -> list[float]:  # noqa
 
 
 def baseline(policies: dict) -> list[float]:
-    """The paper vehicle's 300 m map-guarded rollout of ours on the default terrain: wall seconds each."""
+    """The paper vehicle's 300 m map-guarded rollout of the shipped ours on the default terrain: wall seconds each."""
     from terrains import default_terrain
 
     emap = default_terrain()
@@ -154,6 +156,12 @@ def baseline(policies: dict) -> list[float]:
         return [frame.rollout("ours", "map", mid_band(frame.layers, a), mid_band(frame.layers, b))[1] for a, b in pairs]
     finally:
         frame.close()
+
+
+def checkpoint(directory: Path, name: str) -> Path:
+    """``name``'s file in ``directory``: its ONNX export where there is one (as served), else the checkpoint."""
+    onnx = directory / f"{name}.onnx"
+    return onnx if onnx.is_file() else directory / f"{name}.pt"
 
 
 def summary(rows: list[dict]) -> dict:
@@ -169,7 +177,9 @@ def summary(rows: list[dict]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--terrain", type=Path, default=None, help="terrain file (default: the generated stand-in)")
-    parser.add_argument("--vehicle", default="paper-x22", help="the paper's vehicle scaled: a name or a .toml file")
+    parser.add_argument("--vehicle", default="paper-x22", help="the policies' world scaled: a name or a .toml file")
+    parser.add_argument("--checkpoints", type=Path, default=CHECKPOINTS,
+                        help="directory of bc and ours (.onnx, else .pt; default: the shipped pair)")
     parser.add_argument("--pairs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs")
     parser.add_argument("--budget-s", type=float, default=30.0, help="expert budget per pair")
@@ -183,13 +193,14 @@ def main() -> None:
     from models.vehicle import expert_config_for, load_vehicle, training_world, world_scale
     from terrains import ElevationLayers, Refusal, generate_terrain, load_terrain
 
-    policies = {name: PolicyPlanner.load(CHECKPOINTS / f"{name}.onnx", threads=1) for name in ("bc", "ours")}
+    policies = {name: PolicyPlanner.load(checkpoint(args.checkpoints, name), threads=1) for name in ("bc", "ours")}
+    shipped = {"ours": PolicyPlanner.load(CHECKPOINTS / "ours.onnx", threads=1)}  # the timing baseline's
     profile = load_vehicle(args.vehicle)
     k = world_scale(training_world(policies["ours"].config), profile)
     if isinstance(k, Refusal):
         parser.error(k.reason)
     vehicle = expert_config_for(profile, ExpertConfig(time_budget_s=args.budget_s))
-    before = baseline(policies) if args.timed else []
+    before = baseline(shipped) if args.timed else []
     emap = generate_terrain(**STAND_IN) if args.terrain is None else load_terrain(args.terrain)
     layers = ElevationLayers.build(emap, vehicle.min_clearance_m, vehicle.max_clearance_m, vehicle.clearance_mode)
     pairs = [(mid_band(layers, a), mid_band(layers, b))
@@ -203,7 +214,7 @@ def main() -> None:
         five_km = timed(frame, emap, layers, args.timed, args.seed)
     finally:
         frame.close()
-    after = baseline(policies) if args.timed else []
+    after = baseline(shipped) if args.timed else []
     load = os.getloadavg()
     table = {key: summary(value) for key, value in rows.items()}
     lower = {guard: 100.0 * (1.0 - table[f"ours {guard}"]["mean_agl_m"] / table[f"bc {guard}"]["mean_agl_m"])
