@@ -205,7 +205,7 @@ def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: st
     ``evaluate_to_dir`` refuses them), then with ``--set``/``--config``'s ``expert`` table put in;
     None with neither: ``evaluate_to_dir`` takes the first checkpoint's."""
     from ..config_overrides import updated
-    from ..vehicle import expert_config_for
+    from ..vehicle import expert_config_for, true_size_expert
 
     if not table and vehicle is None:
         return None
@@ -215,7 +215,7 @@ def evaluation_expert(policies: dict[str, Path], table: dict | None, backend: st
         from ..policy.inference import PolicyPlanner
 
         first = PolicyPlanner.load(next(iter(policies.values())), backend=backend)  # type: ignore[arg-type]  # a --policy-backend choice
-        base = first.config.expert
+        base = true_size_expert(first.config.expert)
     if vehicle is not None:
         base = expert_config_for(vehicle, base)
     return updated(base, table, "expert") if table else base

@@ -26,7 +26,9 @@ For a vehicle larger than the paper's (``--vehicle``), the run trains in that ve
 down to the paper's turn radius (``models.vehicle.training_config_for``), on true-size generated
 country (:data:`COUNTRY`): ``terrain.tif`` and (for ``steep_trajectories``) ``second_terrain.tif`` are
 seeds ``COUNTRY_SEED`` + the run seed and that + ``SECOND_COUNTRY_SEED_OFFSET``, at true size; their
-datasets (``dataset/``, ``second_dataset/``) hold them divided by k, as the policies see them. The evaluation is the world's own, on the first terrain divided by k.
+datasets (``dataset/``, ``second_dataset/``) hold them divided by k, as the policies see them. The
+evaluation is at true size on the first terrain, for the vehicle, with the paper's pair distances
+times k.
 """
 
 from __future__ import annotations
@@ -273,6 +275,8 @@ def evaluated(eval_dir: Path, settings: ReproduceSettings) -> bool:
 
 def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
     """Run every stage not yet done; returns the evaluation's ``results.json`` document."""
+    from terrains import load_terrain
+
     from ..policy import network  # noqa: F401  torchvision before any GL context: importing it after one segfaults
     from .results import evaluate_to_dir
 
@@ -309,9 +313,11 @@ def reproduce(settings: ReproduceSettings) -> dict[str, Any]:
                functools.partial(stage_train, data, config, method, ckpt), timings, cpu)
     eval_dir = out / "eval"
     _stage("evaluate", evaluated(eval_dir, settings),
-           lambda: evaluate_to_dir(emap, checkpoints, eval_dir, pairs=settings.pairs, seed=settings.seed,
-                                   expert_time_s=settings.expert_time_s, expert_cache=settings.expert_cache,
-                                   workers=settings.workers, cluster=settings.cluster),
+           lambda: evaluate_to_dir(load_terrain(terrain_path), checkpoints, eval_dir, pairs=settings.pairs,
+                                   seed=settings.seed, expert_time_s=settings.expert_time_s,
+                                   expert_cache=settings.expert_cache, workers=settings.workers,
+                                   cluster=settings.cluster, vehicle=settings.vehicle,
+                                   distance_m=(50.0 * k, 100.0 * k)),
            timings, cpu)
     total = time.perf_counter() - t0
     log = {"settings": settings.log(), "stage_seconds": timings, "total_seconds": total, "stage_cpu_seconds": cpu,

@@ -349,7 +349,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     ``guards`` are given), flown by the fixed-wing model with gatekeeper commits in those conditions.
     ``vehicle`` (``expert_config`` is then its expert's) may be a policy's training world with every
     length times k: the policy plans in that world's frame, over the terrain divided by k, and is
-    judged at true size (:mod:`.runs`); a vehicle that is no scaled copy of it is refused.
+    judged at true size (:mod:`.runs`); a vehicle that is no scaled copy of it is refused. Checkpoints
+    trained in a vehicle's world scaled down (``noe reproduce --vehicle``) are that vehicle's by default.
     """
     from tqdm import tqdm
 
@@ -357,13 +358,15 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     from terrains.rendering import TerrainRenderer
 
     from ..policy.inference import PolicyPlanner
-    from ..vehicle import scaled_terrain
+    from ..vehicle import load_vehicle, scaled_terrain, true_size_expert
     from .figures import write_closed_loop_figures, write_figures
 
     loaded = {name: PolicyPlanner.load(ckpt, backend=policy_backend) for name, ckpt in policies.items()}
-    scales = {name: policy_scale(name, policy.config, vehicle) for name, policy in loaded.items()}
     first = next(iter(loaded.values()), None)
-    expert = expert_config or (first.config.expert if first is not None else ExpertConfig())
+    if vehicle is None and first is not None and first.config.expert.vehicle_scale != 1:
+        vehicle = load_vehicle(first.config.expert.vehicle)  # trained in its world scaled down: that vehicle
+    scales = {name: policy_scale(name, policy.config, vehicle) for name, policy in loaded.items()}
+    expert = expert_config or (true_size_expert(first.config.expert) if first is not None else ExpertConfig())
     pair_list = sample_pairs(emap, pairs, seed, expert=expert, min_distance_m=distance_m[0],
                              max_distance_m=distance_m[1], margin_m=pair_margin_m(vehicle),
                              observers=OBSERVERS_PER_PAIR)
