@@ -358,7 +358,7 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     from terrains.rendering import TerrainRenderer
 
     from ..policy.inference import PolicyPlanner
-    from ..vehicle import load_vehicle, scaled_terrain, true_size_expert
+    from ..vehicle import load_vehicle, scaled_terrain, training_world, true_size_expert
     from .figures import write_closed_loop_figures, write_figures
 
     loaded = {name: PolicyPlanner.load(ckpt, backend=policy_backend) for name, ckpt in policies.items()}
@@ -409,7 +409,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             "checkpoints": {name: str(p) for name, p in policies.items()},
             "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs)}
     doc = results_document(runs, pair_list, meta, {"expert": {"vehicle": expert.vehicle}} | {
-        name: {"vehicle": expert.vehicle, "policy_world": loaded[name].config.expert.vehicle, "policy_scale": k}
+        name: {"vehicle": expert.vehicle, "policy_world": training_world(loaded[name].config).name,
+               "policy_scale": k}
         for name, k in scales.items()})
     if closed:
         doc["closed_loop"] = closed_loop_document(closed, rollout or RolloutConfig())
