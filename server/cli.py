@@ -2,6 +2,7 @@
 
     noe serve                                   # default terrain, shipped checkpoints, loopback only
     noe serve --terrain T.tif --ours ours.pt --bc bc.pt
+    noe serve --terrain jacksboro.tif --policies runs/fw   # the paper pair and a fixed-wing pair beside it
     noe serve --config noe.toml                 # see server/session.py for the TOML form
     noe serve --mode router --listen tcp/0.0.0.0:7447 --http-port 0   # reachable by others, no HTTP
     noe serve --policy-backend torch            # run the checkpoints on torch (default: onnxruntime)
@@ -9,7 +10,9 @@
     noe serve --zenoh-config zenoh.json5        # zenoh's own config (TLS, access control) as the base
     noe schema > noe-schema.json                # the JSON Schema of every request and reply
 
-Flags override the TOML file, which overrides the defaults. Every endpoint is on loopback unless
+A request names bc or ours; with several pairs the server picks the one trained for the request's
+vehicle, else one whose world scales to it (docs/vehicles.md). Flags override the TOML file, which
+overrides the defaults. Every endpoint is on loopback unless
 configured otherwise; HTTP refuses web pages (Origin) and names (Host) not allowed: see
 docs/deploying.md.
 """
@@ -44,6 +47,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--http-port", type=int, help="HTTP port (default 8765; 0 turns HTTP off)")
     p.add_argument("--bc", help="BC checkpoint (default models/checkpoints/bc.pt)")
     p.add_argument("--ours", help="combined-method checkpoint (default models/checkpoints/ours.pt)")
+    p.add_argument("--policies", action="append", metavar="DIR",
+                   help="a folder of a further policy pair (bc.pt, ours.pt and/or their .onnx), trained for another "
+                        "vehicle (repeatable; models/checkpoints/<vehicle>/ folders are served too); a request's "
+                        "bc or ours is the pair's trained for its vehicle, else one whose world scales to it")
     p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
     p.add_argument("--vehicle", action="append", metavar="FILE.toml",
                    help="a vehicle profile requests may name besides paper and fixed-wing (repeatable; "
@@ -109,12 +116,16 @@ def build_service(settings: Any) -> Any:
     from models.vehicle import load_vehicle
     from terrains import default_terrain, load_terrain
 
+    from .policy_runner import vehicle_folders
     from .service import SHIPPED_CHECKPOINTS, PlanningService
 
     vehicles = [load_vehicle(spec) for spec in settings.vehicles]
     emap = load_terrain(settings.terrain) if settings.terrain else default_terrain()
     policies = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
-    return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix, vehicles=vehicles)
+    named = {Path(folder).resolve() for folder in settings.policies}
+    folders = [*settings.policies, *(f for f in vehicle_folders(SHIPPED_CHECKPOINTS) if f.resolve() not in named)]
+    return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix, vehicles=vehicles,
+                           policy_folders=folders)
 
 
 def interrupt_on_signals() -> None:
@@ -167,7 +178,7 @@ def run_serve(args: argparse.Namespace) -> int:
         render_workers=args.render_workers,
         render_threads=args.render_threads, render=args.render,
         policy_backend=args.policy_backend, config_file=args.zenoh_config,
-        vehicles=tuple(args.vehicle) if args.vehicle else None)
+        vehicles=tuple(args.vehicle) if args.vehicle else None, policies=tuple(args.policies) if args.policies else None)
     access = http_access(args)
     from .http_transport import HttpServer
     from .zenoh_transport import ZenohServer
@@ -230,7 +241,8 @@ def _summary(service: Any, settings: Any, http_server: Any, access: Any) -> None
     lines = [
         f"terrain {service.terrain_id}: {sx:g} m x {sy:g} m at {service.emap.resolution_m:g} m",
         f"planners: {', '.join(service.planners) or 'none'}",
-        *[f"  {name}: {policy.source} on {policy.backend}" for name, policy in service.runner.policies.items()],
+        *[f"  {name}: {policy.source} on {policy.backend}, trained in world {pair.worlds[name].name}"
+          for pair in service.pairs for name, policy in pair.policies.items()],
         *[f"  {name} unavailable: {why}" for name, why in service.missing.items()],
         f"zenoh {z.mode}: listen {', '.join(z.listen) or '-'}; connect {', '.join(z.connect) or '-'}; "
         f"prefix {z.prefix}/",

@@ -7,8 +7,9 @@ in training), the request's guard checks and repairs the plan, and the vehicle f
 part (30 m), verified against the map before it is flown. With the expert it plans once, with the
 whole map, and flies that path.
 
-A policy flies a vehicle that is its training world scaled by k (``server.vehicles``) as a plan
-request does: each step (render, policy, guard, flyable curves, its 30 m committed) is made in that
+A flight's policy is the one a plan request for its vehicle would get (the pair trained for it, else
+one whose world scales to it: ``server.vehicles``), and it flies a vehicle that is its training world
+scaled by k as a plan request does: each step (render, policy, guard, flyable curves, its 30 m committed) is made in that
 world's frame, from the pose divided by k, and multiplied back (``models.flight.scaled``). The flight
 itself stays at true size with the vehicle's own limits: the model, the wind, the independent check
 of every step, the tube and the backup loiters.
@@ -113,7 +114,6 @@ class FlightManager:
         :data:`~server.clients.FLIGHTS_PER_CLIENT` (``None``: no per-client limit)."""
         job = self.service.resolve(request)  # speed, rate and time scale are bounded by the schema
         world = self.service.vehicles.world(job.vehicle)
-        k = 1.0 if job.planner == "expert" else self.service.policy_scale(job.planner, world)  # not a copy: a 400
         speed = request.speed_mps or world.expert.cruise_speed_mps
         check_cost(float(np.hypot(*(job.goal[:2] - job.start[:2]))), speed, request.rate_hz, request.time_scale)
         vehicle = replace(world.expert, cruise_speed_mps=speed)
@@ -122,8 +122,10 @@ class FlightManager:
             settings.wind.check_against(speed)
         except NoeError as exc:
             raise RequestError(str(exc)) from None
-        runner = self.service.runner if unscaled(k) else self.service.scaled.runner(
-            self.service.policy_worlds[job.planner].name, k)
+        if job.planner == "expert":
+            runner, k = self.service.runner, 1.0
+        else:  # the policy a plan request for this vehicle gets, in its frame; a vehicle none flies: a 400
+            runner, k = self.service.policy_frame(job.planner, world)
         with self._lock:
             self._threads = {v: t for v, t in self._threads.items() if t.is_alive()}
             if len(self._threads) >= MAX_FLIGHTS:

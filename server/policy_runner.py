@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from models.config import ExpertConfig
+from models.config import METHODS, ExpertConfig
 from models.flight import PlanAt, Rollout, RolloutConfig, RolloutResult, RolloutStep
 from models.path import PlannedPath
 from models.policy.inference import PolicyBackend, PolicyPlanner
@@ -79,6 +79,42 @@ def load_policies(paths: Mapping[str, str | Path], backend: PolicyBackend) -> tu
             continue
         policies[name] = policy
     return policies, missing
+
+
+def folder_checkpoints(folder: Path) -> dict[str, Path]:
+    """The policies a folder holds, as ``models/checkpoints`` does: ``NAME.pt`` (served from the ONNX
+    export beside it, ``models.policy.onnx_cache``), else ``NAME.onnx``, for each method."""
+    found: dict[str, Path] = {}
+    for name in METHODS:
+        files = [folder / f"{name}{suffix}" for suffix in (".pt", ".onnx") if (folder / f"{name}{suffix}").is_file()]
+        if files:
+            found[name] = files[0]
+    return found
+
+
+def load_folder(folder: str | Path, backend: PolicyBackend) -> dict[str, PolicyPlanner]:
+    """The policies of a folder (``noe serve --policies``); one that is missing, holds none, or holds one
+    that does not load as the method it is named for is a :class:`NoeError`: asked for by name, it
+    stops the server at start rather than serving without it."""
+    path = Path(folder)
+    if not path.is_dir():
+        raise NoeError(f"policies folder {path}: no such folder")
+    files = folder_checkpoints(path)
+    if not files:
+        names = ", ".join(f"{name}{suffix}" for name in METHODS for suffix in (".pt", ".onnx"))
+        raise NoeError(f"policies folder {path} holds none of {names}")
+    policies, missing = load_policies(files, backend)
+    if missing:
+        raise NoeError(f"policies folder {path}: {next(iter(missing.values()))}")
+    return policies
+
+
+def vehicle_folders(root: Path) -> list[Path]:
+    """The subfolders of ``root`` that hold policies, by name: ``models/checkpoints/<vehicle>/``, the
+    policies shipped for a vehicle beside the paper's."""
+    if not root.is_dir():
+        return []
+    return [folder for folder in sorted(root.iterdir()) if folder.is_dir() and folder_checkpoints(folder)]
 
 
 class PolicyRunner:

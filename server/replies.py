@@ -8,7 +8,7 @@ the planner's own (the expert's band, a rollout reaching its goal).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -46,14 +46,12 @@ class ReplyBuilder:
     """Builds the replies of one server: its terrain, its expert's limits, its id."""
 
     def __init__(self, emap: ElevationMap, terrain_id: str, expert_config: ExpertConfig, layers: ElevationLayers,
-                 server_id: str, depth_max_m: Mapping[str, float]) -> None:
-        """``depth_max_m``: per policy, the far plane its depth images are scaled to."""
+                 server_id: str) -> None:
         self.emap = emap
         self.terrain_id = terrain_id
         self.expert_config = expert_config
         self.layers = layers
         self.server_id = server_id
-        self.depth_max_m = dict(depth_max_m)
         self._terrain: TerrainReply | None = None
         self._terrain_lock = threading.Lock()
 
@@ -91,18 +89,20 @@ class ReplyBuilder:
             quaternions_wxyz=np.round(path.quaternions_wxyz, 6).tolist(), server_id=self.server_id,
             between_layers=between, vehicle=expert.vehicle, **extra)
 
-    def rollout_reply(self, request_id: str, result: RolloutResult, job: ResolvedPlan,
+    def rollout_reply(self, request_id: str, result: RolloutResult, job: ResolvedPlan, *, depth_max_m: float,
                       world: VehicleWorld | None = None, policy_scale: float | None = None) -> PlanReply:
         """A policy's answer to ``job`` for ``world``'s vehicle: its rollout's path and what the rollout
-        did; ``policy_scale``: k of the scaled world it flew in (its result already in true metres)."""
-        extra = self.rollout_extras(result, job.mode, job.guard, images=job.include_images, depth_scale=policy_scale or 1.0)
+        did; ``depth_max_m``: the far plane of the policy's cameras; ``policy_scale``: k of the scaled
+        world it flew in (its result already in true metres)."""
+        far_m = depth_max_m * (policy_scale or 1.0) if job.include_images else None
+        extra = self.rollout_extras(result, job.mode, job.guard, images_far_m=far_m)
         return self.plan_reply(request_id, result.path, observers=job.observers, check=result.check, world=world,
                                policy_scale=policy_scale, **extra)
 
     def rollout_extras(self, result: RolloutResult, mode: Mode, guard: GuardName, *,
-                       images: bool = False, depth_scale: float = 1.0) -> dict[str, Any]:
-        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs
-        (``depth_scale``: the images' depths are in metres this many times the policy's own)."""
+                       images_far_m: float | None = None) -> dict[str, Any]:
+        """A policy reply's fields beyond the path: the first plan's modes, timings, guard, repairs, and
+        with ``images_far_m`` its images, their depths scaled to that far plane in true metres."""
         extra: dict[str, Any] = {
             "mode": mode, "guard": guard, "reached_goal": result.reached_goal, "plans": result.plans,
             "repairs": wire_repairs(result.repairs), "raw_waypoints": np.round(result.raw, 6).tolist(),
@@ -115,12 +115,11 @@ class ReplyBuilder:
             extra.update(modes=np.asarray(plan.modes).tolist(),
                          mode_costs=np.asarray(plan.costs, dtype=np.float64).tolist(),
                          chosen_mode=plan.chosen if first.mode is None else first.mode)
-            if images:
-                extra["images"] = self._images(result.path.planner, first.images, plan, depth_scale)
+            if images_far_m is not None:
+                extra["images"] = self._images(first.images, plan, images_far_m)
         return extra
 
-    def _images(self, name: str, images: Any, plan: Any, depth_scale: float) -> PlanImages:
-        far = self.depth_max_m[name] * depth_scale
+    def _images(self, images: Any, plan: Any, far: float) -> PlanImages:
         predicted = np.asarray(plan.depth_m, dtype=np.float64)
         return PlanImages(encode_png(images.rgb_forward), encode_png(images.rgb_tilted),
                           encode_depth_png(images.depth_m, far), encode_depth_png(predicted, far), far)

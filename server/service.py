@@ -6,14 +6,15 @@ four parts, each with one job: :class:`~server.resolve.Resolver` checks a reques
 terrain, :class:`~server.expert_pool.ExpertPool` runs the expert in its processes,
 :class:`~server.policy_runner.PolicyRunner` runs the policies' rollouts on their renderers, and
 :class:`~server.replies.ReplyBuilder` turns an answer into its checked wire form. Each request names a
-vehicle (:mod:`server.vehicles`): its limits and layers, and, for a policy, the frame it flies in.
+vehicle (:mod:`server.vehicles`): its limits and layers, and, for a policy, which of the server's
+policy pairs flies it and the frame it flies in.
 """
 
 from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from models.flight.scaled import scaled_result, scaled_step, unscaled
 from models.mission import MEDIA_TYPES, export_mission, mission_vehicle
 from models.path import Waypoint
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS as SHIPPED_CHECKPOINTS
-from models.vehicle import VehicleProfile, training_world, true_size_expert
+from models.vehicle import VehicleProfile, true_size_expert
 from terrains import ElevationLayers, ElevationMap, terrain_id
 from terrains.errors import NoeError
 from terrains.render_pool import default_workers
@@ -45,25 +46,28 @@ from .messages import (
     TerrainReply,
 )
 from .metrics import Metrics
-from .policy_runner import PolicyRunner, load_policies
+from .policy_runner import PolicyRunner, load_folder, load_policies
 from .render_detail import lod_pixels_for
 from .replies import Progress, ReplyBuilder, progress_reporter
 from .resolve import ResolvedPlan
 from .scaleout import new_server_id
 from .session import ServiceOptions
-from .vehicles import ScaledPolicies, Vehicles, VehicleWorld, policy_scale
+from .vehicles import MAX_SCALED_WORLDS, PolicyPair, ScaledPolicies, Vehicles, VehicleWorld, policy_choice
 
 
 class PlanningService:
-    """Holds one terrain, the expert pool and the loaded policies; answers plan requests."""
+    """Holds one terrain, the expert pool and the loaded policy pairs; answers plan requests."""
 
     def __init__(self, emap: ElevationMap, *, policies: Mapping[str, str | Path] | None = None,
                  expert: ExpertConfig | None = None, options: ServiceOptions | None = None,
-                 prefix: str = "noe", vehicles: Iterable[VehicleProfile] = ()) -> None:
-        """``policies``: checkpoint (or ONNX file) per method; ``expert``: the expert's settings
-        (default: those the first policy was trained with, at true size where that was a vehicle's
-        world scaled down, else the ``lite`` preset's), the world of the vehicle it names; ``prefix``: the zenoh key prefix, reported in health; ``vehicles``:
-        profiles requests may name beyond the built-ins."""
+                 prefix: str = "noe", vehicles: Iterable[VehicleProfile] = (),
+                 policy_folders: Sequence[str | Path] = ()) -> None:
+        """``policies``: the primary pair, checkpoint (or ONNX file) per method, each one that does not
+        load reported in :attr:`missing`; ``policy_folders``: further pairs (``noe serve --policies``),
+        each loaded whole or a :class:`NoeError`; ``expert``: the expert's settings (default: those the
+        primary pair's first policy was trained with, at true size where that was a vehicle's world
+        scaled down, else the ``lite`` preset's), the world of the vehicle it names; ``prefix``: the
+        zenoh key prefix, reported in health; ``vehicles``: profiles requests may name beyond the built-ins."""
         self.options = options or ServiceOptions()
         self.prefix = prefix
         self.emap = emap
@@ -79,7 +83,12 @@ class PlanningService:
         self.router_connected: Callable[[], bool | None] = lambda: None
         """Whether the zenoh transport's session reaches its router (it sets this), for health."""
         self._started = time.monotonic()
-        loaded, self._missing = load_policies(policies or {}, self.options.policy_backend)
+        backend = self.options.policy_backend
+        further = [PolicyPair(load_folder(folder, backend)) for folder in policy_folders]
+        loaded, self._missing = load_policies(policies or {}, backend)
+        self.pairs = [PolicyPair(loaded), *further]
+        """The policy pairs, the primary first: a request's policy is the first trained for its vehicle,
+        else the first whose world scales to it (:func:`server.vehicles.policy_choice`)."""
         first = next(iter(loaded.values()), None)
         self.preset = first.config.preset if first is not None else None
         vehicles = tuple(vehicles)
@@ -89,8 +98,6 @@ class PlanningService:
                                             self.expert_config.max_clearance_m, self.expert_config.clearance_mode)
         self.vehicles = Vehicles(emap, self.expert_config, self.layers, vehicles)
         """The vehicles requests may name, each with its limits and layers (:mod:`server.vehicles`)."""
-        self.policy_worlds = {name: training_world(p.config) for name, p in loaded.items()}
-        """The vehicle each policy was trained for (a checkpoint's configuration says)."""
         self.expert = self._start_expert()
         """The expert's processes; ``None`` where the expert cannot run (see :attr:`missing`)."""
         try:
@@ -99,10 +106,9 @@ class PlanningService:
             if self.expert is not None:
                 self.expert.close()
             raise
-        self.scaled = ScaledPolicies(emap, self._scaled_runner)
-        """The policies' runners in scaled worlds, started as requests need them."""
-        self.replies = ReplyBuilder(emap, self.terrain_id, self.expert_config, self.layers, self.server_id,
-                                    {name: p.config.camera.max_depth_m for name, p in loaded.items()})
+        self.scaled = ScaledPolicies(emap, self._scaled_runner, MAX_SCALED_WORLDS + len(further))
+        """The runners of the other pairs and of scaled worlds, started as requests need them."""
+        self.replies = ReplyBuilder(emap, self.terrain_id, self.expert_config, self.layers, self.server_id)
 
     def _policy_runner(self, emap: ElevationMap, policies: dict[str, Any], expert: ExpertConfig,
                        layers: ElevationLayers) -> PolicyRunner:
@@ -113,10 +119,10 @@ class PlanningService:
             render_threads=None if options.render_threads == "auto" else options.render_threads,
             policy_workers=options.policy_workers, plans_per_client=options.plans_per_client)
 
-    def _scaled_runner(self, terrain: ElevationMap, world: str) -> PolicyRunner:
-        """The policies trained in ``world`` on ``terrain`` (this one divided by k), with that world's
-        own limits and layers (their checkpoints' expert configuration)."""
-        policies = {name: p for name, p in self.runner.policies.items() if self.policy_worlds[name].name == world}
+    def _scaled_runner(self, terrain: ElevationMap, pair: PolicyPair, world: str) -> PolicyRunner:
+        """``pair``'s policies trained in ``world`` on ``terrain`` (this one divided by k), with that
+        world's own limits and layers (their checkpoints' expert configuration)."""
+        policies = {name: p for name, p in pair.policies.items() if pair.worlds[name].name == world}
         expert = next(iter(policies.values())).config.expert
         layers = ElevationLayers.build(terrain, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
         return self._policy_runner(terrain, policies, expert, layers)
@@ -137,7 +143,7 @@ class PlanningService:
     def planners(self) -> list[Planner]:
         """Planners that can answer now."""
         loaded: list[Planner] = [] if self.expert is None else ["expert"]
-        return loaded + [name for name in PLANNERS if name in self.runner.policies]
+        return loaded + [name for name in PLANNERS if any(name in pair.policies for pair in self.pairs)]
 
     def warm_up(self) -> None:
         """Run each policy once on every policy thread before the first request (:meth:`PolicyRunner.warm_up`)."""
@@ -225,18 +231,24 @@ class PlanningService:
 
     def _policy_reply(self, job: ResolvedPlan, request_id: str, on_progress: Progress | None) -> PlanReply:
         world = self.vehicles.world(job.vehicle)
-        k = self.policy_scale(job.planner, world)
+        runner, k = self.policy_frame(job.planner, world)
+        far_m = runner.policies[job.planner].config.camera.max_depth_m
         report = None if on_progress is None else progress_reporter(request_id, job, on_progress)
         if unscaled(k):
-            return self.replies.rollout_reply(request_id, self.runner.answer(job, report), job, world=world)
-        runner = self.scaled.runner(self.policy_worlds[job.planner].name, k)
+            return self.replies.rollout_reply(request_id, runner.answer(job, report), job, depth_max_m=far_m,
+                                              world=world)
         step_report = None if report is None else lambda step: report(scaled_step(step, k))
         result = runner.answer(replace(job, start=job.start / k, goal=job.goal / k), step_report)
-        return self.replies.rollout_reply(request_id, scaled_result(result, k), job, world=world, policy_scale=k)
+        return self.replies.rollout_reply(request_id, scaled_result(result, k), job, depth_max_m=far_m, world=world,
+                                          policy_scale=k)
 
-    def policy_scale(self, planner: str, world: VehicleWorld) -> float:
-        """k at which policy ``planner`` flies ``world``'s vehicle (:func:`server.vehicles.policy_scale`)."""
-        return policy_scale(planner, self.policy_worlds[planner], world.profile)
+    def policy_frame(self, planner: str, world: VehicleWorld) -> tuple[PolicyRunner, float]:
+        """The runner whose ``planner`` flies ``world``'s vehicle and k, the scale of its world
+        (:func:`server.vehicles.policy_choice`); a vehicle no pair flies is a 400 saying why."""
+        pair, k = policy_choice(planner, self.pairs, world.profile)
+        if pair is self.pairs[0] and unscaled(k):
+            return self.runner, k
+        return self.scaled.runner(pair, planner, k), k
 
     def close(self) -> None:
         """Stop the pools: queued work is cancelled and running expert workers and renderer processes

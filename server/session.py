@@ -21,6 +21,7 @@ A ``noe.toml`` for ``noe serve --config``::
     [planners]
     bc = "models/checkpoints/bc.pt"
     ours = "models/checkpoints/ours.pt"
+    policies = ["runs/fw"]               # folders of further pairs (bc.pt/ours.pt or .onnx), one per vehicle world
     expert_workers = 1
     render_workers = 2                   # renderer processes; default one per core; 0 renders in the server process
     render_threads = 0                   # llvmpipe threads per renderer process; 0 draws in its own thread; "auto": llvmpipe's
@@ -202,11 +203,15 @@ class ServerSettings(ServiceOptions):
     """Combined-method checkpoint; empty: ``models/checkpoints/ours.pt`` if it exists."""
     vehicles: tuple[str, ...] = ()
     """Vehicle profiles (``.toml`` files, ``models.vehicle``) requests may name besides the built-ins."""
+    policies: tuple[str, ...] = ()
+    """Folders of further policy pairs (``server.vehicles.PolicyPair``), after ``bc``/``ours`` and
+    before the shipped ``models/checkpoints/<vehicle>/``."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.http_port < 65536:
             raise NoeError(f"http port must be in 0..65535, got {self.http_port}")
-        object.__setattr__(self, "vehicles", tuple(self.vehicles))  # a TOML list
+        for name in ("vehicles", "policies"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))  # a TOML list
         super().__post_init__()
 
 

@@ -1,10 +1,15 @@
-"""The vehicles a request may name: each one's limits and layers over this server's terrain, and the
-scaled worlds in which the policies fly a vehicle larger (or smaller) than the one they learned on.
+"""The vehicles a request may name: each one's limits and layers over this server's terrain, the
+policy pairs a server holds, and the scaled worlds in which a policy flies a vehicle larger (or
+smaller) than the one it learned on.
 
 - The server's expert configuration is the world of the vehicle it names (``ExpertConfig.vehicle``,
   ``paper`` unless configured otherwise); every other known profile (the built-ins and those
   ``noe serve --vehicle FILE.toml`` loaded) gets ``models.vehicle.expert_config_for`` over it, built on
   its first request and kept: its layers take about a second on a large map.
+- A server holds one or more :class:`PolicyPair`: the primary one (``--bc``/``--ours``, by default the
+  shipped paper pair), then each ``--policies`` folder, then each ``models/checkpoints/<vehicle>/``.
+  A request names ``bc`` or ``ours``; :func:`policy_choice` picks whose: the one trained for the
+  request's vehicle first, else the first whose world scales to it.
 - A policy flies a vehicle only when the vehicle is the policy's training world scaled by k
   (``models.vehicle.world_scale``: every length times k, the angles the same). With k = 1 it flies on
   this terrain; otherwise the whole rollout (render, plan, guard, flyable curves, commits) runs in that
@@ -17,11 +22,20 @@ scaled worlds in which the policies fly a vehicle larger (or smaller) than the o
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 
 from models.config import ExpertConfig
-from models.vehicle import BUILTIN, VehicleProfile, expert_config_for, scaled_terrain, world_scale
+from models.flight.scaled import unscaled
+from models.policy.inference import PolicyPlanner
+from models.vehicle import (
+    BUILTIN,
+    VehicleProfile,
+    expert_config_for,
+    scaled_terrain,
+    training_world,
+    world_scale,
+)
 from terrains import ElevationLayers, ElevationMap
 from terrains.errors import NoeError, Refusal, alternatives
 
@@ -30,7 +44,8 @@ from .policy_runner import PolicyRunner
 from .resolve import Resolver
 
 MAX_SCALED_WORLDS = 2
-"""Scaled worlds served at once: each holds its own copy of the terrain and its own renderer processes."""
+"""Scaled worlds served at once beyond one for each pair other than the primary: each holds its own copy
+of the terrain and its own renderer processes."""
 
 
 @dataclass(frozen=True)
@@ -98,37 +113,67 @@ class Vehicles:
         return VehicleWorld(profile, expert, layers, Resolver(self.emap, expert, layers))
 
 
-def policy_scale(planner: str, trained: VehicleProfile, vehicle: VehicleProfile) -> float:
-    """k at which ``planner`` (trained in ``trained``) flies ``vehicle``; a vehicle that is not its
-    world scaled is a 400 saying what differs."""
-    k = world_scale(trained, vehicle)
-    if isinstance(k, Refusal):
-        raise RequestError(f"{planner} cannot fly vehicle {vehicle.name!r}: {k.reason}; the expert can")
-    return k
+@dataclass(frozen=True, eq=False)
+class PolicyPair:
+    """The policies of one folder (or ``--bc``/``--ours``), each with the world it was trained in."""
+
+    policies: Mapping[str, PolicyPlanner]
+    worlds: Mapping[str, VehicleProfile] = field(init=False)
+    """Per policy, the vehicle it was trained for (``models.vehicle.training_world``)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "worlds", {name: training_world(p.config) for name, p in self.policies.items()})
+
+    def trained_for(self, planner: str) -> str:
+        """The profile ``planner`` learned to fly, at true size or scaled down (``ExpertConfig.vehicle``)."""
+        return self.policies[planner].config.expert.vehicle
+
+
+def policy_choice(planner: str, pairs: Sequence[PolicyPair], vehicle: VehicleProfile) -> tuple[PolicyPair, float]:
+    """The pair whose ``planner`` flies ``vehicle``, and k: the first trained for it, else the first
+    whose world scaled by k is the vehicle; where none is, a 400 saying, for each pair, what differs."""
+    fits: list[tuple[PolicyPair, float]] = []
+    refusals: list[str] = []
+    for pair in pairs:
+        if planner in pair.policies:
+            k = world_scale(pair.worlds[planner], vehicle)
+            if isinstance(k, Refusal):
+                refusals.append(k.reason)
+            else:
+                fits.append((pair, k))
+    own = [fit for fit in fits if fit[0].trained_for(planner) == vehicle.name]
+    if own or fits:
+        return (own or fits)[0]
+    raise RequestError(f"{planner} cannot fly vehicle {vehicle.name!r}: {'; '.join(refusals)}; the expert can")
 
 
 class ScaledPolicies:
-    """Policy runners on this terrain divided by k, one per (training world, k) asked for, at most
-    :data:`MAX_SCALED_WORLDS` at once."""
+    """Policy runners beside the primary pair's on this terrain: one per (pair, training world, k)
+    asked for, on this terrain divided by k, at most ``most`` at once."""
 
-    def __init__(self, emap: ElevationMap, make_runner: Callable[[ElevationMap, str], PolicyRunner]) -> None:
-        """``make_runner(terrain, world)``: the policies trained in ``world``, with renderers over ``terrain``."""
+    def __init__(self, emap: ElevationMap, make_runner: Callable[[ElevationMap, PolicyPair, str], PolicyRunner],
+                 most: int = MAX_SCALED_WORLDS) -> None:
+        """``make_runner(terrain, pair, world)``: ``pair``'s policies trained in ``world``, with renderers
+        over ``terrain``."""
         self.emap = emap
         self._make_runner = make_runner
-        self._runners: dict[tuple[str, float], PolicyRunner] = {}
+        self.most = most
+        self._runners: dict[tuple[PolicyPair, str, float], PolicyRunner] = {}
         self._lock = threading.Lock()
 
-    def runner(self, world: str, k: float) -> PolicyRunner:
-        """The runner of ``world`` scaled by ``k`` (started on its first request: seconds)."""
-        key = (world, round(k, 9))
+    def runner(self, pair: PolicyPair, planner: str, k: float) -> PolicyRunner:
+        """The runner of ``pair``'s ``planner`` in its world scaled by ``k`` (started on its first request:
+        seconds)."""
+        key = (pair, pair.worlds[planner].name, round(k, 9))
         with self._lock:
             runner = self._runners.get(key)
             if runner is None:
-                if len(self._runners) >= MAX_SCALED_WORLDS:
-                    scales = ", ".join(f"{name} x{s:g}" for name, s in self._runners)
-                    raise RequestError(f"this server flies its policies through at most {MAX_SCALED_WORLDS} "
+                if len(self._runners) >= self.most:
+                    scales = ", ".join(f"{world} x{s:g}" for _, world, s in self._runners)
+                    raise RequestError(f"this server flies its policies through at most {self.most} "
                                        f"scaled worlds at once ({scales})", 503)
-                runner = self._runners[key] = self._make_runner(scaled_terrain(self.emap, k), world)
+                terrain = self.emap if unscaled(k) else scaled_terrain(self.emap, k)
+                runner = self._runners[key] = self._make_runner(terrain, pair, key[1])
             return runner
 
     def close(self) -> None:

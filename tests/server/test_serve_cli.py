@@ -170,6 +170,16 @@ def test_bad_serve_arguments_are_one_line_errors() -> None:
         assert result.stderr.startswith("noe: error: ") and message in result.stderr
 
 
+def test_a_policies_folder_is_in_the_help_and_a_missing_one_a_one_line_error(tmp_path: Path) -> None:
+    result = subprocess.run([*NOE, "serve", "--help"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and "--policies DIR" in result.stdout and "noe serve --terrain jacksboro.tif " \
+        "--policies runs/fw" in result.stdout
+    result = subprocess.run([*NOE, "serve", "--policies", str(tmp_path / "fw")], capture_output=True, text=True,
+                            timeout=120, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().splitlines()[-1] == f"noe: error: policies folder {tmp_path / 'fw'}: no such folder"
+
+
 def test_a_burst_of_stop_signals_still_stops_the_serving_loop() -> None:
     """The serving loop's stop handler runs between two bytecodes of the main thread, even inside an
     earlier handler: one that takes a lock (``threading.Event.set``) deadlocks when a second signal

@@ -170,3 +170,146 @@ def test_policies_trained_in_a_profiles_world_serve_that_profile_at_true_size(sm
         with pytest.raises(RequestError, match="ours cannot fly vehicle 'paper': vehicle 'paper' is not the "
                                                "policy's world 'fixed-wing/22.22' scaled"):
             svc.plan(request("ours", (450.0, 450.0), (2000.0, 1550.0)))  # a request's vehicle is the paper's by default
+
+
+@pytest.fixture(scope="module")
+def fixed_wing_folder(tmp_path_factory: pytest.TempPathFactory, small_terrain: ElevationMap) -> Path:
+    """A folder as ``noe reproduce --vehicle fixed-wing`` ships one beside the paper pair: an untrained
+    ``ours`` of the fixed-wing's world scaled down 22.2 times."""
+    import torch
+
+    from models.config import PRESETS
+    from models.policy.checkpoint import save_untrained_checkpoint
+    from models.vehicle import FIXED_WING, training_config_for
+    from terrains import terrain_id
+
+    folder = tmp_path_factory.mktemp("fixed-wing")
+    torch.manual_seed(0)
+    save_untrained_checkpoint(folder / "ours.pt", training_config_for(FIXED_WING, PRESETS["lite"]), "ours",
+                              terrain_id(small_terrain))
+    return folder
+
+
+GLIDER = replace(PAPER, name="glider", max_climb_rad=0.3)
+"""A vehicle neither pair flies: the paper's, climbing half as steeply."""
+
+
+@pytest.fixture(scope="module")
+def two_pairs(small_terrain: ElevationMap, checkpoints: dict[str, Path], fixed_wing_folder: Path):
+    """The paper pair and the fixed-wing folder's ``ours`` on the small hills at the fixed-wing's true size."""
+    from models.vehicle import FIXED_WING, load_vehicle
+    from server.service import PlanningService
+
+    k = FIXED_WING.turn_radius_m / PAPER.turn_radius_m
+    true_size = ElevationMap(small_terrain.elevations * np.float32(k), small_terrain.resolution_m * k)
+    with PlanningService(true_size, policies=checkpoints, policy_folders=[fixed_wing_folder],
+                         vehicles=[load_vehicle("paper-x22"), GLIDER],
+                         options=ServiceOptions(policy_workers=1, render_workers=1)) as svc:
+        yield svc
+
+
+FAR = (450.0, 450.0), (2000.0, 1550.0)
+"""A start and goal on the hills at the fixed-wing's size, 1.9 km apart."""
+
+
+def test_one_server_flies_each_vehicle_with_the_pair_trained_for_it_else_one_that_scales(two_pairs, service) -> None:
+    """``ours`` for the paper vehicle is the paper pair on the true terrain; for the paper's x22 copy the
+    paper pair through its world (the same plan as on the small hills, 22.2 times larger); for the
+    fixed-wing the fixed-wing pair through its own world, at the same k but another plan."""
+    assert two_pairs.planners == ["expert", "bc", "ours"] and two_pairs.health().missing == {}
+    (start, goal), k = FAR, 66.67 / 3
+    paper = two_pairs.plan(request("ours", start, goal, mode="single", guard="none"))
+    assert paper.vehicle == "paper" and paper.policy_scale is None
+    assert paper.length_m < 150.0  # the paper's 100 m horizon, at its own size
+    small = service.plan(request("ours", tuple(np.divide(start, k)), tuple(np.divide(goal, k)), mode="single",
+                                 guard="none"))
+    copy = two_pairs.plan(request("ours", start, goal, mode="single", guard="none", vehicle="paper-x22"))
+    assert copy.vehicle == "paper-x22" and copy.policy_scale == pytest.approx(k)
+    assert np.allclose(copy.waypoints, k * np.asarray(small.waypoints), atol=0.05)
+    own = two_pairs.plan(request("ours", start, goal, mode="single", guard="none", vehicle="fixed-wing"))
+    assert own.vehicle == "fixed-wing" and own.policy_scale == pytest.approx(k)
+    assert not np.allclose(own.waypoints, copy.waypoints, atol=10.0)
+    assert two_pairs.plan(request("bc", start, goal, mode="single", vehicle="paper-x22")).policy_scale == \
+        pytest.approx(k)
+
+
+@pytest.mark.parametrize("planner, vehicle, message", [
+    ("bc", "fixed-wing", "bc cannot fly vehicle 'fixed-wing': vehicle 'fixed-wing' is not the policy's world 'paper' "
+                         "scaled: turn radius x22.2 but min_clearance_m 50 against 5 x22.2, [^;]*; the expert can$"),
+    ("ours", "glider", "ours cannot fly vehicle 'glider': vehicle 'glider' is not the policy's world 'paper' scaled: "
+                       "turn radius x1 but max_climb_rad 0.3 against 0.6; vehicle 'glider' is not the policy's world "
+                       "'fixed-wing/22.22' scaled: turn radius x1 but min_clearance_m 5 against 2.24989 x1, .*; the expert can$"),
+])
+def test_a_vehicle_no_pair_flies_is_a_400_saying_what_differs_for_each(two_pairs, planner, vehicle, message) -> None:
+    with pytest.raises(RequestError, match=message) as err:
+        two_pairs.plan(request(planner, *FAR, vehicle=vehicle))
+    assert err.value.status == 400
+
+
+def test_a_flight_flies_the_pair_a_plan_request_would_get(two_pairs) -> None:
+    """The fixed-wing's flight plans each step with the fixed-wing pair (the paper pair cannot fly it)."""
+    plans: list[VehiclePlan] = []
+    flights = FlightManager(two_pairs, lambda suffix, m: plans.append(m) if suffix.endswith("/plan") else None)
+    try:
+        flights.start(FlightRequest("ours", StartPose(*FAR[0]), GoalPoint(*FAR[1]), vehicle="fixed-wing",
+                                    time_scale=100.0, rate_hz=1.0))
+        deadline = time.monotonic() + 60.0
+        while not plans and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert plans and plans[0].plan.vehicle == "fixed-wing" and plans[0].plan.policy_scale == pytest.approx(66.67 / 3)
+    finally:
+        flights.close()
+
+
+def test_the_pair_trained_for_a_vehicle_comes_first_then_the_first_that_scales(checkpoints, tmp_path) -> None:
+    """A pair trained for the paper's x20 copy (its world: the paper's, named for the copy) against the
+    paper pair: each vehicle gets the pair trained for it wherever it stands, another the first that scales."""
+    from models.config import PRESETS
+    from models.policy.checkpoint import save_untrained_checkpoint
+    from models.policy.inference import PolicyPlanner
+    from models.vehicle import load_vehicle, training_config_for
+    from server.vehicles import PolicyPair, policy_choice
+
+    config = training_config_for(COPY, PRESETS["lite"])
+    copy_ours = save_untrained_checkpoint(tmp_path / "ours.pt", config, "ours", "t")
+    paper = PolicyPair({"ours": PolicyPlanner.load(checkpoints["ours"], backend="torch")})
+    for_copy = PolicyPair({"ours": PolicyPlanner.load(copy_ours, backend="torch")})
+    assert for_copy.worlds["ours"].name == "paper-x20/20"
+    for pairs in ([paper, for_copy], [for_copy, paper]):
+        assert policy_choice("ours", pairs, COPY) == (for_copy, pytest.approx(K))
+        assert policy_choice("ours", pairs, PAPER) == (paper, pytest.approx(1.0))
+    x22 = load_vehicle("paper-x22")
+    assert policy_choice("ours", [for_copy, paper], x22)[0] is for_copy  # trained for neither: the first
+    assert policy_choice("ours", [paper, for_copy], x22)[0] is paper
+
+
+def test_a_policies_folder_that_is_missing_empty_or_broken_stops_the_server_at_start(
+        small_terrain, checkpoints, tmp_path) -> None:
+    from server.policy_runner import load_folder, vehicle_folders
+    from server.service import PlanningService
+    from terrains import NoeError
+
+    broken, swapped, empty = tmp_path / "broken", tmp_path / "swapped", tmp_path / "empty"
+    for folder in (broken, swapped, empty):
+        folder.mkdir()
+    (broken / "ours.pt").write_bytes(b"not a checkpoint")
+    (swapped / "ours.pt").write_bytes(checkpoints["bc"].read_bytes())
+    with pytest.raises(NoeError, match=f"^policies folder {tmp_path}/gone: no such folder$"):
+        PlanningService(small_terrain, policies=checkpoints, policy_folders=[tmp_path / "gone"])
+    with pytest.raises(NoeError, match=f"^policies folder {broken}: checkpoint {broken}/ours.pt refused: "):
+        load_folder(broken, "onnx")
+    with pytest.raises(NoeError, match=f"checkpoint {swapped}/ours.pt was trained as 'bc', not 'ours'$"):
+        load_folder(swapped, "torch")
+    with pytest.raises(NoeError, match=f"^policies folder {empty} holds none of ours.pt, ours.onnx, bc.pt, bc.onnx$"):
+        load_folder(empty, "onnx")
+    assert vehicle_folders(tmp_path) == [broken, swapped]  # what noe serve finds in models/checkpoints/
+    assert vehicle_folders(tmp_path / "gone") == []
+
+
+def test_serve_settings_name_policy_folders(tmp_path) -> None:
+    from server.session import load_settings
+
+    config = tmp_path / "serve.toml"
+    config.write_text('[planners]\npolicies = ["runs/fw"]\n')
+    assert load_settings(config).policies == ("runs/fw",)
+    assert load_settings(config, policies=("a", "b")).policies == ("a", "b")
