@@ -3,7 +3,7 @@ onnxruntime, copy it without its training state for shipping.
 
     noe train --data DATASET --method ours --out ours.pt [--preset lite|paper] [--resume]
     noe train --data DATASET --method bc --out bc.pt --set train.epochs=40 --set train.dz_des_m=3
-    noe export-onnx                                  # re-export the shipped bc.pt and ours.pt beside them
+    noe export-onnx                                  # re-export every shipped bc.pt and ours.pt beside them
     noe export-onnx --checkpoint ours.pt [--out ours.onnx]
     noe train --data DATASET --method ours --out ours.pt --depth-from bc.pt   # share bc's depth stage
     noe ship-checkpoint --checkpoint runs/lite/ours.pt --out models/checkpoints/ours.pt   # no Adam state
@@ -63,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     export = subparsers.add_parser("export-onnx", help="export a trained policy to ONNX")
     export.add_argument("--checkpoint", action="append",
-                        help="checkpoint written by `noe train` (repeatable; default: the shipped bc.pt and ours.pt)")
+                        help="checkpoint written by `noe train` (repeatable; default: the shipped bc.pt and ours.pt, "
+                             "and those of each models/checkpoints/<vehicle>/)")
     export.add_argument("--out", help="ONNX file to write (one checkpoint only; default: beside it, X.onnx)")
     export.set_defaults(func=run_export)
 
@@ -122,7 +123,9 @@ def run_export(args: argparse.Namespace) -> int:
     from models.policy.onnx_export import export_onnx
     from terrains.errors import NoeError
 
-    checkpoints = [Path(c) for c in args.checkpoint or (SHIPPED_CHECKPOINTS / "bc.pt", SHIPPED_CHECKPOINTS / "ours.pt")]
+    shipped = [folder / f"{name}.pt" for folder in (SHIPPED_CHECKPOINTS, *sorted(SHIPPED_CHECKPOINTS.iterdir()))
+               for name in ("bc", "ours") if (folder / f"{name}.pt").is_file()]
+    checkpoints = [Path(c) for c in args.checkpoint] if args.checkpoint else shipped
     if args.out and len(checkpoints) > 1:
         raise NoeError("--out names one file: give one --checkpoint with it")
     for checkpoint in checkpoints:
