@@ -102,7 +102,7 @@ def post_plan(url: str, request: PlanRequest) -> tuple[int, dict]:
 def test_shipped_checkpoints_are_served_and_a_ctrl_c_answers_the_plan_in_flight(free_port) -> None:
     """``noe serve`` as a user starts it (embedded terrain, shipped checkpoints; SIGINT ignored at
     start, as in a background job): every planner answers a pair of the shipped results with the
-    shipped table's figures, and Ctrl-C with an expert plan in flight answers it with a
+    shipped table's figures, the fixed-wing's shipped pair answers for the fixed-wing, and Ctrl-C with an expert plan in flight answers it with a
     503 at once and leaves no expert worker behind."""
     results = json.loads((REPO / "docs" / "results" / "results.json").read_text())
     # the first pair whose policy plans the server's independent check passes (the table counts a
@@ -133,6 +133,9 @@ def test_shipped_checkpoints_are_served_and_a_ctrl_c_answers_the_plan_in_flight(
                 assert reply.waypoints[0] == pytest.approx(pair["start"], abs=1e-3)
                 if name != "expert":  # the policies are deterministic: the table's own plan
                     assert reply.length_m == pytest.approx(results["per_pair"][name][index]["length_m"], abs=0.01)
+            own = client.plan(PlanRequest("ours", StartPose(200.0, 200.0), GoalPoint(600.0, 600.0), mode="single",
+                                          guard="none", vehicle="fixed-wing"))  # models/checkpoints/fixed-wing/'s
+            assert own.vehicle == "fixed-wing" and own.policy_scale == pytest.approx(66.67 / 3), own.reason
         workers = children(process.pid)
         url = f"http://127.0.0.1:{http_port}"
         request = PlanRequest("expert", StartPose(*pair["start"][:2]), GoalPoint(*pair["goal"][:2]), timeout_s=60.0)

@@ -1,8 +1,8 @@
 """The shipped ``.onnx`` files are the exports of the shipped checkpoints and plan as they do.
 
-A torch-free server runs ``models/checkpoints/{bc,ours}.onnx``; torch runs ``{bc,ours}.pt``. After
-retraining a shipped checkpoint, ``noe export-onnx`` (no arguments) writes both exports again;
-until then the first test fails.
+A torch-free server runs ``models/checkpoints/{bc,ours}.onnx`` (and those of each vehicle's folder,
+``models/checkpoints/<vehicle>/``); torch runs the ``.pt`` files. After retraining a shipped checkpoint,
+``noe export-onnx`` (no arguments) writes every export again; until then the first test fails.
 
 Tolerance: every output within 1e-4 absolute + 1e-5 relative (metres for waypoints and
 elevations; the network's units for log depth and cost). Measured on the 20 evaluation pairs:
@@ -21,16 +21,31 @@ from models.policy.onnx_runtime import OnnxPolicy, checkpoint_sha256
 from terrains import TerrainRenderer, default_terrain
 from terrains.camera import quaternion_from_euler
 
-METHODS = ("bc", "ours")
+SHIPPED = sorted(str(p.relative_to(SHIPPED_CHECKPOINTS).with_suffix("")) for p in SHIPPED_CHECKPOINTS.glob("**/*.pt"))
+"""Every shipped checkpoint, as ``bc``, ``ours``, ``fixed-wing/bc``, ...: the paper pair and each vehicle's."""
 ATOL, RTOL = 1e-4, 1e-5
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_the_shipped_onnx_is_the_export_of_the_shipped_checkpoint(method: str):
-    export = OnnxPolicy(SHIPPED_CHECKPOINTS / f"{method}.onnx")
-    assert export.checkpoint_sha256 == checkpoint_sha256(SHIPPED_CHECKPOINTS / f"{method}.pt"), (
-        f"models/checkpoints/{method}.onnx is not the export of {method}.pt: run `noe export-onnx`")
-    assert export.method == method
+def test_the_paper_pair_and_the_fixed_wing_pair_are_shipped():
+    assert SHIPPED == ["bc", "fixed-wing/bc", "fixed-wing/ours", "ours"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_shipped_onnx_is_the_export_of_the_shipped_checkpoint(name: str):
+    export = OnnxPolicy(SHIPPED_CHECKPOINTS / f"{name}.onnx")
+    assert export.checkpoint_sha256 == checkpoint_sha256(SHIPPED_CHECKPOINTS / f"{name}.pt"), (
+        f"models/checkpoints/{name}.onnx is not the export of {name}.pt: run `noe export-onnx`")
+    assert export.method == name.rsplit("/", 1)[-1]
+
+
+@pytest.mark.parametrize("name", ["fixed-wing/bc", "fixed-wing/ours"])
+def test_the_fixed_wing_pair_was_trained_in_the_fixed_wings_world_scaled_down(name: str):
+    """What the server and ``noe evaluate`` read to fly it for ``fixed-wing`` at k = 66.67 / 3."""
+    from models.vehicle import load_vehicle, training_world, world_scale
+
+    config = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{name}.onnx").config
+    assert training_world(config).name == "fixed-wing/22.22"
+    assert world_scale(training_world(config), load_vehicle("fixed-wing")) == pytest.approx(66.67 / 3)
 
 
 @pytest.fixture(scope="module")
@@ -47,11 +62,11 @@ def evaluation_images():
     return views
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_the_shipped_onnx_plans_as_the_shipped_checkpoint(method: str, evaluation_images):
-    on_onnx = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{method}.pt")
-    on_torch = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{method}.pt", backend="torch")
-    assert (on_onnx.backend, on_onnx.source) == ("onnx", str(SHIPPED_CHECKPOINTS / f"{method}.onnx"))
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_shipped_onnx_plans_as_the_shipped_checkpoint(name: str, evaluation_images):
+    on_onnx = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{name}.pt")
+    on_torch = PolicyPlanner.load(SHIPPED_CHECKPOINTS / f"{name}.pt", backend="torch")
+    assert (on_onnx.backend, on_onnx.source) == ("onnx", str(SHIPPED_CHECKPOINTS / f"{name}.onnx"))
     for images, position, quaternion, heading in evaluation_images:
         a = on_onnx.plan(images, position, quaternion, heading)
         b = on_torch.plan(images, position, quaternion, heading)
