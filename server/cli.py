@@ -49,7 +49,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--ours", help="combined-method checkpoint (default models/checkpoints/ours.pt)")
     p.add_argument("--policies", action="append", metavar="DIR",
                    help="a folder of a further policy pair (bc.pt, ours.pt and/or their .onnx), trained for another "
-                        "vehicle (repeatable; models/checkpoints/<vehicle>/ folders are served too); a request's "
+                        "vehicle (repeatable; with the shipped bc and ours, models/checkpoints/<vehicle>/ folders are "
+                        "served too); a request's "
                         "bc or ours is the pair's trained for its vehicle, else one whose world scales to it")
     p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
     p.add_argument("--vehicle", action="append", metavar="FILE.toml",
@@ -123,7 +124,8 @@ def build_service(settings: Any) -> Any:
     emap = load_terrain(settings.terrain) if settings.terrain else default_terrain()
     policies = {name: Path(getattr(settings, name) or SHIPPED_CHECKPOINTS / f"{name}.pt") for name in ("bc", "ours")}
     named = {Path(folder).resolve() for folder in settings.policies}
-    folders = [*settings.policies, *(f for f in vehicle_folders(SHIPPED_CHECKPOINTS) if f.resolve() not in named)]
+    shipped = [] if settings.bc or settings.ours else vehicle_folders(SHIPPED_CHECKPOINTS)  # they come together
+    folders = [*settings.policies, *(f for f in shipped if f.resolve() not in named)]
     return PlanningService(emap, policies=policies, options=settings, prefix=settings.zenoh.prefix, vehicles=vehicles,
                            policy_folders=folders)
 

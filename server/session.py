@@ -205,7 +205,7 @@ class ServerSettings(ServiceOptions):
     """Vehicle profiles (``.toml`` files, ``models.vehicle``) requests may name besides the built-ins."""
     policies: tuple[str, ...] = ()
     """Folders of further policy pairs (``server.vehicles.PolicyPair``), after ``bc``/``ours`` and
-    before the shipped ``models/checkpoints/<vehicle>/``."""
+    before the shipped ``models/checkpoints/<vehicle>/`` (served only with the shipped ``bc``/``ours``)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.http_port < 65536:

@@ -7,7 +7,8 @@ smaller) than the one it learned on.
   ``noe serve --vehicle FILE.toml`` loaded) gets ``models.vehicle.expert_config_for`` over it, built on
   its first request and kept: its layers take about a second on a large map.
 - A server holds one or more :class:`PolicyPair`: the primary one (``--bc``/``--ours``, by default the
-  shipped paper pair), then each ``--policies`` folder, then each ``models/checkpoints/<vehicle>/``.
+  shipped paper pair), then each ``--policies`` folder, then, with the shipped paper pair, each
+  ``models/checkpoints/<vehicle>/`` (a server given its own ``--bc``/``--ours`` serves only what it names).
   A request names ``bc`` or ``ours``; :func:`policy_choice` picks whose: the one trained for the
   request's vehicle first, else the first whose world scales to it.
 - A policy flies a vehicle only when the vehicle is the policy's training world scaled by k
