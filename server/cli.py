@@ -49,9 +49,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--ours", help="combined-method checkpoint (default models/checkpoints/ours.pt)")
     p.add_argument("--policies", action="append", metavar="DIR",
                    help="a folder of a further policy pair (bc.pt, ours.pt and/or their .onnx), trained for another "
-                        "vehicle (repeatable; with the shipped bc and ours, models/checkpoints/<vehicle>/ folders are "
-                        "served too); a request's "
-                        "bc or ours is the pair's trained for its vehicle, else one whose world scales to it")
+                        "vehicle (repeatable; with the shipped bc and ours, models/checkpoints/<vehicle>/ folders "
+                        "are served too); a request's bc or ours is the pair's trained for its vehicle, else one "
+                        "whose world scales to it")
     p.add_argument("--expert-workers", type=int, help="expert processes (default 1)")
     p.add_argument("--vehicle", action="append", metavar="FILE.toml",
                    help="a vehicle profile requests may name besides paper and fixed-wing (repeatable; "

@@ -102,8 +102,8 @@ def post_plan(url: str, request: PlanRequest) -> tuple[int, dict]:
 def test_shipped_checkpoints_are_served_and_a_ctrl_c_answers_the_plan_in_flight(free_port) -> None:
     """``noe serve`` as a user starts it (embedded terrain, shipped checkpoints; SIGINT ignored at
     start, as in a background job): every planner answers a pair of the shipped results with the
-    shipped table's figures, the fixed-wing's shipped pair answers for the fixed-wing, and Ctrl-C with an expert plan in flight answers it with a
-    503 at once and leaves no expert worker behind."""
+    shipped table's figures, the fixed-wing's shipped pair answers for the fixed-wing, and Ctrl-C
+    with an expert plan in flight answers it with a 503 at once and leaves no expert worker behind."""
     results = json.loads((REPO / "docs" / "results" / "results.json").read_text())
     # the first pair whose policy plans the server's independent check passes (the table counts a
     # plan that climbs too steeply as collision-free; the server's `feasible` does not)
