@@ -100,14 +100,19 @@ apt_install() {
     || die "apt-get install $* failed ($(tail -1 "$log")): install them yourself and run again"
 }
 
-ensure_dockerd() {
+# A user who is not root can only use a dockerd that lets them in: say so before the disk check,
+# whose figure would not help them.
+check_access() {
+  [ "$(id -u)" -eq 0 ] && return
   docker_reachable && return
   local sock="${DOCKER_HOST:-unix:///var/run/docker.sock}"
   sock="${sock#unix://}"
-  if [ "$(id -u)" -ne 0 ]; then
-    [ -S "$sock" ] && die "dockerd at $sock does not let you in: add yourself to the docker group (sudo usermod -aG docker \$USER, then log in again), or run as root"
-    die "dockerd is not running and starting it needs root: run \`sudo make docker-up\`, or start Docker yourself (sudo systemctl start docker)"
-  fi
+  [ -S "$sock" ] && die "dockerd at $sock does not let you in: add yourself to the docker group (sudo usermod -aG docker \$USER, then log in again), or run as root"
+  die "dockerd is not running and starting it needs root: run \`sudo make docker-up\`, or start Docker yourself (sudo systemctl start docker)"
+}
+
+ensure_dockerd() {
+  docker_reachable && return
   command -v dockerd >/dev/null 2>&1 || apt_install docker.io
   say "starting dockerd (log: $DOCKERD_LOG)"
   setsid dockerd >"$DOCKERD_LOG" 2>&1 </dev/null &
@@ -251,6 +256,7 @@ up() {
   trap cleanup EXIT
   trap 'say "unexpected failure at docker/stack.sh line $LINENO: $BASH_COMMAND"' ERR
   check_ports
+  check_access
   check_disk
   ensure_dockerd
   ensure_compose
