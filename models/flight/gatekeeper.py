@@ -19,7 +19,7 @@ stays clear of the ground while it is under that distance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -71,6 +71,21 @@ class Loiter:
                 "radius_m": float(self.radius_m)}
 
 
+def climbing_loiter(loiter: Loiter, layers: ElevationLayers) -> Loiter:
+    """The same circle climbing on to the top of the band round it (the upper layer's lowest point
+    on the ring, ``LAYER_MARGIN_M`` under it): a holding pattern that gains height for a plan that
+    could not climb straight on. Its ``check`` stays the level loiter's."""
+    ring = _ring(loiter.centre, loiter.radius_m, layers.upper.resolution_m)
+    top = float(np.min(layers.upper.elevation(ring[:, 0], ring[:, 1]))) - LAYER_MARGIN_M
+    return replace(loiter, z=max(loiter.z, top))
+
+
+def loiter_yaws(positions: np.ndarray, loiter: Loiter) -> np.ndarray:
+    """The heading at each of a loiter's positions: tangent to its circle, in its direction."""
+    angle = np.arctan2(positions[:, 1] - loiter.centre[1], positions[:, 0] - loiter.centre[0])
+    return np.asarray(angle + loiter.direction * math.pi / 2)
+
+
 def loiter_radius_m(expert: ExpertConfig, wind: Wind) -> float:
     """The ground radius a backup circle is planned at in this wind."""
     grown = expert.turn_radius_m * (1.0 + wind.worst_speed_mps / expert.cruise_speed_mps) ** 2
@@ -92,8 +107,7 @@ def _verified_loiter(position: np.ndarray, yaw: float, direction: int, radius: f
     """The loiter on one side: level at the entry's altitude if that clears the lower layer all round,
     else climbing out to the altitude that does; None if it leaves the map or fails a check."""
     centre = position[:2] + direction * radius * np.array([-math.sin(yaw), math.cos(yaw)])
-    angles = np.linspace(0.0, 2.0 * math.pi, max(64, 2 * int(2.0 * math.pi * radius / emap.resolution_m)))
-    ring = centre + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    ring = _ring(centre, radius, emap.resolution_m)
     if not np.all(emap.contains(ring[:, 0], ring[:, 1])):
         return None
     floor = float(np.max(layers.lower.elevation(ring[:, 0], ring[:, 1]))) + LAYER_MARGIN_M
@@ -107,6 +121,12 @@ def _verified_loiter(position: np.ndarray, yaw: float, direction: int, radius: f
     if not (check.safe and np.all(climb_clear)):
         return None
     return Loiter(centre, radius, z, direction, position.copy(), float(yaw), check)
+
+
+def _ring(centre: np.ndarray, radius: float, resolution_m: float) -> np.ndarray:
+    """(N, 2) points round a circle, at most half a grid cell apart."""
+    angles = np.linspace(0.0, 2.0 * math.pi, max(64, 2 * int(2.0 * math.pi * radius / resolution_m)))
+    return centre + radius * np.column_stack([np.cos(angles), np.sin(angles)])
 
 
 def _loiter_positions(centre: np.ndarray, radius: float, direction: int, entry: np.ndarray, z: float,

@@ -16,7 +16,12 @@ Each step, from the vehicle's pose:
 3. commit the first ``execute_m`` of it (all of it when it ends at the goal), and verify that part
    with the independent check (``models.expert.verification``: map, terrain, vehicle limits);
 4. if it is unsafe (with a guard; or, unguarded, if it goes under the terrain or off the map), the
-   rollout stops there, saying where and why, and returns what it has flown.
+   rollout stops there, saying where and why, and returns what it has flown; except that under the
+   map guard the vehicle first flies a quarter turn of its verified backup loiter from the pose
+   (``models.flight.gatekeeper.backup_at``), climbing on it toward the top of the band, and plans
+   again from there, up to ``max_backup_turns`` turns in a row. A vehicle that climbs
+   at 0.15 rad can face a ridge it cannot clear straight on from where the last plan left it; the
+   expert's own answer is a loiter, as in ethz-asl/terrain-navigation.
 
 It gives up, with the reason, after ``max_plans`` plans, when the path grows longer than
 ``max_length_factor`` times the straight line (plus ``length_slack_m``), when ``stall_plans`` plans
@@ -50,11 +55,15 @@ from ..expert.verification import PathVerification, verify_joined, verify_path
 from ..path import PlannedPath
 from .calibration import shipped_calibration
 from .flyable import FlyablePath, flyable_path, profile_slope
+from .gatekeeper import backup_at, climbing_loiter, loiter_yaws
 from .guard import CHANGE_EPS_M, GuardName, Repairs, fit_profile, guard_waypoints, make_guard
 from .predicted_terrain import PredictedTerrain
 
 if TYPE_CHECKING:
     from ..policy.inference import PolicyPlan
+
+BACKUP_TURNS_PER_STEP = 0.25
+"""A step on the backup loiter flies this much of a turn, then the policy plans again."""
 
 PlanAt = Callable[[np.ndarray, np.ndarray], tuple[PlannedPath, "PolicyPlan", Any, float]]
 """``plan_at(position (3,), goal (3,)) -> (path, plan, images, render_ms)``: one policy plan at a
@@ -81,9 +90,12 @@ class RolloutConfig:
     """Waypoints closer than this (horizontally) to the previous one are dropped (two turn radii)."""
     band_margin_m: float = 0.25
     """The map guard keeps this far inside the band, so the exact dense check still passes."""
+    max_backup_turns: float = 2.0
+    """Turns of the backup loiter flown in a row, a quarter per step, before the rollout gives up."""
 
     def __post_init__(self) -> None:
-        positive = ("execute_m", "reach_m", "max_plans", "max_length_factor", "stall_plans", "min_spacing_m")
+        positive = ("execute_m", "reach_m", "max_plans", "max_length_factor", "stall_plans", "min_spacing_m",
+                    "max_backup_turns")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise NoeError(f"RolloutConfig.{name} must be positive, got {getattr(self, name)!r}")
@@ -119,6 +131,9 @@ class RolloutStep:
     """The step ends at the goal."""
     end_yaw: float
     """Heading at the last position, where the next step starts."""
+    backup: bool = False
+    """The plan was unsafe and a quarter turn of the verified backup loiter was flown instead
+    (``plan`` is the refused plan, ``mode`` None, ``raw`` the pose alone)."""
 
     @property
     def safe(self) -> bool:
@@ -250,7 +265,7 @@ class Rollout:
         cfg = self.config
         position, yaw = start, _yaw(start, goal)
         straight = _horizontal(start, goal)
-        flown, plans, best, stalled = 0.0, 0, straight, 0
+        flown, plans, best, stalled, backup_turns = 0.0, 0, straight, 0, 0.0
         # the onboard guard's terrain, its own predictions only; the others never read it, and a grid
         # the map's size is no small thing to allocate per request on a large map
         memory = self.new_memory() if self.guard.name == "onboard" else PredictedTerrain((0.0, 0.0))
@@ -271,6 +286,8 @@ class Rollout:
             if isinstance(step, Refusal):
                 run.reason = step.reason
                 return
+            if not step.safe and not single and self.guard.name == "map":
+                step = self._backup_step(step, position, yaw) or step
             plans += step.plan is not None
             yield step
             if step.crashed or (self.guard.repairs and not step.safe):
@@ -283,6 +300,14 @@ class Rollout:
             if step.final:
                 run.reached_goal = True
                 return
+            if step.backup:  # the backup's own cap, not the stall count, bounds a loiter
+                backup_turns += BACKUP_TURNS_PER_STEP
+                if backup_turns >= cfg.max_backup_turns - 1e-9:
+                    run.reason = (f"loitering: {backup_turns:g} turns of the backup loiter and still no safe plan "
+                                  f"(plan {plans}), {_horizontal(position, goal):.1f} m from the goal")
+                    return
+                continue
+            backup_turns = 0.0
             now = _horizontal(position, goal)
             stalled = 0 if now < best - 1.0 else stalled + 1
             best = min(best, now)
@@ -343,6 +368,22 @@ class Rollout:
         check = verify_path(flown.positions, self.emap, self.expert, self.layers)
         return RolloutStep(index, flown.positions, flown.quaternions, flown.raw, plan, images, mode, render_ms,
                            check, repairs, final and flown.complete, flown.end_yaw)
+
+    def _backup_step(self, unsafe: RolloutStep, position: np.ndarray, yaw: float) -> RolloutStep | None:
+        """A quarter turn of the verified backup loiter from the pose, instead of an ``unsafe`` step;
+        None where the pose has no verified loiter. (A flight's gatekeeper has backups of its own.)"""
+        loiter = backup_at(position, yaw, self.emap, self.layers, self.expert)
+        if loiter is None:
+            return None
+        circle = climbing_loiter(loiter, self.layers).positions(self.expert, turns=1.0)
+        quarter = BACKUP_TURNS_PER_STEP * 2.0 * math.pi * loiter.radius_m
+        positions = circle[: max(2, int(np.searchsorted(arc_length(circle, horizontal=True), quarter, side="right")))]
+        yaws = loiter_yaws(positions, loiter)
+        check = verify_path(positions, self.emap, self.expert, self.layers)
+        return replace(unsafe, positions=positions, quaternions_wxyz=sample_quaternions(positions, yaws),
+                       raw=position[None], mode=None, check=check,
+                       repairs=Repairs(plans=int(unsafe.plan is not None), plans_changed=1), final=False,
+                       end_yaw=float(yaws[-1]), backup=True)
 
     def _commit(self, points: np.ndarray, final: bool, single: bool) -> int:
         """How many of a plan's points (its waypoints, or its flyable samples) are flown: all of a

@@ -183,6 +183,8 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="seed of the pairs")
     parser.add_argument("--budget-s", type=float, default=30.0, help="expert budget per pair")
+    parser.add_argument("--no-expert", action="store_true",
+                        help="policies only (the expert's rows do not depend on them: for a new pair on the same pairs)")
     parser.add_argument("--timed", type=int, default=10, help="5 km rollouts timed (0: none)")
     parser.add_argument("--json", type=Path, default=None, help="also write every figure here")
     args = parser.parse_args()
@@ -207,10 +209,10 @@ def main() -> None:
              for a, b in seeded_pairs(emap.size_m, args.pairs, args.seed, (2000.0, 6000.0), 1500.0)]
     print(f"{profile.name} (x{k:.4g}) on {emap.size_m[0] / 1000:g} x {emap.size_m[1] / 1000:g} km at "
           f"{emap.resolution_m:g} m, {len(pairs)} pairs 2-6 km", flush=True)
-    experts = expert_rows(emap, layers, vehicle, pairs, args.budget_s)
+    experts = {} if args.no_expert else {"expert": expert_rows(emap, layers, vehicle, pairs, args.budget_s)}
     frame = Frame(emap, k, policies)
     try:
-        rows = {"expert": experts, **policy_rows(frame, emap, layers, vehicle, pairs)}
+        rows = {**experts, **policy_rows(frame, emap, layers, vehicle, pairs)}
         five_km = timed(frame, emap, layers, args.timed, args.seed)
     finally:
         frame.close()
