@@ -16,12 +16,13 @@ Each step, from the vehicle's pose:
 3. commit the first ``execute_m`` of it (all of it when it ends at the goal), and verify that part
    with the independent check (``models.expert.verification``: map, terrain, vehicle limits);
 4. if it is unsafe (with a guard; or, unguarded, if it goes under the terrain or off the map), the
-   rollout stops there, saying where and why, and returns what it has flown; except that under the
-   map guard the vehicle first flies a quarter turn of its verified backup loiter from the pose
-   (``models.flight.gatekeeper.backup_at``), climbing on it toward the top of the band, and plans
-   again from there, up to ``max_backup_turns`` turns in a row. A vehicle that climbs
-   at 0.15 rad can face a ridge it cannot clear straight on from where the last plan left it; the
-   expert's own answer is a loiter, as in ethz-asl/terrain-navigation.
+   rollout stops there, saying where and why, and returns what it has flown. Under the map guard a
+   step is also a gatekeeper's commit (``models.flight.gatekeeper``): one that is unsafe, or that
+   ends where no verified backup loiter starts, is replaced by a quarter turn of the backup loiter
+   from the pose (``backup_at``), climbing on it toward the top of the band, and the policy plans
+   again from there, up to ``max_backup_turns`` turns in a row. A vehicle that climbs at 0.15 rad
+   can otherwise be left before a ridge it cannot clear straight on; the expert's own answer is a
+   loiter, as in ethz-asl/terrain-navigation.
 
 It gives up, with the reason, after ``max_plans`` plans, when the path grows longer than
 ``max_length_factor`` times the straight line (plus ``length_slack_m``), when ``stall_plans`` plans
@@ -286,7 +287,7 @@ class Rollout:
             if isinstance(step, Refusal):
                 run.reason = step.reason
                 return
-            if not step.safe and not single and self.guard.name == "map":
+            if not single and self.guard.name == "map" and not (step.safe and self._ends_with_backup(step)):
                 step = self._backup_step(step, position, yaw) or step
             plans += step.plan is not None
             yield step
@@ -369,9 +370,13 @@ class Rollout:
         return RolloutStep(index, flown.positions, flown.quaternions, flown.raw, plan, images, mode, render_ms,
                            check, repairs, final and flown.complete, flown.end_yaw)
 
+    def _ends_with_backup(self, step: RolloutStep) -> bool:
+        """The step ends at the goal, or where a verified backup loiter starts (the gatekeeper's rule)."""
+        return step.final or backup_at(step.positions[-1], step.end_yaw, self.emap, self.layers, self.expert) is not None
+
     def _backup_step(self, unsafe: RolloutStep, position: np.ndarray, yaw: float) -> RolloutStep | None:
-        """A quarter turn of the verified backup loiter from the pose, instead of an ``unsafe`` step;
-        None where the pose has no verified loiter. (A flight's gatekeeper has backups of its own.)"""
+        """A quarter turn of the verified backup loiter from the pose, instead of a step that is unsafe
+        or ends with no backup of its own; None where the pose has no verified loiter."""
         loiter = backup_at(position, yaw, self.emap, self.layers, self.expert)
         if loiter is None:
             return None

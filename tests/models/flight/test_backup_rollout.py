@@ -3,7 +3,8 @@
 The shipped fixed-wing BC, map-guarded, on the generated country of seed 7 (no policy trains on it),
 from pair 9 of ``tests/bench/bench_scaled_rollouts.py``: a plan leaves the vehicle 57 m over the
 ground before a 133 m rise it cannot climb straight on at 0.15 rad. Before the backup, the rollout
-stopped there, unsafe; now it circles up on its verified loiter and flies on to the goal.
+stopped there, unsafe; now it circles up on its verified loiter and flies on to the goal, and every
+stretch it flies ends where a verified backup starts.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pytest
 from models.evaluation.reproduce import COUNTRY
 from models.flight import Rollout
 from models.flight.fixed_wing import Wind
-from models.flight.gatekeeper import loiter_radius_m
+from models.flight.gatekeeper import backup_at, loiter_radius_m
 from models.policy.inference import PolicyPlanner
 from models.policy.onnx_cache import SHIPPED_CHECKPOINTS
 from models.vehicle import load_vehicle, scaled_terrain, training_world, world_scale
@@ -59,3 +60,5 @@ def test_a_ridge_too_steep_to_climb_straight_on_is_climbed_on_the_backup_loiter(
         chord = float(np.hypot(*(p[-1, :2] - p[0, :2])))
         assert chord == pytest.approx(radius * math.sqrt(2.0), rel=0.02)
     assert result.check is not None and result.check.safe
+    for step in result.steps[:-1]:  # the gatekeeper's invariant: every stretch flown ends where a backup starts
+        assert backup_at(step.positions[-1], step.end_yaw, rollout.emap, rollout.layers, rollout.expert) is not None
