@@ -9,7 +9,7 @@ import pytest
 
 from models.config import PRESETS
 from models.policy.checkpoint import save_untrained_checkpoint
-from terrains import ElevationMap, terrain_id
+from terrains import ElevationMap, NoeError, terrain_id
 
 
 @pytest.fixture(scope="session")
@@ -39,8 +39,14 @@ def zenoh_server(service, free_port):
     from server.session import ZenohSettings
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noetest"))
+    for attempt in range(3):  # a port free when drawn can be taken before zenoh binds it: draw again
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        try:
+            server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noetest"))
+            break
+        except NoeError as exc:
+            if "Address already in use" not in str(exc) or attempt == 2:
+                raise
     server.endpoint = endpoint
     yield server
     server.close()
