@@ -56,7 +56,7 @@ from ..expert.verification import PathVerification, verify_joined, verify_path
 from ..path import PlannedPath
 from .calibration import shipped_calibration
 from .flyable import FlyablePath, flyable_path, profile_slope
-from .gatekeeper import backup_at, climbing_loiter, loiter_yaws
+from .gatekeeper import Loiter, backup_at, climbing_loiter, loiter_yaws
 from .guard import CHANGE_EPS_M, GuardName, Repairs, fit_profile, guard_waypoints, make_guard
 from .predicted_terrain import PredictedTerrain
 
@@ -267,6 +267,7 @@ class Rollout:
         position, yaw = start, _yaw(start, goal)
         straight = _horizontal(start, goal)
         flown, plans, best, stalled, backup_turns = 0.0, 0, straight, 0, 0.0
+        pose_backup: Loiter | None = None  # the map guard's backup from the pose, where the last step found it
         # the onboard guard's terrain, its own predictions only; the others never read it, and a grid
         # the map's size is no small thing to allocate per request on a large map
         memory = self.new_memory() if self.guard.name == "onboard" else PredictedTerrain((0.0, 0.0))
@@ -287,8 +288,8 @@ class Rollout:
             if isinstance(step, Refusal):
                 run.reason = step.reason
                 return
-            if not single and self.guard.name == "map" and not (step.safe and self._ends_with_backup(step)):
-                step = self._backup_step(step, position, yaw) or step
+            if not single and self.guard.name == "map":
+                step, pose_backup = self._gatekept(step, position, yaw, pose_backup)
             plans += step.plan is not None
             yield step
             if step.crashed or (self.guard.repairs and not step.safe):
@@ -370,24 +371,30 @@ class Rollout:
         return RolloutStep(index, flown.positions, flown.quaternions, flown.raw, plan, images, mode, render_ms,
                            check, repairs, final and flown.complete, flown.end_yaw)
 
-    def _ends_with_backup(self, step: RolloutStep) -> bool:
-        """The step ends at the goal, or where a verified backup loiter starts (the gatekeeper's rule)."""
-        return step.final or backup_at(step.positions[-1], step.end_yaw, self.emap, self.layers, self.expert) is not None
+    def _gatekept(self, step: RolloutStep, position: np.ndarray, yaw: float,
+                  pose_backup: Loiter | None) -> tuple[RolloutStep, Loiter | None]:
+        """The step the map guard commits (the gatekeeper's rule), and the backup from where it ends
+        (None: not looked for). A safe step that ends at the goal, or where a verified backup loiter
+        starts, is flown; any other is replaced by a quarter turn of the pose's backup loiter
+        (``pose_backup``, found by the last step, else looked for now), or kept where the pose has none."""
+        if step.safe and step.final:
+            return step, None
+        end = backup_at(step.positions[-1], step.end_yaw, self.emap, self.layers, self.expert) if step.safe else None
+        if end is not None:
+            return step, end
+        loiter = pose_backup or backup_at(position, yaw, self.emap, self.layers, self.expert)
+        return (step, None) if loiter is None else (self._backup_step(step, loiter, position), None)
 
-    def _backup_step(self, unsafe: RolloutStep, position: np.ndarray, yaw: float) -> RolloutStep | None:
-        """A quarter turn of the verified backup loiter from the pose, instead of a step that is unsafe
-        or ends with no backup of its own; None where the pose has no verified loiter."""
-        loiter = backup_at(position, yaw, self.emap, self.layers, self.expert)
-        if loiter is None:
-            return None
+    def _backup_step(self, refused: RolloutStep, loiter: Loiter, position: np.ndarray) -> RolloutStep:
+        """A quarter turn of the pose's backup ``loiter``, climbing, instead of the ``refused`` step."""
         circle = climbing_loiter(loiter, self.layers).positions(self.expert, turns=1.0)
         quarter = BACKUP_TURNS_PER_STEP * 2.0 * math.pi * loiter.radius_m
         positions = circle[: max(2, int(np.searchsorted(arc_length(circle, horizontal=True), quarter, side="right")))]
         yaws = loiter_yaws(positions, loiter)
         check = verify_path(positions, self.emap, self.expert, self.layers)
-        return replace(unsafe, positions=positions, quaternions_wxyz=sample_quaternions(positions, yaws),
+        return replace(refused, positions=positions, quaternions_wxyz=sample_quaternions(positions, yaws),
                        raw=position[None], mode=None, check=check,
-                       repairs=Repairs(plans=int(unsafe.plan is not None), plans_changed=1), final=False,
+                       repairs=Repairs(plans=int(refused.plan is not None), plans_changed=1), final=False,
                        end_yaw=float(yaws[-1]), backup=True)
 
     def _commit(self, points: np.ndarray, final: bool, single: bool) -> int:
