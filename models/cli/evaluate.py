@@ -4,6 +4,7 @@
         --pairs 20 --seed 0 --out runs/eval      # the expert 10 s a pair, on every core
     noe evaluate ... --receding-horizon          # add the closed-loop table: every guard (none, onboard, map)
     noe evaluate ... --guard map,onboard         # the closed-loop table with these guards only
+    noe evaluate ... --guard onboard --onboard-calibration cal.json   # the onboard guard's own margin
     noe evaluate ... --fly --wind 1.0,0.5 --gust-mps 0.3 --pose-noise-m 0.2   # add the flown table:
                                                  # the fixed-wing model, gatekeeper commits, in wind
     noe evaluate ... --min-distance-m 100 --max-distance-m 400   # longer pairs than the paper's 50-100 m
@@ -67,6 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--guard", default=None, metavar="G[,G...]",
                     help="guards of the closed-loop table: none, onboard, map (default all; implies "
                          "--receding-horizon)")
+    ev.add_argument("--onboard-calibration", type=Path, default=None, metavar="FILE",
+                    help="the onboard guard's error model and margin, from tests/bench/calibrate_onboard.py "
+                         "(default: the shipped one, measured on the shipped checkpoints)")
     ev.add_argument("--fly", action="store_true",
                     help="also fly the expert and each policy (per guard; map and onboard by default) with the "
                          "fixed-wing model and gatekeeper commits: the flown table")
@@ -158,6 +162,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from ..config_overrides import overrides
     from ..evaluation.results import evaluate_to_dir
     from ..evaluation.runs import machine_cores
+    from ..flight.calibration import OnboardCalibration
     from ..vehicle import load_vehicle
 
     check_budget(args.pairs, args.expert_time_s, args.workers)
@@ -172,11 +177,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
     workers = min(machine_cores(), args.pairs) if args.workers is None else args.workers
     emap = load_terrain(args.terrain)
     fly = flight_conditions(args, expert or ExpertConfig()) if args.fly else None
+    calibration = None if args.onboard_calibration is None else OnboardCalibration.load(args.onboard_calibration)
     doc = evaluate_to_dir(emap, policies, args.out, pairs=args.pairs, seed=args.seed,
                           expert_time_s=args.expert_time_s, workers=workers, cluster=args.cluster,
                           guards=guards, distance_m=(args.min_distance_m, args.max_distance_m),
                           policy_backend=args.policy_backend, expert_cache=args.expert_cache, expert_config=expert,
-                          fly=fly, vehicle=vehicle)
+                          fly=fly, vehicle=vehicle, onboard_calibration=calibration)
     print_summary(doc, args.out)
     return 0
 

@@ -43,6 +43,7 @@ from .runs import policy_frame, policy_plan_at
 if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
 
+    from ..flight import OnboardCalibration
     from ..policy.inference import PolicyPlanner
 
 EXECUTE_M = 30.0
@@ -69,9 +70,11 @@ class Conditions:
 class Flights:
     """One terrain's flights: layers, tube and the conditions built once for every planner."""
 
-    def __init__(self, emap: ElevationMap, expert: ExpertConfig, conditions: Conditions) -> None:
+    def __init__(self, emap: ElevationMap, expert: ExpertConfig, conditions: Conditions,
+                 calibration: OnboardCalibration | None = None) -> None:
+        """``calibration``: the onboard guard's (default the shipped checkpoints')."""
         conditions.check(expert)
-        self.emap, self.expert, self.conditions = emap, expert, conditions
+        self.emap, self.expert, self.conditions, self.calibration = emap, expert, conditions, calibration
         self.layers = ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
         self.tube = tube_layer(emap, expert)
 
@@ -108,7 +111,7 @@ class Flights:
             settings = self.conditions.settings(pair)
             _, limits = policy_frame(policy, renderer, self.emap, planning_limits(self.expert, settings.wind), k)
             rollout = Rollout(policy_plan_at(policy, renderer), frame, limits, guard=guard, layers=layers,
-                              fov_deg=policy.config.camera.fov_deg, name=name)
+                              fov_deg=policy.config.camera.fov_deg, name=name, calibration=self.calibration)
             yaw = math.atan2(pair.goal[1] - pair.start[1], pair.goal[0] - pair.start[0])
             propose = flight_proposer(rollout, pair.start, pair.goal, k, self.emap, self.layers, self.expert)
             reports.append(self._loop(settings).fly(pair.start, yaw, propose))

@@ -35,7 +35,8 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 
 from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
-from ..flight import RolloutConfig
+from ..flight import OnboardCalibration, RolloutConfig
+from ..flight.calibration import shipped_calibration
 from ..flight.scaled import unscaled
 from ..path import json_safe
 from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
@@ -334,7 +335,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     distance_m: tuple[float, float] = (50.0, 100.0), policy_backend: PolicyBackend = "onnx",
                     expert_iterations: int | None = None, workers: int = 1,
                     cluster: str | None = None, expert_cache: Path | None = None,
-                    fly: Conditions | None = None, vehicle: VehicleProfile | None = None) -> dict[str, Any]:
+                    fly: Conditions | None = None, vehicle: VehicleProfile | None = None,
+                    onboard_calibration: OnboardCalibration | None = None) -> dict[str, Any]:
     """``noe evaluate``: the expert and every policy on the same pairs; results and figures into ``out_dir``.
 
     The expert's configuration (layers, Dubins limits) comes from the first checkpoint, so the pairs
@@ -351,6 +353,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     length times k: the policy plans in that world's frame, over the terrain divided by k, and is
     judged at true size (:mod:`.runs`); a vehicle that is no scaled copy of it is refused. Checkpoints
     trained in a vehicle's world scaled down (``noe reproduce --vehicle``) are that vehicle's by default.
+    ``onboard_calibration`` is the onboard guard's error model and margin in the closed-loop and flown
+    tables (default the shipped checkpoints', :mod:`models.flight.calibration`); the results name it.
     """
     from tqdm import tqdm
 
@@ -373,7 +377,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     runs: dict[str, list[PairResult]] = {}
     closed: dict[str, dict[str, list[PairResult]]] = {}
     flown: dict[str, dict[str, list[Any]]] = {}
-    flights = Flights(emap, expert, fly) if fly is not None else None
+    calibration = onboard_calibration or shipped_calibration()
+    flights = Flights(emap, expert, fly, calibration) if fly is not None else None
     fly_guards = (guards or ("map", "onboard")) if fly is not None else ()
     total = pairs * (1 + len(loaded) * (1 + len(guards) + len(fly_guards)) + (fly is not None))
     with tqdm(total=total, desc="evaluate", unit="pair") as bar:
@@ -390,7 +395,7 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     bar.set_postfix_str(f"{name}, closed loop, guard {guard}")
                     closed.setdefault(name, {})[guard] = run_closed_loop(
                         name, policy, renderer, emap, pair_list, expert, guard,  # type: ignore[arg-type]
-                        config=rollout, k=k, progress=bar.update)
+                        config=rollout, k=k, calibration=calibration, progress=bar.update)
                 if flights is not None:
                     for guard in fly_guards:
                         bar.set_postfix_str(f"{name}, flown, guard {guard}")
@@ -407,7 +412,9 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             "expert_time_s": expert_time_s,
             "expert_iterations": expert_iterations, "distance_m": list(distance_m),
             "checkpoints": {name: str(p) for name, p in policies.items()},
-            "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs)}
+            "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs),
+            "onboard_calibration": {"k_sigma": calibration.k_sigma, "confidence": calibration.confidence,
+                                    "source": calibration.source}}
     doc = results_document(runs, pair_list, meta, {"expert": {"vehicle": expert.vehicle}} | {
         name: {"vehicle": expert.vehicle, "policy_world": training_world(loaded[name].config).name,
                "policy_scale": k}

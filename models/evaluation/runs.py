@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from terrains.rendering import TerrainRenderer
 
     from ..config import NoeConfig
-    from ..flight import GuardName, RolloutConfig
+    from ..flight import GuardName, OnboardCalibration, RolloutConfig
     from ..policy.inference import PolicyPlan, PolicyPlanner
     from ..vehicle import VehicleProfile
 
@@ -225,16 +225,17 @@ def policy_frame(policy: PolicyPlanner, renderer: TerrainRenderer, emap: Elevati
 def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer, emap: ElevationMap,
                     pairs: list[EvaluationPair], expert: ExpertConfig, guard: GuardName, *,
                     config: RolloutConfig | None = None, k: float = 1.0,
+                    calibration: OnboardCalibration | None = None,
                     progress: Callable[[], object] | None = None) -> list[PairResult]:
     """A policy flown closed loop on every pair: the receding-horizon rollout of ``models.flight``
-    (the server's), with ``guard``; with ``k`` (:func:`run_policy`) the whole rollout runs in the
+    (the server's), with ``guard`` (the onboard one with ``calibration``, default the shipped); with ``k`` (:func:`run_policy`) the whole rollout runs in the
     policy's frame (:func:`policy_frame`; ``config``'s lengths are the frame's) and comes back times k
     (``models.flight.scaled.scaled_result``), judged on ``emap`` against ``expert``."""
     from ..flight import Rollout
 
     frame, limits = policy_frame(policy, renderer, emap, expert, k)
     rollout = Rollout(policy_plan_at(policy, renderer), frame, limits, guard=guard, config=config,
-                      fov_deg=policy.config.camera.fov_deg, name=name)
+                      fov_deg=policy.config.camera.fov_deg, name=name, calibration=calibration)
     results = []
     for pair in pairs:
         done = rollout.run(pair.start / k, pair.goal / k)

@@ -54,7 +54,7 @@ from ..config import ExpertConfig
 from ..expert.owen import sample_quaternions
 from ..expert.verification import PathVerification, verify_joined, verify_path
 from ..path import PlannedPath
-from .calibration import shipped_calibration
+from .calibration import OnboardCalibration, shipped_calibration
 from .flyable import FlyablePath, flyable_path, profile_slope
 from .gatekeeper import Loiter, backup_at, climbing_loiter, loiter_yaws
 from .guard import CHANGE_EPS_M, GuardName, Repairs, fit_profile, guard_waypoints, make_guard
@@ -190,20 +190,23 @@ class Rollout:
 
     def __init__(self, plan_at: PlanAt, emap: ElevationMap, expert: ExpertConfig, *, guard: GuardName = "map",
                  config: RolloutConfig | None = None, layers: ElevationLayers | None = None,
-                 fov_deg: float = 90.0, name: str = "policy") -> None:
+                 fov_deg: float = 90.0, name: str = "policy", calibration: OnboardCalibration | None = None) -> None:
         """``fov_deg`` is the vertical field of view of the policy's forward camera, whose predicted
-        depth the onboard guard reads."""
+        depth the onboard guard reads; ``calibration`` the error model and margin of that policy's
+        predictions (default: the shipped checkpoints', :func:`~.calibration.shipped_calibration`)."""
         self.plan_at = plan_at
         self.name = name
         """The planner named in the paths it makes."""
         self.emap = emap
         self.expert = expert
         self.config = config or RolloutConfig()
+        self.calibration = calibration or shipped_calibration()
+        """The onboard guard's error model and margin."""
         self.layers = layers or ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m,
                                                       expert.clearance_mode)
         self.guard = make_guard(guard, emap=emap, layers=self.layers, clearance_m=expert.min_clearance_m,
                                 band_margin_m=self.config.band_margin_m,
-                                onboard_k_sigma=shipped_calibration().k_sigma, fov_deg=fov_deg)
+                                onboard_k_sigma=self.calibration.k_sigma, fov_deg=fov_deg)
         """The guard around every plan (:mod:`models.flight.guard`)."""
 
     # -- whole rollouts ---------------------------------------------------------------------
@@ -257,7 +260,7 @@ class Rollout:
 
     def new_memory(self) -> PredictedTerrain:
         """An empty onboard-guard terrain for one flight."""
-        return PredictedTerrain(self.emap.size_m)
+        return PredictedTerrain(self.emap.size_m, calibration=self.calibration)
 
     # -- steps ------------------------------------------------------------------------------
 

@@ -458,6 +458,47 @@ def test_evaluate_refuses_bad_closed_loop_arguments(args: list[str], tiny_run, c
     assert len(err) == 1 and err[0].startswith("noe: error:")
 
 
+def test_evaluate_flies_the_onboard_guard_with_the_calibration_it_is_given(tiny_run, evaluated_run, tmp_path) -> None:
+    """``--onboard-calibration``: the closed loop's onboard guard takes that margin, and the results
+    name the calibration used (the shipped one by default)."""
+    import json
+
+    import noe
+    from models.flight.calibration import shipped_calibration
+
+    shipped = shipped_calibration()
+    assert json.loads((evaluated_run / "results.json").read_text())["onboard_calibration"]["k_sigma"] == shipped.k_sigma
+    wide = shipped.to_json() | {"k_sigma": 3.0, "source": "a wide margin, for the test"}
+    (tmp_path / "cal.json").write_text(json.dumps(wide))
+    heights = {}
+    for name, extra in (("shipped", []), ("wide", ["--onboard-calibration", str(tmp_path / "cal.json")])):
+        out = tmp_path / name
+        rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                       "--pairs", "2", "--seed", "1", "--expert-time-s", "0.5", "--workers", "1", "--guard", "onboard",
+                       *extra, "--out", str(out)])
+        assert rc == 0
+        doc = json.loads((out / "results.json").read_text())
+        heights[name] = doc["closed_loop"]["planners"]["ours"]["onboard"]["mean_height_added_m"]
+    assert doc["onboard_calibration"] == {"k_sigma": 3.0, "confidence": shipped.confidence,
+                                          "source": "a wide margin, for the test"}
+    assert heights["wide"] > heights["shipped"]  # 3 standard deviations lift more than the shipped margin
+
+
+@pytest.mark.parametrize("content", [None, "{not json", '{"format": "something else"}'])
+def test_evaluate_refuses_a_missing_or_broken_onboard_calibration(content, tiny_run, tmp_path, capsys) -> None:
+    import noe
+
+    path = tmp_path / "cal.json"
+    if content is not None:
+        path.write_text(content)
+    rc = noe.main(["evaluate", "--terrain", str(tiny_run / "t.tif"), "--policy", f"ours={tiny_run / 'ours.pt'}",
+                   "--guard", "onboard", "--onboard-calibration", str(path), "--out", str(tmp_path / "out")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("noe: error:") and "calibration" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("spec", ["ours", "=x.pt", "expert=x.pt", "ours=/no/such.pt"])
 def test_evaluate_refuses_bad_policy_arguments(spec: str, tiny_run, capsys) -> None:
     import noe
