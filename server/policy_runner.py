@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from models.config import METHODS, ExpertConfig
-from models.flight import PlanAt, Rollout, RolloutConfig, RolloutResult, RolloutStep
+from models.flight import PlanAt, Rollout, RolloutConfig, RolloutResult, RolloutStep, calibration_beside
 from models.path import PlannedPath
 from models.policy.inference import PolicyBackend, PolicyPlanner
 from terrains import ElevationLayers, ElevationMap
@@ -93,9 +93,10 @@ def folder_checkpoints(folder: Path) -> dict[str, Path]:
 
 
 def load_folder(folder: str | Path, backend: PolicyBackend) -> dict[str, PolicyPlanner]:
-    """The policies of a folder (``noe serve --policies``); one that is missing, holds none, or holds one
-    that does not load as the method it is named for is a :class:`NoeError`: asked for by name, it
-    stops the server at start rather than serving without it."""
+    """The policies of a folder (``noe serve --policies``); one that is missing, holds none, holds one
+    that does not load as the method it is named for, or a broken onboard calibration
+    (``onboard_calibration.json``, the pair's own) is a :class:`NoeError`: asked for by name, it stops
+    the server at start rather than serving without it."""
     path = Path(folder)
     if not path.is_dir():
         raise NoeError(f"policies folder {path}: no such folder")
@@ -106,6 +107,10 @@ def load_folder(folder: str | Path, backend: PolicyBackend) -> dict[str, PolicyP
     policies, missing = load_policies(files, backend)
     if missing:
         raise NoeError(f"policies folder {path}: {next(iter(missing.values()))}")
+    try:
+        calibration_beside(next(iter(files.values())))
+    except NoeError as exc:
+        raise NoeError(f"policies folder {path}: {exc}") from None
     return policies
 
 
@@ -131,6 +136,8 @@ class PolicyRunner:
         policy threads, at least 1)."""
         self.emap = emap
         self.policies = policies
+        self.calibrations = {name: calibration_beside(p.loaded_from) for name, p in policies.items()}
+        """Each policy's onboard-guard calibration: its pair's own, else the shipped one."""
         self.expert_config = expert_config
         self.layers = layers
         self.lod_pixels = lod_pixels
@@ -222,7 +229,8 @@ class PolicyRunner:
 
         return Rollout(plan_at or plan_here, self.emap, expert or self.expert_config,
                        guard=guard, config=self.rollout_config, layers=self.layers,
-                       fov_deg=policy.config.camera.fov_deg, name=name)
+                       fov_deg=policy.config.camera.fov_deg, name=name,
+                       calibration=self.calibrations[name])
 
     def answer(self, job: ResolvedPlan, on_step: Callable[[RolloutStep], None] | None = None) -> RolloutResult:
         """The rollout (or single plan) that answers ``job``, on the policy pool, within its

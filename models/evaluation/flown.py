@@ -70,11 +70,9 @@ class Conditions:
 class Flights:
     """One terrain's flights: layers, tube and the conditions built once for every planner."""
 
-    def __init__(self, emap: ElevationMap, expert: ExpertConfig, conditions: Conditions,
-                 calibration: OnboardCalibration | None = None) -> None:
-        """``calibration``: the onboard guard's (default the shipped checkpoints')."""
+    def __init__(self, emap: ElevationMap, expert: ExpertConfig, conditions: Conditions) -> None:
         conditions.check(expert)
-        self.emap, self.expert, self.conditions, self.calibration = emap, expert, conditions, calibration
+        self.emap, self.expert, self.conditions = emap, expert, conditions
         self.layers = ElevationLayers.build(emap, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
         self.tube = tube_layer(emap, expert)
 
@@ -96,9 +94,10 @@ class Flights:
         return reports
 
     def fly_policy(self, name: str, policy: PolicyPlanner, renderer: TerrainRenderer, pairs: list[EvaluationPair],
-                   guard: GuardName, *, k: float = 1.0,
+                   guard: GuardName, *, k: float = 1.0, calibration: OnboardCalibration | None = None,
                    progress: Callable[[], object] | None = None) -> list[FlightReport]:
-        """A policy with ``guard`` on every pair, re-planning at the vehicle's (noisy) pose; with ``k``
+        """A policy with ``guard`` (the onboard one with ``calibration``, default the shipped) on every
+        pair, re-planning at the vehicle's (noisy) pose; with ``k``
         each plan step is made in the policy's frame over the renderer's terrain (``runs.run_policy``)
         and flown at true size (``models.flight.scaled.flight_proposer``)."""
         from ..flight import Rollout
@@ -111,7 +110,7 @@ class Flights:
             settings = self.conditions.settings(pair)
             _, limits = policy_frame(policy, renderer, self.emap, planning_limits(self.expert, settings.wind), k)
             rollout = Rollout(policy_plan_at(policy, renderer), frame, limits, guard=guard, layers=layers,
-                              fov_deg=policy.config.camera.fov_deg, name=name, calibration=self.calibration)
+                              fov_deg=policy.config.camera.fov_deg, name=name, calibration=calibration)
             yaw = math.atan2(pair.goal[1] - pair.start[1], pair.goal[0] - pair.start[0])
             propose = flight_proposer(rollout, pair.start, pair.goal, k, self.emap, self.layers, self.expert)
             reports.append(self._loop(settings).fly(pair.start, yaw, propose))

@@ -17,7 +17,8 @@ terrain, so its averages run over shorter paths.
 
 Each planner's row names the vehicle judged (``vehicle``); a policy's also its training world and
 the scale k it planned at (``policy_world``, ``policy_scale``: 1 on the terrain itself, k for a
-vehicle that is its world with every length times k).
+vehicle that is its world with every length times k), and the onboard guard's calibration it flew
+with (``onboard_calibration``: ``k_sigma``, ``confidence``, ``source``).
 """
 
 from __future__ import annotations
@@ -35,8 +36,7 @@ from terrains.atomic import atomic_write_bytes
 from terrains.elevation_map import ElevationMap
 
 from ..config import TABLE_1_EXPERT_TIME_S, ExpertConfig
-from ..flight import OnboardCalibration, RolloutConfig
-from ..flight.calibration import shipped_calibration
+from ..flight import OnboardCalibration, RolloutConfig, calibration_beside
 from ..flight.scaled import unscaled
 from ..path import json_safe
 from .exposure_study import OBSERVER_RADIUS_M, OBSERVERS_PER_PAIR, exposure_summary, exposure_vs_height
@@ -354,7 +354,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     judged at true size (:mod:`.runs`); a vehicle that is no scaled copy of it is refused. Checkpoints
     trained in a vehicle's world scaled down (``noe reproduce --vehicle``) are that vehicle's by default.
     ``onboard_calibration`` is the onboard guard's error model and margin in the closed-loop and flown
-    tables (default the shipped checkpoints', :mod:`models.flight.calibration`); the results name it.
+    tables for every policy (default: each checkpoint's own pair's,
+    :func:`models.flight.calibration_beside`); each policy's row names the one it flew with.
     """
     from tqdm import tqdm
 
@@ -377,8 +378,8 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
     runs: dict[str, list[PairResult]] = {}
     closed: dict[str, dict[str, list[PairResult]]] = {}
     flown: dict[str, dict[str, list[Any]]] = {}
-    calibration = onboard_calibration or shipped_calibration()
-    flights = Flights(emap, expert, fly, calibration) if fly is not None else None
+    calibrations = {name: onboard_calibration or calibration_beside(path) for name, path in policies.items()}
+    flights = Flights(emap, expert, fly) if fly is not None else None
     fly_guards = (guards or ("map", "onboard")) if fly is not None else ()
     total = pairs * (1 + len(loaded) * (1 + len(guards) + len(fly_guards)) + (fly is not None))
     with tqdm(total=total, desc="evaluate", unit="pair") as bar:
@@ -395,13 +396,13 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                     bar.set_postfix_str(f"{name}, closed loop, guard {guard}")
                     closed.setdefault(name, {})[guard] = run_closed_loop(
                         name, policy, renderer, emap, pair_list, expert, guard,  # type: ignore[arg-type]
-                        config=rollout, k=k, calibration=calibration, progress=bar.update)
+                        config=rollout, k=k, calibration=calibrations[name], progress=bar.update)
                 if flights is not None:
                     for guard in fly_guards:
                         bar.set_postfix_str(f"{name}, flown, guard {guard}")
                         flown.setdefault(name, {})[guard] = flights.fly_policy(
                             name, policy, renderer, pair_list, guard, k=k,  # type: ignore[arg-type]
-                            progress=bar.update)
+                            calibration=calibrations[name], progress=bar.update)
             finally:
                 renderer.close()
         if flights is not None:
@@ -412,12 +413,13 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
             "expert_time_s": expert_time_s,
             "expert_iterations": expert_iterations, "distance_m": list(distance_m),
             "checkpoints": {name: str(p) for name, p in policies.items()},
-            "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs),
-            "onboard_calibration": {"k_sigma": calibration.k_sigma, "confidence": calibration.confidence,
-                                    "source": calibration.source}}
+            "vehicle": expert.vehicle, "exposure_vs_height": exposure_vs_height(emap, runs)}
     doc = results_document(runs, pair_list, meta, {"expert": {"vehicle": expert.vehicle}} | {
         name: {"vehicle": expert.vehicle, "policy_world": training_world(loaded[name].config).name,
-               "policy_scale": k}
+               "policy_scale": k,
+               "onboard_calibration": {"k_sigma": calibrations[name].k_sigma,
+                                       "confidence": calibrations[name].confidence,
+                                       "source": calibrations[name].source}}
         for name, k in scales.items()})
     if closed:
         doc["closed_loop"] = closed_loop_document(closed, rollout or RolloutConfig())

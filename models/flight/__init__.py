@@ -17,6 +17,7 @@ Importing this package does not import torch.
 """
 
 from .calibration import OnboardCalibration as OnboardCalibration
+from .calibration import calibration_beside as calibration_beside
 from .flyable import FlyablePath as FlyablePath
 from .flyable import flyable_path as flyable_path
 from .guard import GUARDS as GUARDS

@@ -26,8 +26,10 @@ import numpy as np
 
 from terrains.errors import NoeError
 
-SHIPPED = Path(__file__).with_name("onboard_calibration.json")
-"""The calibration of the shipped checkpoints."""
+CALIBRATION_FILE = "onboard_calibration.json"
+SHIPPED = Path(__file__).with_name(CALIBRATION_FILE)
+"""The calibration of the shipped paper checkpoints (``models/checkpoints/``), and of any pair
+without its own."""
 FORMAT = "noe-onboard-calibration-1"
 
 
@@ -118,3 +120,11 @@ class OnboardCalibration:
 def shipped_calibration() -> OnboardCalibration:
     """The calibration of the shipped checkpoints (read once)."""
     return OnboardCalibration.load(SHIPPED)
+
+
+def calibration_beside(checkpoint: str | Path) -> OnboardCalibration:
+    """The calibration of the pair a checkpoint belongs to: ``onboard_calibration.json`` in its
+    folder (as ``models/checkpoints/fixed-wing/`` ships one), else :func:`shipped_calibration`. A
+    guard's margin belongs to the policy its errors were measured on."""
+    path = Path(checkpoint).parent / CALIBRATION_FILE
+    return OnboardCalibration.load(path) if path.is_file() else shipped_calibration()

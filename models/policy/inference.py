@@ -87,7 +87,8 @@ class PolicyPlan:
 class PolicyPlanner:
     """A trained policy ready to plan on the CPU; build it with :meth:`load`."""
 
-    def __init__(self, network: Network, config: NoeConfig, method: str, source: str, backend: PolicyBackend) -> None:
+    def __init__(self, network: Network, config: NoeConfig, method: str, source: str, backend: PolicyBackend,
+                 loaded_from: Path) -> None:
         self.network = network
         self.config = config
         self.method = method
@@ -96,6 +97,9 @@ class PolicyPlanner:
         """The file that runs: the ``.onnx`` for onnxruntime, the checkpoint for torch."""
         self.backend = backend
         """``"onnx"`` (onnxruntime) or ``"torch"``: what runs the network."""
+        self.loaded_from = loaded_from
+        """The path :meth:`load` was given: its folder is the pair's, and holds the pair's own onboard
+        calibration if it has one (``models.flight.calibration_beside``)."""
 
     @classmethod
     def load(cls, path: str | Path, *, backend: PolicyBackend = "onnx", threads: int | None = 1) -> PolicyPlanner:
@@ -118,7 +122,7 @@ class PolicyPlanner:
                 runner = OnnxPolicy(path, threads=threads)
             else:
                 runner = onnx_for_checkpoint(path, threads=threads)
-            return cls(runner, runner.config, runner.method, str(runner.path), "onnx")
+            return cls(runner, runner.config, runner.method, str(runner.path), "onnx", path)
         try:
             import torch
         except ImportError:
@@ -129,7 +133,7 @@ class PolicyPlanner:
         if threads is not None:
             torch.set_num_threads(threads)
         ckpt = load_checkpoint(path)
-        return cls(_torch_network(ckpt), ckpt["config"], ckpt["method"], str(path), "torch")
+        return cls(_torch_network(ckpt), ckpt["config"], ckpt["method"], str(path), "torch", path)
 
     def plan(self, images: Any, position: np.ndarray, quaternion_wxyz: np.ndarray,
              heading_world: np.ndarray) -> PolicyPlan:

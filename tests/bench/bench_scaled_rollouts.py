@@ -5,6 +5,7 @@ of the shipped BC and ours for ``paper-x22`` (the paper's vehicle at the fixed-w
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --json runs/x22-standin.json   # the generated stand-in
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --pairs 3 --budget-s 5 --timed 2   # a quick look
     .venv/bin/python tests/bench/bench_scaled_rollouts.py --vehicle fixed-wing --checkpoints runs/fw   # its own pair
+    .venv/bin/python tests/bench/bench_scaled_rollouts.py ... --onboard-calibration cal.json   # its own margin
 
 The vehicle is every length of the policies' training world (``paper``) times k, the angles the
 same (``models.vehicle.world_scale``); ``--checkpoints`` takes another pair, such as the fixed-wing's
@@ -93,12 +94,12 @@ def expert_rows(emap, layers, config, pairs, budget_s: float) -> list[dict]:  # 
 class Frame:
     """The policies' world scaled by 1/k over one true-size terrain, with a renderer of its own."""
 
-    def __init__(self, emap, k: float, policies: dict) -> None:  # noqa: ANN001
+    def __init__(self, emap, k: float, policies: dict, calibration=None) -> None:  # noqa: ANN001
         from models.vehicle import scaled_terrain
         from terrains import ElevationLayers
         from terrains.rendering import TerrainRenderer
 
-        self.k, self.policies = k, policies
+        self.k, self.policies, self.calibration = k, policies, calibration
         self.config = next(iter(policies.values())).config
         world = self.config.expert
         self.emap = scaled_terrain(emap, k)
@@ -114,7 +115,7 @@ class Frame:
         policy = self.policies[name]
         rollout = Rollout(lambda p, g: (*policy.plan_to_goal(self.renderer, p, g), 0.0), self.emap,
                           self.config.expert, guard=guard, layers=self.layers,
-                          fov_deg=self.config.camera.fov_deg, name=name)
+                          fov_deg=self.config.camera.fov_deg, name=name, calibration=self.calibration)
         t0 = time.perf_counter()
         result = rollout.run(start / self.k, goal / self.k)
         return scaled_result(result, self.k), time.perf_counter() - t0
@@ -187,10 +188,13 @@ def main() -> None:
                         help="policies only (the expert's rows do not depend on them: for a new pair on the same pairs)")
     parser.add_argument("--timed", type=int, default=10, help="5 km rollouts timed (0: none)")
     parser.add_argument("--json", type=Path, default=None, help="also write every figure here")
+    parser.add_argument("--onboard-calibration", type=Path, default=None, metavar="FILE",
+                        help="the onboard guard's error model and margin (default: the pair's own, else the shipped one)")
     args = parser.parse_args()
 
     import models.policy.network  # noqa: F401  (torch before any GL context)
     from models.config import ExpertConfig
+    from models.flight import OnboardCalibration, calibration_beside
     from models.policy.inference import PolicyPlanner
     from models.vehicle import expert_config_for, load_vehicle, training_world, world_scale
     from terrains import ElevationLayers, Refusal, generate_terrain, load_terrain
@@ -210,7 +214,9 @@ def main() -> None:
     print(f"{profile.name} (x{k:.4g}) on {emap.size_m[0] / 1000:g} x {emap.size_m[1] / 1000:g} km at "
           f"{emap.resolution_m:g} m, {len(pairs)} pairs 2-6 km", flush=True)
     experts = {} if args.no_expert else {"expert": expert_rows(emap, layers, vehicle, pairs, args.budget_s)}
-    frame = Frame(emap, k, policies)
+    calibration = (calibration_beside(checkpoint(args.checkpoints, "ours")) if args.onboard_calibration is None
+                   else OnboardCalibration.load(args.onboard_calibration))
+    frame = Frame(emap, k, policies, calibration)
     try:
         rows = {**experts, **policy_rows(frame, emap, layers, vehicle, pairs)}
         five_km = timed(frame, emap, layers, args.timed, args.seed)
@@ -223,6 +229,7 @@ def main() -> None:
              for guard in GUARDS}
     document = {"vehicle": profile.name, "scale": k, "terrain": str(args.terrain or STAND_IN),
                 "size_m": list(emap.size_m), "resolution_m": emap.resolution_m, "budget_s": args.budget_s,
+                "onboard_calibration": calibration.source,
                 "table": table, "ours_lower_pct": lower, "five_km_wall_s": five_km,
                 "baseline_300m_wall_s": {"before": before, "after": after}, "load_average": load, "rows": rows}
     print(f"\n{'planner':<14} {'collision-free':>14} {'safe':>6} {'in band':>8} {'at goal':>8} {'infeasible':>10} "

@@ -22,6 +22,18 @@ reads them from it when it exists). Then, against the true map:
    terrain, and the held-out terrains say what it is worth elsewhere.
 
 Prints the tables (markdown) and writes the calibration ``--out`` (``models.flight.calibration``).
+
+A pair trained in a vehicle's world scaled down (``noe reproduce --vehicle``) flies that vehicle
+through its world's frame, and its guard reads its predictions there: with ``--vehicle NAME`` every
+terrain, given at true size, is divided by the policies' scale k first (``models.vehicle.scaled_terrain``),
+so that the table is in the frame's metres, as the guard uses it. Ship it beside the pair
+(``models/checkpoints/<vehicle>/onboard_calibration.json``: :func:`models.flight.calibration_beside`)::
+
+    noe terrain generate --seed 21 --size-m 30000 --relief-m 840 --resolution-m 30 --feature-m 6000 --out runs/country21.tif
+    .venv/bin/python tests/bench/calibrate_onboard.py --vehicle fixed-wing --terrain runs/country21.tif \
+        --terrain runs/country7.tif --terrain runs/jacksboro_true.tif --pairs 40 \
+        --policy bc=models/checkpoints/fixed-wing/bc.onnx --policy ours=models/checkpoints/fixed-wing/ours.onnx \
+        --confidence 0.9 --out models/checkpoints/fixed-wing/onboard_calibration.json
 """
 
 from __future__ import annotations
@@ -49,14 +61,15 @@ KS = np.round(np.arange(0.0, 4.01, 0.05), 2)
 SOURCES = ("depth", "elevation")
 
 
-def collect(terrain: str, policies: dict[str, Path], pairs: int, seed: int) -> dict[str, np.ndarray]:
-    """Every plan of the closed loops flown on one terrain, per policy and guard, in flight order."""
+def collect(terrain: str, policies: dict[str, Path], pairs: int, seed: int, scale: float) -> dict[str, np.ndarray]:
+    """Every plan of the closed loops flown on one terrain (divided by ``scale``), per policy and guard,
+    in flight order."""
     from models.evaluation.runs import policy_plan_at, sample_pairs
     from models.flight import Rollout
     from models.policy.inference import PolicyPlanner
     from terrains.rendering import TerrainRenderer
 
-    emap = load(terrain)
+    emap = load(terrain, scale)
     recorder = Recorder()
     for name, path in policies.items():
         policy = PolicyPlanner.load(path)
@@ -92,10 +105,13 @@ class Recorder:
         return out
 
 
-def load(terrain: str):
+def load(terrain: str, scale: float = 1.0):
+    """The terrain ``default`` or a file, divided by ``scale`` (the policies' frame)."""
+    from models.vehicle import scaled_terrain
     from terrains import default_terrain, load_terrain
 
-    return default_terrain() if terrain == "default" else load_terrain(terrain)
+    emap = default_terrain() if terrain == "default" else load_terrain(terrain)
+    return emap if scale == 1.0 else scaled_terrain(emap, scale)
 
 
 def view_errors(emap, records: dict[str, np.ndarray], fov_deg: float) -> dict[str, dict[str, np.ndarray]]:
@@ -192,20 +208,23 @@ def main() -> None:
                         help="share of the next 30 m whose true ground the guard's ground must cover")
     parser.add_argument("--records", type=Path, help="npz of the flown plans: read if it exists, else written")
     parser.add_argument("--out", type=Path, help="calibration JSON to write")
+    parser.add_argument("--vehicle", default=None,
+                        help="the vehicle the policies fly through their world's frame (terrains at its true size)")
     args = parser.parse_args()
     shipped = Path(__file__).resolve().parents[2] / "models" / "checkpoints"
     specs = args.policy or [f"bc={shipped / 'bc.onnx'}", f"ours={shipped / 'ours.onnx'}"]
     policies = {s.split("=", 1)[0]: Path(s.split("=", 1)[1]) for s in specs}
-    fov_deg = PolicyPlanner.load(next(iter(policies.values()))).config.camera.fov_deg
-    records = flown(args, policies)
+    config = PolicyPlanner.load(next(iter(policies.values()))).config
+    fov_deg, scale = config.camera.fov_deg, frame_scale(config, args.vehicle)
+    records = flown(args, policies, scale)
     load_start = os.getloadavg()[0]
 
-    errors = {t: view_errors(load(t), records[t], fov_deg) for t in args.terrain}
+    errors = {t: view_errors(load(t, scale), records[t], fov_deg) for t in args.terrain}
     first = args.terrain[0]
     models = {s: fit(errors[first][s]) for s in SOURCES}
     print_errors(errors, models)
     draft = OnboardCalibration(models["depth"], models["elevation"], 0.0, args.confidence)
-    coverage = {t: replay(load(t), records[t], draft, fov_deg) for t in args.terrain}
+    coverage = {t: replay(load(t, scale), records[t], draft, fov_deg) for t in args.terrain}
     share = coverage[first]["covered"].mean(axis=0)
     k = float(KS[np.argmax(share >= args.confidence)]) if (share >= args.confidence).any() else float(KS[-1])
     print_coverage(coverage, k, args.confidence)
@@ -222,14 +241,27 @@ def main() -> None:
     print(f"\nload average {load_start:.1f} (2 cores)")
 
 
-def flown(args: argparse.Namespace, policies: dict[str, Path]) -> dict[str, dict[str, np.ndarray]]:
+def frame_scale(config, vehicle: str | None) -> float:  # noqa: ANN001
+    """k of the policies' world for ``vehicle`` (1 without one); a vehicle that is no scaled copy of it stops here."""
+    from models.vehicle import load_vehicle, training_world, world_scale
+    from terrains import Refusal
+
+    if vehicle is None:
+        return 1.0
+    k = world_scale(training_world(config), load_vehicle(vehicle))
+    if isinstance(k, Refusal):
+        raise SystemExit(f"calibrate_onboard.py: {k.reason}")
+    return k
+
+
+def flown(args: argparse.Namespace, policies: dict[str, Path], scale: float) -> dict[str, dict[str, np.ndarray]]:
     """The plans of every terrain, from ``--records`` or flown now (and then kept there)."""
     key = {t: f"t{i}" for i, t in enumerate(args.terrain)}
     if args.records is not None and args.records.is_file():
         with np.load(args.records) as f:
             return {t: {k.split("/", 1)[1]: f[k] for k in f.files if k.split("/", 1)[0] == key[t]}
                     for t in args.terrain}
-    records = {t: collect(t, policies, args.pairs, args.seed) for t in args.terrain}
+    records = {t: collect(t, policies, args.pairs, args.seed, scale) for t in args.terrain}
     if args.records is not None:
         np.savez_compressed(args.records, **{f"{key[t]}/{k}": v for t, r in records.items() for k, v in r.items()})
     return records

@@ -199,10 +199,17 @@ def test_dockerfile_copy_sources_exist_and_are_not_dockerignored() -> None:
 
 
 def test_image_bakes_in_the_default_terrain_and_the_checkpoints_as_package_data() -> None:
+    from fnmatch import fnmatch
+
     import tomllib
 
     package_data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert "data/*" in package_data["terrains"] and "checkpoints/*" in package_data["models"]
+    shipped = [p.relative_to(ROOT / "models").as_posix() for p in (ROOT / "models" / "checkpoints").rglob("*")
+               if p.is_file()]
+    left_out = [f for f in shipped  # a glob's * stops at a folder, as setuptools reads it
+                if not any(fnmatch(f, g) and f.count("/") == g.count("/") for g in package_data["models"])]
+    assert not left_out, f"shipped checkpoint files the wheel leaves out: {left_out}"
     (build,) = [rest for word, rest in stages()["wheel"] if word == "RUN"]
     assert re.search(r"pip wheel (--\S+ )*--wheel-dir /wheels \.$", build), "a regular wheel of the package"
     (install,) = [rest for word, rest in stages()["noe"] if word == "RUN" and "from=wheel" in rest]

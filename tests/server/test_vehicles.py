@@ -313,3 +313,38 @@ def test_serve_settings_name_policy_folders(tmp_path) -> None:
     config.write_text('[planners]\npolicies = ["runs/fw"]\n')
     assert load_settings(config).policies == ("runs/fw",)
     assert load_settings(config, policies=("a", "b")).policies == ("a", "b")
+
+
+def test_a_policies_folder_flies_its_onboard_guard_with_its_own_calibration(small_terrain, fixed_wing_folder,
+                                                                           tmp_path) -> None:
+    """A pair's ``onboard_calibration.json`` beside its checkpoints is the margin its rollouts fly
+    with (the shipped one without it); a broken one stops the server at start, in one line."""
+    import json
+    import shutil
+
+    from models.flight import calibration_beside
+    from models.flight.calibration import shipped_calibration
+    from server.policy_runner import PolicyRunner, load_folder
+    from terrains import ElevationLayers, NoeError
+
+    folder = tmp_path / "own"
+    shutil.copytree(fixed_wing_folder, folder)
+    policies = load_folder(folder, "torch")
+    assert calibration_beside(policies["ours"].loaded_from) == shipped_calibration()
+    own = shipped_calibration().to_json() | {"k_sigma": 2.5, "source": "this pair's own"}
+    (folder / "onboard_calibration.json").write_text(json.dumps(own))
+    policies = load_folder(folder, "torch")
+    expert = policies["ours"].config.expert
+    layers = ElevationLayers.build(small_terrain, expert.min_clearance_m, expert.max_clearance_m, expert.clearance_mode)
+    runner = PolicyRunner(small_terrain, policies, expert, layers, lod_pixels=1.0, render_workers=0,
+                          render_threads=None, policy_workers=1)
+    try:
+        rollout = runner.rollout("ours", "onboard")
+        assert rollout.calibration.source == "this pair's own" and rollout.guard.k_sigma == 2.5
+        assert rollout.new_memory().calibration is rollout.calibration
+    finally:
+        runner.close()
+    (folder / "onboard_calibration.json").write_text("{broken")
+    with pytest.raises(NoeError, match=f"^policies folder {folder}: onboard calibration {folder}/onboard_calibration"
+                                       r"\.json is unreadable: "):
+        load_folder(folder, "torch")

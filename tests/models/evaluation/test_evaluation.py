@@ -467,7 +467,8 @@ def test_evaluate_flies_the_onboard_guard_with_the_calibration_it_is_given(tiny_
     from models.flight.calibration import shipped_calibration
 
     shipped = shipped_calibration()
-    assert json.loads((evaluated_run / "results.json").read_text())["onboard_calibration"]["k_sigma"] == shipped.k_sigma
+    default = json.loads((evaluated_run / "results.json").read_text())["planners"]["ours"]["onboard_calibration"]
+    assert default["k_sigma"] == shipped.k_sigma  # the tiny run's folder has none of its own
     wide = shipped.to_json() | {"k_sigma": 3.0, "source": "a wide margin, for the test"}
     (tmp_path / "cal.json").write_text(json.dumps(wide))
     heights = {}
@@ -479,8 +480,8 @@ def test_evaluate_flies_the_onboard_guard_with_the_calibration_it_is_given(tiny_
         assert rc == 0
         doc = json.loads((out / "results.json").read_text())
         heights[name] = doc["closed_loop"]["planners"]["ours"]["onboard"]["mean_height_added_m"]
-    assert doc["onboard_calibration"] == {"k_sigma": 3.0, "confidence": shipped.confidence,
-                                          "source": "a wide margin, for the test"}
+    assert doc["planners"]["ours"]["onboard_calibration"] == {"k_sigma": 3.0, "confidence": shipped.confidence,
+                                                              "source": "a wide margin, for the test"}
     assert heights["wide"] > heights["shipped"]  # 3 standard deviations lift more than the shipped margin
 
 

@@ -57,3 +57,14 @@ def test_a_calibration_round_trips_and_a_broken_file_says_so(tmp_path) -> None:
     broken.write_text(json.dumps(doc))
     with pytest.raises(NoeError, match="malformed"):
         OnboardCalibration.load(broken)
+
+
+def test_each_shipped_pair_flies_with_its_own_calibration() -> None:
+    """The paper pair has the shipped table; the fixed-wing pair its own, measured in its world's frame."""
+    from models.flight import calibration_beside
+
+    checkpoints = SHIPPED.parents[2] / "models" / "checkpoints"
+    assert calibration_beside(checkpoints / "ours.pt") == shipped_calibration()
+    fixed_wing = calibration_beside(checkpoints / "fixed-wing" / "ours.onnx")
+    assert fixed_wing != shipped_calibration() and fixed_wing.confidence == 0.9
+    assert "--vehicle fixed-wing" in fixed_wing.source and "fixed-wing/ours.onnx" in fixed_wing.source
