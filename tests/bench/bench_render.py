@@ -1,6 +1,7 @@
 """Rendering and collection timings on the default 820 m terrain, against baselines from the same run.
 
     .venv/bin/python tests/bench/bench_render.py [--poses 40] [--trajectories 10] [--workers 2]
+    LP_NUM_THREADS=0 .venv/bin/python tests/bench/bench_render.py --pass-cost [--poses 100]
 
 Prints a markdown table of medians:
 
@@ -10,6 +11,11 @@ Prints a markdown table of medians:
 - expert paths per minute (the ``lite`` budget per path, one process);
 - a measured ``lite`` collection of ``--trajectories`` paths with ``--workers`` processes, and the
   1200-trajectory cost projected from it (trajectory time scales linearly: pairs are independent).
+
+``--pass-cost`` instead says what one ``lite`` pass costs and why (the render pool's setting: one
+llvmpipe thread): the heightfield triangles it draws, its time with them and with none (the fixed
+cost), and how many of those triangles belong to tiles that put at least one pixel in the image (an
+ID-colour pass): the most that any exact visibility cull could take out.
 
 The machine is shared by several engineers: read the numbers as upper bounds on the cost.
 """
@@ -106,6 +112,64 @@ def bench_rendering(emap, n: int) -> list[tuple[str, str, str]]:
     return rows
 
 
+def bench_pass_cost(emap, n: int) -> list[tuple[str, str, str]]:
+    """Triangles and time of one ``lite`` pass, and the share a perfect visibility cull would leave."""
+    import mujoco
+
+    from models.config import PRESETS
+    from terrains.render_scene import HIDDEN_GROUP
+    from terrains.rendering import TerrainRenderer, camera_rotations
+
+    camera = PRESETS["lite"].camera
+    renderer = TerrainRenderer(emap, camera)
+    model, scene = renderer.model, renderer._scene
+    hfield = model.geom_dataid[renderer._all_geoms]
+    triangles_of = 2 * (model.hfield_nrow[hfield] - 1) * (model.hfield_ncol[hfield] - 1)
+
+    def passes(empty: bool, ids: bool):
+        """(seconds, triangles drawn, triangles of tiles with a pixel) per pass over the poses."""
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = ids
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = ids
+        out = []
+        for position, quaternion in items:
+            rotations = camera_rotations(quaternion, camera.tilt_deg)
+            renderer._set_cameras(position, rotations)
+            for camera_id, rotation in enumerate(rotations):
+                renderer._show_levels(position, rotation)
+                if empty:
+                    model.geom_group[renderer._all_geoms] = HIDDEN_GROUP
+                shown = model.geom_group[renderer._all_geoms] == 0
+                renderer._mjcam.fixedcamid = camera_id
+                mujoco.mjv_updateScene(model, renderer.data, renderer._option, None, renderer._mjcam,
+                                       mujoco.mjtCatBit.mjCAT_ALL.value, scene)
+                t = time.perf_counter()
+                mujoco.mjr_render(renderer._rect, scene, renderer._context)
+                mujoco.mjr_readPixels(renderer._rgb, None, renderer._rect, renderer._context)
+                seconds = time.perf_counter() - t
+                seen = 0
+                if ids:  # segid + 1 in the colour's bytes; segid indexes the scene's geoms
+                    rgb = renderer._rgb.astype(np.int64)
+                    seg = np.unique(rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2]) - 1
+                    geoms = {scene.geoms[i].objid for i in seg[(seg >= 0) & (seg < scene.ngeom)]}
+                    seen = int(triangles_of[shown & np.isin(renderer._all_geoms, list(geoms))].sum())
+                out.append((seconds, int(triangles_of[shown].sum()), seen))
+        return np.array(out)
+
+    items = poses(emap, n)
+    passes(False, False)  # warm up
+    drawn, empty, visible = passes(False, False), passes(True, False), passes(False, True)
+    renderer.close()
+    ms, tris = np.median(drawn[:, 0]) * 1e3, drawn[:, 1].mean()
+    share = visible[:, 2].sum() / visible[:, 1].sum()
+    return [
+        ("one lite pass: heightfield triangles drawn", f"{tris:,.0f}", f"{len(drawn)} passes, two per pose"),
+        ("one lite pass: render + read", f"{ms:.2f} ms", f"{tris / ms / 1e3:.2f} M triangles/s; "
+         f"no geometry: {np.median(empty[:, 0]) * 1e3:.2f} ms"),
+        ("triangles in tiles with at least one pixel", f"{share:.2f}",
+         f"a perfect visibility cull would leave {share:.2f}x of the pass's triangles"),
+    ]
+
+
 def bench_expert(emap, n: int) -> tuple[str, str, str]:
     from models.config import PRESETS
     from models.data.collect import draw_pair
@@ -163,11 +227,20 @@ def main() -> None:
     parser.add_argument("--expert-pairs", type=int, default=4, help="pairs for the expert timing")
     parser.add_argument("--trajectories", type=int, default=10, help="trajectories of the measured collection")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--pass-cost", action="store_true", help="only the cost of one lite pass, and why")
     args = parser.parse_args()
 
     from terrains.io import default_terrain
 
     emap = default_terrain()
+    if args.pass_cost:
+        rows = bench_pass_cost(emap, args.poses)
+        print(f"{os.cpu_count()} cores (shared), LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset')}.\n")
+        print("| what | measured | note |")
+        print("| --- | --- | --- |")
+        for row in rows:
+            print("| " + " | ".join(row) + " |")
+        return
     print("rendering ...", file=sys.stderr)
     rows = bench_rendering(emap, args.poses)
     print("expert ...", file=sys.stderr)
