@@ -69,8 +69,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="guards of the closed-loop table: none, onboard, map (default all; implies "
                          "--receding-horizon)")
     ev.add_argument("--onboard-calibration", type=Path, default=None, metavar="FILE",
-                    help="the onboard guard's error model and margin, from tests/bench/calibrate_onboard.py "
-                         "(default: the shipped one, measured on the shipped checkpoints)")
+                    help="the onboard guard's error model and margin for every policy, from "
+                         "tests/bench/calibrate_onboard.py (default: each checkpoint's pair's own, "
+                         "onboard_calibration.json beside it, else the shipped one)")
     ev.add_argument("--fly", action="store_true",
                     help="also fly the expert and each policy (per guard; map and onboard by default) with the "
                          "fixed-wing model and gatekeeper commits: the flown table")

@@ -228,8 +228,9 @@ def run_closed_loop(name: str, policy: PolicyPlanner, renderer: TerrainRenderer,
                     calibration: OnboardCalibration | None = None,
                     progress: Callable[[], object] | None = None) -> list[PairResult]:
     """A policy flown closed loop on every pair: the receding-horizon rollout of ``models.flight``
-    (the server's), with ``guard`` (the onboard one with ``calibration``, default the shipped); with ``k`` (:func:`run_policy`) the whole rollout runs in the
-    policy's frame (:func:`policy_frame`; ``config``'s lengths are the frame's) and comes back times k
+    (the server's), with ``guard`` (the onboard one with ``calibration``, default the shipped); with
+    ``k`` (:func:`run_policy`) the whole rollout runs in the policy's frame (:func:`policy_frame`;
+    ``config``'s lengths are the frame's) and comes back times k
     (``models.flight.scaled.scaled_result``), judged on ``emap`` against ``expert``."""
     from ..flight import Rollout
 

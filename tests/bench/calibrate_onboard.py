@@ -61,15 +61,14 @@ KS = np.round(np.arange(0.0, 4.01, 0.05), 2)
 SOURCES = ("depth", "elevation")
 
 
-def collect(terrain: str, policies: dict[str, Path], pairs: int, seed: int, scale: float) -> dict[str, np.ndarray]:
-    """Every plan of the closed loops flown on one terrain (divided by ``scale``), per policy and guard,
-    in flight order."""
+def collect(terrain: str, emap, policies: dict[str, Path], pairs: int, seed: int) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """Every plan of the closed loops flown on one terrain (``emap``, named ``terrain``), per policy and
+    guard, in flight order."""
     from models.evaluation.runs import policy_plan_at, sample_pairs
     from models.flight import Rollout
     from models.policy.inference import PolicyPlanner
     from terrains.rendering import TerrainRenderer
 
-    emap = load(terrain, scale)
     recorder = Recorder()
     for name, path in policies.items():
         policy = PolicyPlanner.load(path)
@@ -216,15 +215,16 @@ def main() -> None:
     policies = {s.split("=", 1)[0]: Path(s.split("=", 1)[1]) for s in specs}
     config = PolicyPlanner.load(next(iter(policies.values()))).config
     fov_deg, scale = config.camera.fov_deg, frame_scale(config, args.vehicle)
-    records = flown(args, policies, scale)
+    emaps = {t: load(t, scale) for t in args.terrain}  # each read once, in the policies' frame
+    records = flown(args, policies, emaps)
     load_start = os.getloadavg()[0]
 
-    errors = {t: view_errors(load(t, scale), records[t], fov_deg) for t in args.terrain}
+    errors = {t: view_errors(emaps[t], records[t], fov_deg) for t in args.terrain}
     first = args.terrain[0]
     models = {s: fit(errors[first][s]) for s in SOURCES}
     print_errors(errors, models)
     draft = OnboardCalibration(models["depth"], models["elevation"], 0.0, args.confidence)
-    coverage = {t: replay(load(t, scale), records[t], draft, fov_deg) for t in args.terrain}
+    coverage = {t: replay(emaps[t], records[t], draft, fov_deg) for t in args.terrain}
     share = coverage[first]["covered"].mean(axis=0)
     k = float(KS[np.argmax(share >= args.confidence)]) if (share >= args.confidence).any() else float(KS[-1])
     print_coverage(coverage, k, args.confidence)
@@ -254,14 +254,14 @@ def frame_scale(config, vehicle: str | None) -> float:  # noqa: ANN001
     return k
 
 
-def flown(args: argparse.Namespace, policies: dict[str, Path], scale: float) -> dict[str, dict[str, np.ndarray]]:
+def flown(args: argparse.Namespace, policies: dict[str, Path], emaps: dict) -> dict[str, dict[str, np.ndarray]]:
     """The plans of every terrain, from ``--records`` or flown now (and then kept there)."""
     key = {t: f"t{i}" for i, t in enumerate(args.terrain)}
     if args.records is not None and args.records.is_file():
         with np.load(args.records) as f:
             return {t: {k.split("/", 1)[1]: f[k] for k in f.files if k.split("/", 1)[0] == key[t]}
                     for t in args.terrain}
-    records = {t: collect(t, policies, args.pairs, args.seed, scale) for t in args.terrain}
+    records = {t: collect(t, emaps[t], policies, args.pairs, args.seed) for t in args.terrain}
     if args.records is not None:
         np.savez_compressed(args.records, **{f"{key[t]}/{k}": v for t, r in records.items() for k, v in r.items()})
     return records
