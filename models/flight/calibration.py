@@ -11,7 +11,9 @@ loads (``onboard_calibration.json`` beside it, with the command that made it):
   where the view was taken;
 - ``k_sigma``, how many of the fused estimate's standard deviations the guard adds so that the true
   ground stays under its ground with probability ``confidence`` (counted on the replayed flights,
-  not taken from a normal table).
+  not taken from a normal table);
+- ``execute_m``, the stretch of each plan the calibration flights flew before the next: the margin
+  covers stretches of that length, so a rollout under the onboard guard flies it.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ SHIPPED = Path(__file__).with_name(CALIBRATION_FILE)
 """The calibration of the shipped paper checkpoints (``models/checkpoints/``), and of any pair
 without its own."""
 FORMAT = "noe-onboard-calibration-1"
+LEGACY_EXECUTE_M = 30.0
+"""The step of a table that names none: every rollout flew 30 m of each plan before 2026-12-25."""
 
 
 @dataclass(frozen=True)
@@ -78,19 +82,25 @@ class OnboardCalibration:
     """The probability ``k_sigma`` was measured for."""
     source: str = ""
     """What was measured, and the command that made the table."""
+    execute_m: float = LEGACY_EXECUTE_M
+    """Arc length flown of each plan before the next on the calibration flights, and so under this
+    guard (the shipped pair's 10 m: its ground is trusted nearest; a vehicle that climbs at 0.15
+    rad keeps 30 m, docs/vehicles.md)."""
 
     def __post_init__(self) -> None:
         if not (self.k_sigma >= 0 and np.isfinite(self.k_sigma)):
             raise NoeError(f"OnboardCalibration.k_sigma must be non-negative, got {self.k_sigma!r}")
         if not 0 < self.confidence < 1:
             raise NoeError(f"OnboardCalibration.confidence must be in (0, 1), got {self.confidence!r}")
+        if not (self.execute_m > 0 and np.isfinite(self.execute_m)):
+            raise NoeError(f"OnboardCalibration.execute_m must be positive, got {self.execute_m!r}")
 
     def to_json(self) -> dict[str, Any]:
         def model(m: ErrorModel) -> dict[str, list[float]]:
             return {"range_m": list(m.range_m), "bias_m": list(m.bias_m), "sigma_m": list(m.sigma_m)}
 
         return {"format": FORMAT, "source": self.source, "k_sigma": self.k_sigma, "confidence": self.confidence,
-                "depth": model(self.depth), "elevation": model(self.elevation)}
+                "execute_m": self.execute_m, "depth": model(self.depth), "elevation": model(self.elevation)}
 
     @classmethod
     def from_json(cls, doc: Any, where: str = "calibration") -> OnboardCalibration:
@@ -101,7 +111,7 @@ class OnboardCalibration:
                                          for key in ("range_m", "bias_m", "sigma_m")))
                       for name in ("depth", "elevation")}
             return cls(models["depth"], models["elevation"], float(doc["k_sigma"]), float(doc["confidence"]),
-                       str(doc.get("source", "")))
+                       str(doc.get("source", "")), float(doc.get("execute_m", LEGACY_EXECUTE_M)))
         except (KeyError, TypeError, ValueError) as exc:
             raise NoeError(f"{where} is malformed: {exc!r}") from None
 

@@ -13,8 +13,9 @@ Each step, from the vehicle's pose:
 2. guard it (``models.flight.guard``) and, if the guard repairs plans (all but ``none``), make it
    flyable (``models.flight.flyable``: Owen curves, 0.15 m samples), fitted into the guard's floor
    and ceiling;
-3. commit the first ``execute_m`` of it (all of it when it ends at the goal), and verify that part
-   with the independent check (``models.expert.verification``: map, terrain, vehicle limits);
+3. commit the first ``execute_m`` of it (under the onboard guard its calibration's, 10 m for the
+   shipped one; all of it when it ends at the goal), and verify that part with the independent
+   check (``models.expert.verification``: map, terrain, vehicle limits);
 4. if it is unsafe (with a guard; or, unguarded, if it goes under the terrain or off the map), the
    rollout stops there, saying where and why, and returns what it has flown. Under the map guard a
    step is also a gatekeeper's commit (``models.flight.gatekeeper``): one that is unsafe, or that
@@ -76,11 +77,12 @@ class RolloutConfig:
     """How a rollout flies its plans and when it gives up."""
 
     execute_m: float = 30.0
-    """Arc length flown of each plan before the next (three of the policy's 10 m waypoints)."""
+    """Arc length flown of each plan before the next (three of the policy's 10 m waypoints); the
+    onboard guard flies its calibration's (``OnboardCalibration.execute_m``)."""
     reach_m: float = 10.0
     """A plan passing this close to the goal (horizontally) is flown to the goal; this close, no plan is needed."""
-    max_plans: int = 60
-    """Plans at most; then the rollout gives up."""
+    max_plans: int = 180
+    """Plans at most (1.8 km of the shipped onboard guard's 10 m steps); then the rollout gives up."""
     max_length_factor: float = 3.0
     """Give up when the path is longer than this times the start-goal distance plus ``length_slack_m``."""
     length_slack_m: float = 100.0
@@ -208,6 +210,10 @@ class Rollout:
                                 band_margin_m=self.config.band_margin_m,
                                 onboard_k_sigma=self.calibration.k_sigma, fov_deg=fov_deg)
         """The guard around every plan (:mod:`models.flight.guard`)."""
+        self.execute_m = self.calibration.execute_m if guard == "onboard" else self.config.execute_m
+        """Arc length flown of each plan before the next: the onboard guard's margin was measured on
+        stretches of its calibration's length (the shipped one's 10 m: its ground is its own
+        predictions, trusted nearest, so it flies the near part of a plan and plans again)."""
 
     # -- whole rollouts ---------------------------------------------------------------------
 
@@ -402,12 +408,12 @@ class Rollout:
 
     def _commit(self, points: np.ndarray, final: bool, single: bool) -> int:
         """How many of a plan's points (its waypoints, or its flyable samples) are flown: all of a
-        single plan; ``execute_m`` of the others, or all of a plan ending at the goal once what is
+        single plan; :attr:`execute_m` of the others, or all of a plan ending at the goal once what is
         left after that is within ``reach_m`` of it (no step is then left to do without a plan)."""
         cfg = self.config
         if single:
             return len(points)
-        n = _points_within(points, cfg.execute_m)
+        n = _points_within(points, self.execute_m)
         if final and (n >= len(points) or _horizontal(points[n - 1], points[-1]) <= cfg.reach_m):
             return len(points)
         return n

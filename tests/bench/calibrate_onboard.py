@@ -1,7 +1,7 @@
 """Calibrate the onboard guard: the predicted terrain's errors against the true map, by range and by view.
 
     .venv/bin/python tests/bench/calibrate_onboard.py --terrain default --terrain runs/terrain7.tif \\
-        --terrain runs/jacksboro.tif --pairs 40 --records runs/onboard-records.npz --confidence 0.8 \\
+        --terrain runs/jacksboro.tif --pairs 40 --records runs/onboard-records.npz --confidence 0.75 \\
         --out models/flight/onboard_calibration.json
 
 Flies the shipped checkpoints (``--policy``; default bc and ours) closed loop with the map and the
@@ -16,7 +16,8 @@ reads them from it when it exists). Then, against the true map:
    true ground); the error model (bias and standard deviation by range) is fitted on the first
    terrain only (the training terrain's unseen part), the others are held out;
 2. the flights replayed through the fused estimate with that model: how often the true ground at
-   each point of the next 30 m lies under the onboard guard's ground (the highest ``estimate +
+   each point of the stretch flown to the next plan (30 m under the map guard, 10 m under the onboard
+   guard: ``RolloutConfig``) lies under the onboard guard's ground (the highest ``estimate +
    k sigma`` within a cell), by
    range, per terrain; ``k_sigma`` is the smallest k that reaches ``--confidence`` on the first
    terrain, and the held-out terrains say what it is worth elsewhere.
@@ -31,7 +32,7 @@ so that the table is in the frame's metres, as the guard uses it. Ship it beside
 
     noe terrain generate --seed 21 --size-m 30000 --relief-m 840 --resolution-m 30 --feature-m 6000 --out runs/country21.tif
     .venv/bin/python tests/bench/calibrate_onboard.py --vehicle fixed-wing --terrain runs/country21.tif \
-        --terrain runs/country7.tif --terrain runs/jacksboro_true.tif --pairs 40 \
+        --terrain runs/country7.tif --terrain runs/jacksboro_true.tif --pairs 40 --execute-m 30 \
         --policy bc=models/checkpoints/fixed-wing/bc.onnx --policy ours=models/checkpoints/fixed-wing/ours.onnx \
         --confidence 0.9 --out models/checkpoints/fixed-wing/onboard_calibration.json
 """
@@ -44,6 +45,7 @@ import shlex
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,11 +63,15 @@ KS = np.round(np.arange(0.0, 4.01, 0.05), 2)
 SOURCES = ("depth", "elevation")
 
 
-def collect(terrain: str, emap, policies: dict[str, Path], pairs: int, seed: int) -> dict[str, np.ndarray]:  # noqa: ANN001
+def collect(terrain: str, emap, policies: dict[str, Path], pairs: int, seed: int,  # noqa: ANN001
+            execute_m: float) -> dict[str, np.ndarray]:
     """Every plan of the closed loops flown on one terrain (``emap``, named ``terrain``), per policy and
-    guard, in flight order."""
+    guard, in flight order; the onboard guard's with steps of ``execute_m`` (and the shipped margin)."""
+    from dataclasses import replace
+
     from models.evaluation.runs import policy_plan_at, sample_pairs
     from models.flight import Rollout
+    from models.flight.calibration import shipped_calibration
     from models.policy.inference import PolicyPlanner
     from terrains.rendering import TerrainRenderer
 
@@ -76,7 +82,8 @@ def collect(terrain: str, emap, policies: dict[str, Path], pairs: int, seed: int
             recorder.plan_at = policy_plan_at(policy, renderer)
             for guard in ("map", "onboard"):
                 rollout = Rollout(recorder, emap, policy.config.expert, guard=guard,
-                                  fov_deg=policy.config.camera.fov_deg, name=name)
+                                  fov_deg=policy.config.camera.fov_deg, name=name,
+                                  calibration=replace(shipped_calibration(), execute_m=execute_m))
                 for pair in sample_pairs(emap, pairs, seed, expert=policy.config.expert):
                     rollout.run(pair.start, pair.goal)
                     recorder.flight += 1
@@ -160,7 +167,7 @@ def fit(errors: dict[str, np.ndarray]):
 
 
 def replay(emap, records: dict[str, np.ndarray], calibration, fov_deg: float) -> dict[str, np.ndarray]:
-    """Each flight's plans fused in order; after each, the points of the straight 30 m to the next
+    """Each flight's plans fused in order; after each, the points of the straight stretch to the next
     plan's pose with a prediction: their range, and whether the guard's ground there covers the true
     ground, for every k of :data:`KS`; and the share of points with none (between waypoints
     the guard keeps to the waypoints' floors there)."""
@@ -204,7 +211,10 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=60, help="pairs per terrain, flown per policy and guard")
     parser.add_argument("--seed", type=int, default=11, help="seed of the pairs (not the evaluation's 0 and 1)")
     parser.add_argument("--confidence", type=float, default=0.8,
-                        help="share of the next 30 m whose true ground the guard's ground must cover")
+                        help="share of the stretches flown between plans whose true ground the guard's ground must cover")
+    parser.add_argument("--execute-m", type=float, default=10.0,
+                        help="arc length the onboard guard's flights fly of each plan, written into the table "
+                             "(default 10, the paper pair's; the fixed-wing pair's 30)")
     parser.add_argument("--records", type=Path, help="npz of the flown plans: read if it exists, else written")
     parser.add_argument("--out", type=Path, help="calibration JSON to write")
     parser.add_argument("--vehicle", default=None,
@@ -232,7 +242,7 @@ def main() -> None:
     source = (f"{', '.join(policies)} flown with the map and onboard guards on {args.pairs} pairs (seed "
               f"{args.seed}) per terrain; fitted on {first}, held out: {', '.join(args.terrain[1:]) or 'none'}; "
               f"made by: {command}")
-    calibration = OnboardCalibration(models["depth"], models["elevation"], k, args.confidence, source)
+    calibration = OnboardCalibration(models["depth"], models["elevation"], k, args.confidence, source, args.execute_m)
     if args.out is not None:
         import json
 
@@ -256,14 +266,20 @@ def frame_scale(config, vehicle: str | None) -> float:  # noqa: ANN001
 
 def flown(args: argparse.Namespace, policies: dict[str, Path], emaps: dict) -> dict[str, dict[str, np.ndarray]]:
     """The plans of every terrain, from ``--records`` or flown now (and then kept there)."""
+    from models.flight.calibration import LEGACY_EXECUTE_M
+
     key = {t: f"t{i}" for i, t in enumerate(args.terrain)}
     if args.records is not None and args.records.is_file():
         with np.load(args.records) as f:
+            step = float(f["execute_m"]) if "execute_m" in f.files else LEGACY_EXECUTE_M
+            if step != args.execute_m:
+                raise SystemExit(f"{args.records} was flown with {step:g} m onboard steps, not --execute-m {args.execute_m:g}")
             return {t: {k.split("/", 1)[1]: f[k] for k in f.files if k.split("/", 1)[0] == key[t]}
                     for t in args.terrain}
-    records = {t: collect(t, emaps[t], policies, args.pairs, args.seed) for t in args.terrain}
+    records = {t: collect(t, emaps[t], policies, args.pairs, args.seed, args.execute_m) for t in args.terrain}
     if args.records is not None:
-        np.savez_compressed(args.records, **{f"{key[t]}/{k}": v for t, r in records.items() for k, v in r.items()})
+        arrays: dict[str, Any] = {f"{key[t]}/{k}": v for t, r in records.items() for k, v in r.items()}
+        np.savez_compressed(args.records, execute_m=np.asarray(args.execute_m), **arrays)
     return records
 
 
@@ -297,7 +313,7 @@ def print_coverage(coverage: dict[str, dict[str, np.ndarray]], k: float, confide
     column = int(np.argmin(np.abs(KS - k)))
     first = next(iter(coverage.values()))["covered"].mean(axis=0)
     reach = ", ".join(f"{p:.0%}: {KS[np.argmax(first >= p)]:.2f}" for p in (0.6, 0.7, 0.8, 0.9, 0.95) if (first >= p).any())
-    print(f"\n### the guard's ground (the highest estimate + k sigma within a cell) over the true ground, next 30 m\n\n"
+    print(f"\n### the guard's ground (the highest estimate + k sigma within a cell) over the true ground, on the stretches to the next plan\n\n"
           f"k = {k:.2f} reaches {confidence:.0%} on the first terrain (k by confidence there: {reach}). "
           "Points with no prediction (left out): " + ", ".join(f"{v['unknown']:.1%}" for v in coverage.values())
           + ".\n")

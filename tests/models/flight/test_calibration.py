@@ -45,6 +45,8 @@ def test_a_calibration_round_trips_and_a_broken_file_says_so(tmp_path) -> None:
         OnboardCalibration(cal.depth, cal.elevation, -1.0, 0.9)
     with pytest.raises(NoeError, match="confidence must be in"):
         OnboardCalibration(cal.depth, cal.elevation, 1.0, 1.0)
+    with pytest.raises(NoeError, match="execute_m must be positive"):
+        OnboardCalibration(cal.depth, cal.elevation, 1.0, 0.9, execute_m=0.0)
     broken = tmp_path / "cal.json"
     broken.write_text("{not json")
     with pytest.raises(NoeError, match="unreadable"):
@@ -59,6 +61,13 @@ def test_a_calibration_round_trips_and_a_broken_file_says_so(tmp_path) -> None:
         OnboardCalibration.load(broken)
 
 
+def test_a_table_that_names_no_step_was_flown_with_30_m_steps() -> None:
+    """Tables written before the step was part of them (2026-12-25) were measured on 30 m steps."""
+    doc = shipped_calibration().to_json()
+    del doc["execute_m"]
+    assert OnboardCalibration.from_json(doc).execute_m == 30.0
+
+
 def test_each_shipped_pair_flies_with_its_own_calibration() -> None:
     """The paper pair has the shipped table; the fixed-wing pair its own, measured in its world's frame."""
     from models.flight import calibration_beside
@@ -67,4 +76,6 @@ def test_each_shipped_pair_flies_with_its_own_calibration() -> None:
     assert calibration_beside(checkpoints / "ours.pt") == shipped_calibration()
     fixed_wing = calibration_beside(checkpoints / "fixed-wing" / "ours.onnx")
     assert fixed_wing != shipped_calibration() and fixed_wing.confidence == 0.9
+    # the paper vehicle's onboard guard flies the near 10 m of each plan, the fixed-wing's (0.15 rad climbs) 30 m
+    assert shipped_calibration().execute_m == 10.0 and fixed_wing.execute_m == 30.0
     assert "--vehicle fixed-wing" in fixed_wing.source and "fixed-wing/ours.onnx" in fixed_wing.source

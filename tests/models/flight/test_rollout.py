@@ -53,12 +53,12 @@ def layers(small_terrain: ElevationMap) -> ElevationLayers:
     return ElevationLayers.build(small_terrain, EXPERT.min_clearance_m, EXPERT.max_clearance_m)
 
 
-def make(policy, renderer, small_terrain, layers, guard: str, **config) -> Rollout:
+def make(policy, renderer, small_terrain, layers, guard: str, calibration=None, **config) -> Rollout:
     def plan_at(position, goal):
         return (*policy.plan_to_goal(renderer, position, goal), 0.0)
 
     return Rollout(plan_at, small_terrain, EXPERT, guard=guard, config=RolloutConfig(**config), layers=layers,
-                   name="ours")
+                   name="ours", calibration=calibration)
 
 
 def pair(small_terrain, layers, a=(20.0, 20.0), b=(90.0, 90.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -111,6 +111,24 @@ def test_onboard_guard_flies_a_flyable_path(policy, renderer, small_terrain, lay
     p = result.path.positions
     assert dynamic_infeasible_share(p, EXPERT.turn_radius_m, EXPERT.max_climb_rad) == 0.0
     assert result.reached_goal or result.path.reason
+
+
+def test_each_guard_commits_its_own_stretch_of_a_plan(policy, renderer, small_terrain, layers) -> None:
+    """The map guard flies 30 m of each plan; the onboard guard its calibration's step (the shipped
+    table's 10 m: its predictions are trusted nearest), whatever that table says."""
+    from dataclasses import replace
+
+    from models.flight.calibration import shipped_calibration
+
+    start, goal = pair(small_terrain, layers, (10.0, 110.0), (110.0, 110.0))
+    shipped = shipped_calibration()
+    for guard, calibration, stretch in (("map", shipped, RolloutConfig().execute_m), ("onboard", shipped, 10.0),
+                                        ("onboard", replace(shipped, execute_m=20.0), 20.0)):
+        result = make(policy, renderer, small_terrain, layers, guard, calibration=calibration).run(start, goal)
+        assert len(result.steps) >= 3, result.path.reason
+        for step in result.steps[:-1]:  # the last may fly a plan's end to the goal
+            flown = float(np.linalg.norm(np.diff(step.positions, axis=0), axis=1).sum())
+            assert stretch - 0.2 <= flown <= stretch + 1e-6, (guard, flown)
 
 
 def test_gives_up_after_max_plans(policy, renderer, small_terrain, layers) -> None:
