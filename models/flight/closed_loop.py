@@ -352,11 +352,11 @@ def rollout_proposer(rollout: Rollout, start: np.ndarray, goal: np.ndarray) -> P
     def propose(index: int, position: np.ndarray, yaw: float) -> Candidate | GiveUp | Refusal:
         remaining = progress.update(position, goal)
         where = f"{remaining:.1f} m from the goal"
-        if index >= cfg.max_plans:
+        if index >= rollout.max_plans:
             return GiveUp(f"gave up after {index} plans, {where}")
         if progress.flown_m > cap:
             return GiveUp(f"gave up: {progress.flown_m:.0f} m flown, over the cap of {cap:.0f} m, {where}")
-        if progress.stalled > 2 * cfg.stall_plans:
+        if progress.stalled > 2 * rollout.stall_plans:
             return GiveUp(f"gave up: {progress.stalled} plans in a row came no closer to the goal, {where}")
         step = rollout.plan_step(index, position, yaw, goal, memory)
         if isinstance(step, Refusal):

@@ -81,14 +81,16 @@ class RolloutConfig:
     onboard guard flies its calibration's (``OnboardCalibration.execute_m``)."""
     reach_m: float = 10.0
     """A plan passing this close to the goal (horizontally) is flown to the goal; this close, no plan is needed."""
-    max_plans: int = 180
-    """Plans at most (1.8 km of the shipped onboard guard's 10 m steps); then the rollout gives up."""
+    max_plans: int = 60
+    """Plans at most, counted in ``execute_m`` steps (a guard with shorter steps gets as many more:
+    the shipped onboard guard 180 of 10 m); then the rollout gives up."""
     max_length_factor: float = 3.0
     """Give up when the path is longer than this times the start-goal distance plus ``length_slack_m``."""
     length_slack_m: float = 100.0
     """Added to the length cap, so short requests may detour."""
     stall_plans: int = 5
-    """Give up when this many plans in a row bring the vehicle no closer to the goal."""
+    """Give up when this many plans in a row bring the vehicle no closer to the goal, counted in
+    ``execute_m`` steps as ``max_plans`` is (150 m of flight either way)."""
     min_spacing_m: float = 6.0
     """Waypoints closer than this (horizontally) to the previous one are dropped (two turn radii)."""
     band_margin_m: float = 0.25
@@ -213,7 +215,14 @@ class Rollout:
         self.execute_m = self.calibration.execute_m if guard == "onboard" else self.config.execute_m
         """Arc length flown of each plan before the next: the onboard guard's margin was measured on
         stretches of its calibration's length (the shipped one's 10 m: its ground is its own
-        predictions, trusted nearest, so it flies the near part of a plan and plans again)."""
+        predictions, trusted nearest, so it flies the near part of a plan and plans again), and it
+        flies at least to the plan's first waypoint: a curve that loops to it (in wind the turn
+        radius grows) is flown whole, or every next plan would start the loop again."""
+        steps = self.config.execute_m / self.execute_m
+        self.max_plans = math.ceil(self.config.max_plans * steps - 1e-9)
+        """``RolloutConfig.max_plans`` in this rollout's steps."""
+        self.stall_plans = math.ceil(self.config.stall_plans * steps - 1e-9)
+        """``RolloutConfig.stall_plans`` in this rollout's steps."""
 
     # -- whole rollouts ---------------------------------------------------------------------
 
@@ -284,7 +293,7 @@ class Rollout:
         if refused is not None:
             run.reason = refused.reason
             return
-        for index in range(cfg.max_plans + 1):
+        for index in range(self.max_plans + 1):
             if index and np.linalg.norm(goal - position) <= self.expert.goal_tolerance_m:
                 run.reached_goal = True
                 return
@@ -340,12 +349,12 @@ class Rollout:
         where = f"{remaining:.1f} m from the goal"
         if deadline is not None and time.perf_counter() > deadline:
             return Refusal(f"ran out of its time budget after {plans} plans, {where}")
-        if plans >= cfg.max_plans:
+        if plans >= self.max_plans:
             return Refusal(f"gave up after {plans} plans, {where}")
         cap = cfg.max_length_factor * straight + cfg.length_slack_m
         if flown > cap:
             return Refusal(f"gave up: the path is {flown:.0f} m long, over its cap of {cap:.0f} m, {where}")
-        if stalled >= cfg.stall_plans:
+        if stalled >= self.stall_plans:
             return Refusal(f"gave up: {stalled} plans in a row came no closer to the goal, {where}")
         return None
 
@@ -442,6 +451,8 @@ class Rollout:
             return Refusal("the policy's plan does not move the vehicle")
         fly = fly.with_altitudes(self._profile(fly, floor, terrain, final))
         n = self._commit(fly.positions, final, single)
+        if self.guard.name == "onboard" and not single:  # at least to the first waypoint (see execute_m)
+            n = max(n, min(len(fly.positions), int(np.searchsorted(fly.segment, 1.0)) + 1))
         committed = fly.positions[:n]
         change = committed[:, 2] - _raw_altitude(fly.segment[:n], raw[fly.kept, 2])
         steps = segment_lengths(committed)

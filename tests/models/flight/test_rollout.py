@@ -115,7 +115,8 @@ def test_onboard_guard_flies_a_flyable_path(policy, renderer, small_terrain, lay
 
 def test_each_guard_commits_its_own_stretch_of_a_plan(policy, renderer, small_terrain, layers) -> None:
     """The map guard flies 30 m of each plan; the onboard guard its calibration's step (the shipped
-    table's 10 m: its predictions are trusted nearest), whatever that table says."""
+    table's 10 m: its predictions are trusted nearest), whatever that table says, or on to the plan's
+    first waypoint where the curve to it is longer."""
     from dataclasses import replace
 
     from models.flight.calibration import shipped_calibration
@@ -128,7 +129,10 @@ def test_each_guard_commits_its_own_stretch_of_a_plan(policy, renderer, small_te
         assert len(result.steps) >= 3, result.path.reason
         for step in result.steps[:-1]:  # the last may fly a plan's end to the goal
             flown = float(np.linalg.norm(np.diff(step.positions, axis=0), axis=1).sum())
-            assert stretch - 0.2 <= flown <= stretch + 1e-6, (guard, flown)
+            at_waypoint = np.hypot(*(step.raw[1:, :2] - step.positions[-1, :2]).T).min() < 0.2
+            assert stretch - 0.2 <= flown <= stretch + 1e-6 or (guard == "onboard" and at_waypoint), (guard, flown)
+        if guard == "onboard" and stretch == 10.0:  # the untrained policy's first curve is longer than 10 m
+            assert max(float(np.linalg.norm(np.diff(s.positions, axis=0), axis=1).sum()) for s in result.steps) > 11.0
 
 
 def test_gives_up_after_max_plans(policy, renderer, small_terrain, layers) -> None:
@@ -137,6 +141,9 @@ def test_gives_up_after_max_plans(policy, renderer, small_terrain, layers) -> No
     assert not result.reached_goal and not result.path.feasible
     assert result.path.reason.startswith("gave up after 2 plans") and "m from the goal" in result.path.reason
     assert len(result.path.positions) > 2  # what it flew
+    # counted in 30 m steps: the onboard guard's 10 m steps get three plans for each
+    result = make(policy, renderer, small_terrain, layers, "onboard", max_plans=2).run(start, goal)
+    assert result.path.reason.startswith("gave up after 6 plans"), result.path.reason
 
 
 def test_past_its_budget_a_rollout_returns_what_it_has(policy, renderer, small_terrain, layers) -> None:
