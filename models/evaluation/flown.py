@@ -35,6 +35,7 @@ from ..flight.closed_loop import (
 )
 from ..flight.fixed_wing import Wind
 from ..flight.guard import GuardName
+from ..flight.rollout import RolloutConfig
 from ..flight.scaled import flight_proposer, unscaled
 from ..path import json_safe
 from .metrics import EvaluationPair, PairResult
@@ -46,9 +47,6 @@ if TYPE_CHECKING:
     from ..flight import OnboardCalibration
     from ..policy.inference import PolicyPlanner
 
-EXECUTE_M = 30.0
-"""Arc length of each stretch of the expert's path offered to the gatekeeper (as a policy's step),
-for the paper's vehicle (``expert_stretch_m`` for another)."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +83,7 @@ class Flights:
             positions = result.path.positions
             if result.path.feasible and len(positions) > 1:
                 propose = path_proposer(positions, self.emap, self.layers, self.expert, settings.wind,
-                                        expert_stretch_m(self.expert, EXECUTE_M))
+                                        expert_stretch_m(self.expert, RolloutConfig().execute_m))
                 reports.append(loop.fly(positions[0], float(path_headings(positions)[0]), propose))
             else:
                 reports.append(FlightReport(reason=f"no path to fly: {result.path.reason or 'infeasible'}"))

@@ -18,7 +18,7 @@ terrain, so its averages run over shorter paths.
 Each planner's row names the vehicle judged (``vehicle``); a policy's also its training world and
 the scale k it planned at (``policy_world``, ``policy_scale``: 1 on the terrain itself, k for a
 vehicle that is its world with every length times k), and the onboard guard's calibration it flew
-with (``onboard_calibration``: ``k_sigma``, ``confidence``, ``source``).
+with (``onboard_calibration``: ``k_sigma``, ``confidence``, the step ``execute_m``, ``source``).
 """
 
 from __future__ import annotations
@@ -419,6 +419,7 @@ def evaluate_to_dir(emap: ElevationMap, policies: dict[str, Path], out_dir: Path
                "policy_scale": k,
                "onboard_calibration": {"k_sigma": calibrations[name].k_sigma,
                                        "confidence": calibrations[name].confidence,
+                                       "execute_m": calibrations[name].execute_m,
                                        "source": calibrations[name].source}}
         for name, k in scales.items()})
     if closed:

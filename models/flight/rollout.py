@@ -215,8 +215,8 @@ class Rollout:
         self.execute_m = self.calibration.execute_m if guard == "onboard" else self.config.execute_m
         """Arc length flown of each plan before the next: the onboard guard's margin was measured on
         stretches of its calibration's length (the shipped one's 10 m: its ground is its own
-        predictions, trusted nearest, so it flies the near part of a plan and plans again), and it
-        flies at least to the plan's first waypoint: a curve that loops to it (in wind the turn
+        predictions, trusted nearest, so it flies the near part of a plan and plans again). Every
+        step flies at least to the plan's first waypoint: a curve that loops to it (in wind the turn
         radius grows) is flown whole, or every next plan would start the loop again."""
         steps = self.config.execute_m / self.execute_m
         self.max_plans = math.ceil(self.config.max_plans * steps - 1e-9)
@@ -415,17 +415,18 @@ class Rollout:
                        repairs=Repairs(plans=int(refused.plan is not None), plans_changed=1), final=False,
                        end_yaw=float(yaws[-1]), backup=True)
 
-    def _commit(self, points: np.ndarray, final: bool, single: bool) -> int:
+    def _commit(self, points: np.ndarray, final: bool, single: bool, first: int = 2) -> int:
         """How many of a plan's points (its waypoints, or its flyable samples) are flown: all of a
-        single plan; :attr:`execute_m` of the others, or all of a plan ending at the goal once what is
-        left after that is within ``reach_m`` of it (no step is then left to do without a plan)."""
+        single plan; :attr:`execute_m` of the others but at least the ``first`` that reach its first
+        waypoint, or all of a plan ending at the goal once what is left after that is within
+        ``reach_m`` of it (no step is then left to do without a plan)."""
         cfg = self.config
         if single:
             return len(points)
         n = _points_within(points, self.execute_m)
         if final and (n >= len(points) or _horizontal(points[n - 1], points[-1]) <= cfg.reach_m):
             return len(points)
-        return n
+        return max(n, min(first, len(points)))
 
     def _unguarded(self, yaw: float, raw: np.ndarray, final: bool, single: bool, *, planned: bool) -> _Flown:
         """The pose and the policy's waypoints ``raw`` flown as the polyline they are."""
@@ -450,9 +451,7 @@ class Rollout:
         if fly is None:
             return Refusal("the policy's plan does not move the vehicle")
         fly = fly.with_altitudes(self._profile(fly, floor, terrain, final))
-        n = self._commit(fly.positions, final, single)
-        if self.guard.name == "onboard" and not single:  # at least to the first waypoint (see execute_m)
-            n = max(n, min(len(fly.positions), int(np.searchsorted(fly.segment, 1.0)) + 1))
+        n = self._commit(fly.positions, final, single, first=int(np.searchsorted(fly.segment, 1.0)) + 1)
         committed = fly.positions[:n]
         change = committed[:, 2] - _raw_altitude(fly.segment[:n], raw[fly.kept, 2])
         steps = segment_lengths(committed)

@@ -481,6 +481,7 @@ def test_evaluate_flies_the_onboard_guard_with_the_calibration_it_is_given(tiny_
         doc = json.loads((out / "results.json").read_text())
         heights[name] = doc["closed_loop"]["planners"]["ours"]["onboard"]["mean_height_added_m"]
     assert doc["planners"]["ours"]["onboard_calibration"] == {"k_sigma": 3.0, "confidence": shipped.confidence,
+                                                              "execute_m": shipped.execute_m,
                                                               "source": "a wide margin, for the test"}
     assert heights["wide"] > heights["shipped"]  # 3 standard deviations lift more than the shipped margin
 
