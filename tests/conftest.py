@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -13,7 +14,7 @@ import pytest
 
 import models.policy.network  # noqa: F401  (first: keeps triton out before any test makes a MuJoCo EGL context)
 from server.session import ZenohSettings, free_loopback_port
-from terrains import ElevationMap
+from terrains import ElevationMap, NoeError
 
 
 def hills(size_m: float = 120.0, resolution_m: float = 1.0) -> ElevationMap:
@@ -56,10 +57,29 @@ def torchless_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(block), str(repo)]), "MUJOCO_GL": "egl"}
 
 
+def listening_on_free_port(open_at: Callable[[str], Any], tries: int = 3) -> tuple[Any, str]:
+    """``(open_at(endpoint), endpoint)`` for an in-process zenoh listener on a free loopback port. A
+    port free when drawn can be taken before zenoh binds it ("Address already in use", seen in CI
+    twice): it is drawn again."""
+    for attempt in range(tries):
+        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+        try:
+            return open_at(endpoint), endpoint
+        except NoeError as exc:
+            if "Address already in use" not in str(exc) or attempt == tries - 1:
+                raise
+    raise AssertionError("unreachable: the last try raises")
+
+
+@pytest.fixture(scope="session")
+def listening() -> Callable[[Callable[[str], Any]], tuple[Any, str]]:
+    """Call it with ``open_at(endpoint)`` (:func:`listening_on_free_port`)."""
+    return listening_on_free_port
+
+
 @pytest.fixture
-def router(free_port: Callable[[], int]) -> Iterator[str]:
+def router() -> Iterator[str]:
     """A zenoh router on a free loopback port (the compose file's ``router`` service); its endpoint."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    session, endpoint = listening_on_free_port(lambda e: ZenohSettings(mode="router", listen=(e,)).open())
     yield endpoint
     session.close()

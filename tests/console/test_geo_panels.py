@@ -41,7 +41,7 @@ def test_terrain_panel_text_and_scale_bar(placed: ElevationMap, small_terrain: E
     assert "No geo-reference" in place_markdown(small_terrain)
 
 
-def test_mission_file_comes_from_the_server(placed: ElevationMap, free_port) -> None:
+def test_mission_file_comes_from_the_server(placed: ElevationMap, listening) -> None:
     from console.mission_panel import mission_file
     from server.client import NoeClient
     from server.service import PlanningService
@@ -49,9 +49,8 @@ def test_mission_file_comes_from_the_server(placed: ElevationMap, free_port) -> 
     from server.zenoh_transport import ZenohServer
     from terrains.errors import NoeError
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with PlanningService(placed) as service:
-        server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noemission"))
+        server, endpoint = listening(lambda e: ZenohServer(service, ZenohSettings(listen=(e,), prefix="noemission")))
         try:
             with NoeClient(endpoint, prefix="noemission") as client:
                 reply = client.plan(PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(100.0, 95.0), timeout_s=2.0))

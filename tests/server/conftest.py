@@ -9,7 +9,7 @@ import pytest
 
 from models.config import PRESETS
 from models.policy.checkpoint import save_untrained_checkpoint
-from terrains import ElevationMap, NoeError, terrain_id
+from terrains import ElevationMap, terrain_id
 
 
 @pytest.fixture(scope="session")
@@ -35,19 +35,11 @@ def service(small_terrain: ElevationMap, checkpoints: dict[str, Path]):
 
 
 @pytest.fixture(scope="module")
-def zenoh_server(service, free_port):
+def zenoh_server(service, listening):
     from server.session import ZenohSettings
     from server.zenoh_transport import ZenohServer
 
-    for attempt in range(3):  # a port free when drawn can be taken before zenoh binds it: draw again
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        try:
-            server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noetest"))
-            break
-        except NoeError as exc:
-            if "Address already in use" not in str(exc) or attempt == 2:
-                raise
-    server.endpoint = endpoint
+    server, server.endpoint = listening(lambda e: ZenohServer(service, ZenohSettings(listen=(e,), prefix="noetest")))
     yield server
     server.close()
 

@@ -12,12 +12,11 @@ TOKEN = "zenoh-token-of-some-length"
 
 
 @pytest.fixture(scope="module")
-def guarded_server(service, free_port):
+def guarded_server(service, listening):
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noeguard"), token=TOKEN)
-    server.endpoint = endpoint
+    server, server.endpoint = listening(
+        lambda e: ZenohServer(service, ZenohSettings(listen=(e,), prefix="noeguard"), token=TOKEN))
     yield server
     server.close()
 

@@ -177,13 +177,12 @@ def test_a_short_request_behind_a_long_job_gets_a_worker_of_its_own(expert_servi
 
 
 def test_shutdown_answers_requests_in_flight_with_503_and_ends_the_expert_workers(
-        expert_service, free_port) -> None:
+        expert_service, listening) -> None:
     """An expert plan in flight on each transport when the server shuts down the way ``noe serve``
     does: both get the 503 at once instead of waiting out their minute, and no worker survives."""
     from server.cli import shut_down
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    zenoh_server = ZenohServer(expert_service, ZenohSettings(listen=(endpoint,), prefix="noedown"))
+    zenoh_server, endpoint = listening(lambda e: ZenohServer(expert_service, ZenohSettings(listen=(e,), prefix="noedown")))
     http = HttpServer(expert_service, "127.0.0.1", 0)
     workers = expert_workers()
     client = NoeClient(endpoint, prefix="noedown")
@@ -239,7 +238,7 @@ def test_one_client_may_hold_only_its_share_of_the_experts_line(expert_service, 
 
 
 @pytest.fixture()
-def narrow_zenoh(expert_service, free_port, monkeypatch: pytest.MonkeyPatch):
+def narrow_zenoh(expert_service, listening, monkeypatch: pytest.MonkeyPatch):
     """A zenoh server on the expert-only service whose plan lane has 1 thread and room for 1 more
     query, and whose expert worker is frozen: every expert request holds its place to its deadline."""
     import server.expert_pool as expert_pool
@@ -248,8 +247,7 @@ def narrow_zenoh(expert_service, free_port, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setattr(zenoh_transport, "PLAN_WORKERS", 1)
     monkeypatch.setattr(zenoh_transport, "PLAN_WAITING", 1)
     monkeypatch.setattr(expert_pool, "EXPERT_GRACE_S", 3.0)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = ZenohServer(expert_service, ZenohSettings(listen=(endpoint,), prefix="noebusy"))
+    server, endpoint = listening(lambda e: ZenohServer(expert_service, ZenohSettings(listen=(e,), prefix="noebusy")))
     (worker,) = expert_service.expert.pids
     os.kill(worker, signal.SIGSTOP)
     try:
@@ -368,7 +366,7 @@ def http(service):
     server.close()
 
 
-def test_internal_errors_are_500_and_error_replies_on_both_transports(service, http, free_port,
+def test_internal_errors_are_500_and_error_replies_on_both_transports(service, http, listening,
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     """A bug in answering one request (here: the service raising what it never should) is an error
     reply on each transport, and the server goes on serving."""
@@ -376,9 +374,9 @@ def test_internal_errors_are_500_and_error_replies_on_both_transports(service, h
         raise ZeroDivisionError("a bug")
 
     request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     monkeypatch.setattr(service, "plan", broken)
-    zenoh_server = ZenohServer(service, ZenohSettings(listen=(endpoint,), prefix="noebug"))  # takes the bug
+    zenoh_server, endpoint = listening(  # takes the bug
+        lambda e: ZenohServer(service, ZenohSettings(listen=(e,), prefix="noebug")))
     try:
         status, body = post_plan(http.url, request)
         assert status == 500 and "internal error" in ErrorReply.from_json(body).error
@@ -402,7 +400,7 @@ def test_a_policy_plan_past_its_timeout_is_a_504(http, client) -> None:
 
 def test_a_router_restarted_under_four_clients_answers_no_request_wrongly(small_terrain: ElevationMap,
                                                                          checkpoints: dict[str, Path],
-                                                                         free_port) -> None:
+                                                                         listening) -> None:
     """4 clients plan through a real zenoh router, the only way they reach the server. The router
     goes: health says ``router_connected`` false; it comes back on its endpoint: every client plans
     again on its old session, and no reply, ever, answers another request than the one sent."""
@@ -410,8 +408,7 @@ def test_a_router_restarted_under_four_clients_answers_no_request_wrongly(small_
 
     from server.session import ServiceOptions
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    router, endpoint = listening(lambda e: ZenohSettings(mode="router", listen=(e,)).open())
     options = ServiceOptions(render_workers=1, policy_workers=2)
     request = PlanRequest("ours", StartPose(20.0, 20.0), GoalPoint(90.0, 90.0), mode="single", guard="none")
     answered = [0] * 4

@@ -33,14 +33,13 @@ def geo_service(placed: ElevationMap, checkpoints: dict[str, Path]):
 
 
 @pytest.fixture(scope="module")
-def transports(geo_service, free_port):
+def transports(geo_service, listening):
     from server.client import NoeClient
     from server.http_transport import HttpServer
     from server.session import ZenohSettings
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    zenoh_server = ZenohServer(geo_service, ZenohSettings(listen=(endpoint,), prefix="noegeo"))
+    zenoh_server, endpoint = listening(lambda e: ZenohServer(geo_service, ZenohSettings(listen=(e,), prefix="noegeo")))
     http = HttpServer(geo_service, "127.0.0.1", 0)
     with NoeClient(endpoint, prefix="noegeo") as client:
         yield client, http.url

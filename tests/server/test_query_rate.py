@@ -89,11 +89,10 @@ def _refusals(ask, count: int = 10) -> tuple[list[str], float]:
     return refused, time.monotonic() - started
 
 
-def test_a_zenoh_client_over_its_rate_is_busy_and_another_is_served(slow_service, free_port) -> None:
+def test_a_zenoh_client_over_its_rate_is_busy_and_another_is_served(slow_service, listening) -> None:
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = ZenohServer(slow_service, ZenohSettings(listen=(endpoint,), prefix="noerate"))
+    server, endpoint = listening(lambda e: ZenohServer(slow_service, ZenohSettings(listen=(e,), prefix="noerate")))
     try:
         with NoeClient(endpoint, prefix="noerate") as greedy, NoeClient(endpoint, prefix="noerate") as other:
             refused, took_s = _refusals(greedy.health)

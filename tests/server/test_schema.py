@@ -106,13 +106,12 @@ def test_get_schema_serves_it(expert_service) -> None:
         http.close()
 
 
-def test_the_zenoh_schema_queryable_serves_it(expert_service, free_port) -> None:
+def test_the_zenoh_schema_queryable_serves_it(expert_service, listening) -> None:
     from server.client import NoeClient
     from server.session import ZenohSettings
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = ZenohServer(expert_service, ZenohSettings(listen=(endpoint,), prefix="noeschema"))
+    server, endpoint = listening(lambda e: ZenohServer(expert_service, ZenohSettings(listen=(e,), prefix="noeschema")))
     try:
         with NoeClient(endpoint, prefix="noeschema") as client:
             assert client.schema() == _schema()

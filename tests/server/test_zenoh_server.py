@@ -359,20 +359,19 @@ def test_zenohs_own_message_size_limit_drops_a_huge_query_before_it_is_assembled
         raw.close()
 
 
-def test_health_says_whether_the_router_is_there(small_terrain: ElevationMap, free_port) -> None:
+def test_health_says_whether_the_router_is_there(small_terrain: ElevationMap, listening) -> None:
     """A server that connects to a router reports it in health; cut off, it says so; when the router
     comes back on its endpoint, the server reconnects and plans are served through it again."""
     from server.service import PlanningService
     from server.session import ZenohSettings
     from server.zenoh_transport import ZenohServer
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = ZenohSettings(mode="router", listen=(endpoint,)).open()
+    router, endpoint = listening(lambda e: ZenohSettings(mode="router", listen=(e,)).open())
     request = PlanRequest("expert", StartPose(20.0, 20.0), GoalPoint(70.0, 40.0), timeout_s=0.5)
     with PlanningService(small_terrain) as svc:
         assert svc.health().router_connected is None  # no transport yet
-        settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(endpoint,), prefix="noeroute")
-        server = ZenohServer(svc, settings)
+        server, _ = listening(
+            lambda e: ZenohServer(svc, ZenohSettings(listen=(e,), connect=(endpoint,), prefix="noeroute")))
         try:
             wait_for(lambda: svc.health().router_connected is True, 30.0, "the router link", interval_s=0.1)
             with NoeClient(endpoint, prefix="noeroute") as through_router:
