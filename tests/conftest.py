@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -60,15 +63,30 @@ def torchless_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
 def listening_on_free_port(open_at: Callable[[str], Any], tries: int = 3) -> tuple[Any, str]:
     """``(open_at(endpoint), endpoint)`` for an in-process zenoh listener on a free loopback port. A
     port free when drawn can be taken before zenoh binds it ("Address already in use", seen in CI
-    twice): it is drawn again."""
-    for attempt in range(tries):
-        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-        try:
-            return open_at(endpoint), endpoint
-        except NoeError as exc:
-            if "Address already in use" not in str(exc) or attempt == tries - 1:
-                raise
-    raise AssertionError("unreachable: the last try raises")
+    twice): it is drawn again, ``tries`` times in all."""
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    try:
+        return open_at(endpoint), endpoint
+    except NoeError as exc:
+        if tries <= 1 or "Address already in use" not in str(exc):
+            raise
+    return listening_on_free_port(open_at, tries - 1)
+
+
+def load_bench_module(name: str) -> ModuleType:
+    """The script ``tests/bench/<name>.py`` imported as a module (the bench folder is no package)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent / "bench" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
+def bench_module() -> Callable[[str], ModuleType]:
+    """Call it with a bench script's name (:func:`load_bench_module`)."""
+    return load_bench_module
 
 
 @pytest.fixture(scope="session")

@@ -4,10 +4,7 @@ is an internal error, nothing writes a traceback, and the server is healthy afte
 
 from __future__ import annotations
 
-import importlib.util
 import logging
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -15,16 +12,10 @@ from models.config import PRESETS
 from server.messages import Health
 from terrains import ElevationMap
 
-FUZZER = Path(__file__).resolve().parents[1] / "bench" / "fuzz_server.py"
-
 
 @pytest.fixture(scope="module")
-def fuzz():
-    spec = importlib.util.spec_from_file_location("fuzz_server", FUZZER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+def fuzz(bench_module):
+    return bench_module("fuzz_server")
 
 
 @pytest.fixture(scope="module")

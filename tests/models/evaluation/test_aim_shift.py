@@ -3,10 +3,6 @@ waypoints, only higher, and the map guard lifts those less."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from models.evaluation.runs import run_closed_loop, sample_pairs
@@ -15,19 +11,9 @@ from models.policy.onnx_cache import SHIPPED_CHECKPOINTS
 from terrains import default_terrain
 from terrains.rendering import TerrainRenderer
 
-STUDY = Path(__file__).resolve().parents[2] / "bench" / "study_aim_shift.py"
 
-
-def load_study():
-    spec = importlib.util.spec_from_file_location("study_aim_shift", STUDY)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_a_shifted_policy_flies_its_own_plans_higher_and_is_lifted_less() -> None:
-    study = load_study()
+def test_a_shifted_policy_flies_its_own_plans_higher_and_is_lifted_less(bench_module) -> None:
+    study = bench_module("study_aim_shift")
     emap = default_terrain()
     policy = PolicyPlanner.load(SHIPPED_CHECKPOINTS / "ours.onnx")
     shifted = study.AimShifted(policy, 1.5)
